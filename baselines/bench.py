@@ -1,0 +1,27 @@
+"""``coop-env bench {env,tpik,policy}``: speed benchmarks that print figures.
+
+Each benchmark lives in its own module (``bench_env``, ``bench_tpik``, ``bench_policy``) with a
+``main(argv) -> int``; this module only dispatches.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+BENCHMARKS = {
+    "env": ("baselines.bench_env", "control cycles/s of the parallel env vs raw mj_step"),
+    "tpik": ("baselines.bench_tpik", "median time of one TPIK solve and one coordinated cycle"),
+    "policy": ("baselines.bench_policy", "cooperative policy + env: cycles/s and real-time factor"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in BENCHMARKS:
+        print("usage: coop-env bench {" + ",".join(BENCHMARKS) + "} [options]")
+        for name, (_, doc) in BENCHMARKS.items():
+            print(f"  {name:<8} {doc}")
+        return 0 if argv and argv[0] in ("-h", "--help") else 2
+    module = importlib.import_module(BENCHMARKS[argv[0]][0])
+    return int(module.main(argv[1:]) or 0)

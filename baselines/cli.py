@@ -1,0 +1,44 @@
+"""The ``coop-env`` command line.
+
+Each subcommand lives in its own module with a ``main(argv) -> int`` that owns its argument
+parser, so that ``coop-env bench env`` never imports torch and ``coop-env train`` is the only
+command that needs the ``[rl]`` extra.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+#: subcommand -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("baselines.demo", "run the paper's obstacle experiment: summary, Fig. 8 panels, video"),
+    "evaluate": ("baselines.evaluate", "evaluate a policy over seeded episodes (JSON, trace, plots)"),
+    "bench": ("baselines.bench", "benchmarks: env | tpik | policy"),
+    "train": ("baselines.train", "train the residual mu-correction with stable-baselines3"),
+    "compare": ("baselines.compare", "paired comparison of policies on held-out seeds"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: coop-env COMMAND [options]", "", "commands:"]
+    lines += [f"  {name:<10} {doc}" for name, (_, doc) in COMMANDS.items()]
+    lines += ["", "coop-env COMMAND --help shows the options of one command."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"coop-env: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[name][0])
+    return int(module.main(rest) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
