@@ -12,8 +12,8 @@ import sys
 
 #: subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("baselines.demo", "run the paper's obstacle experiment: summary, Fig. 8 panels, video"),
-    "evaluate": ("baselines.evaluate", "evaluate a policy over seeded episodes (JSON, trace, plots)"),
+    "demo": ("baselines.demo", "the paper's obstacle experiment: summary, Fig. 8, video"),
+    "evaluate": ("baselines.evaluate", "evaluate a policy over seeded episodes (JSON, plots)"),
     "bench": ("baselines.bench", "benchmarks: env | tpik | policy"),
     "train": ("baselines.train", "train the residual mu-correction with stable-baselines3"),
     "compare": ("baselines.compare", "paired comparison of policies on held-out seeds"),

@@ -1,0 +1,186 @@
+"""Levels, actions over a unified hierarchy, action transitions (paper sections 2.4, 2.7)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers.action import (
+    AC_LEVELS,
+    AM_LEVELS,
+    MANIPULABILITY_LAM,
+    MANIPULABILITY_THETA,
+    Action,
+    Level,
+    TaskHierarchy,
+    make_action_ac,
+    make_action_am,
+    make_youbot_hierarchy,
+)
+from controllers.solver import solve_tpik
+from controllers.tasks import (
+    JointLimitsTask,
+    PreferredPoseTask,
+    ToolPositionTask,
+    dec_bell_scalar,
+    inc_bell_scalar,
+)
+from controllers.youbot import YouBotKinematics, YouBotState
+
+Q0 = np.array([0.2, 0.8, -1.3, 1.1, 0.1])
+ETA0 = np.array([0.3, -0.2, 0.4])
+OBST = np.array([[1.0, 0.6, 0.2]])
+
+
+def _state(q=Q0, eta=ETA0, time=0.0):
+    st = YouBotState(YouBotKinematics(), max_obstacles=1)
+    return st.update(q, eta, base_velocity=np.zeros(3), obstacles=OBST, time=time)
+
+
+def _set_targets(h, st):
+    if "tool_position" in h.tasks:
+        h.tasks["tool_position"].set_target(st.tool_position + np.array([0.4, 0.3, -0.1]))
+    if "tool_velocity" in h.tasks:
+        h.tasks["tool_velocity"].set_reference([0.1, -0.05, 0.02, 0.0, 0.1, 0.0])
+    if "constrained_tool_velocity" in h.tasks:
+        h.tasks["constrained_tool_velocity"].set_reference([0.1, -0.05, 0.02, 0.0, 0.1, 0.0])
+
+
+def test_am_factory_has_the_paper_levels_and_stacks_the_tasks():
+    h = make_action_am(max_obstacles=1)
+    assert [lv.name for lv in h.levels] == list(AM_LEVELS)
+    assert h.level_sizes == (5, 1, 1, 3, 3, 5)
+    st = _state()
+    _set_targets(h, st)
+    h.update(st)
+    a, J, xbar = h.stack
+    expected = [h.tasks[n] for n in AM_LEVELS]
+    np.testing.assert_array_equal(a, np.concatenate([t.activation for t in expected]))
+    np.testing.assert_array_equal(J, np.vstack([t.jacobian for t in expected]))
+    np.testing.assert_array_equal(xbar, np.concatenate([t.reference_rate for t in expected]))
+    levels = h.solver_levels()
+    assert len(levels) == 6
+    assert levels[2][3:] == (MANIPULABILITY_LAM, MANIPULABILITY_THETA)
+    assert all(len(lv) == 3 for k, lv in enumerate(levels) if k != 2)
+    np.testing.assert_array_equal(h.jacobian[h.level_rows("tool_position")], st.tool_jacobian[:3])
+
+
+def test_fast_solver_matches_reference_on_the_hierarchy():
+    pytest.importorskip("controllers._fast")
+    for h in (make_action_am(1), make_youbot_hierarchy(1)):
+        st = _state()
+        _set_targets(h, st)
+        h.update(st)
+        y_ref = solve_tpik(h.solver_levels())
+        y_fast = h.make_solver().solve(*h.stack)
+        np.testing.assert_allclose(y_fast, y_ref, atol=1e-10)
+
+
+def test_select_reproduces_a_dedicated_hierarchy():
+    unified = make_youbot_hierarchy(1)
+    st = _state()
+    for name, dedicated in (("Am", make_action_am(1)), ("Ac", make_action_ac(1))):
+        _set_targets(unified, st)
+        _set_targets(dedicated, st)
+        unified.update(st)
+        unified.select(name)
+        dedicated.update(st)
+        np.testing.assert_allclose(solve_tpik(unified.solver_levels()),
+                                   solve_tpik(dedicated.solver_levels()), atol=1e-12)
+    assert unified.actions["Ac"].levels == AC_LEVELS
+
+
+def test_transition_factors_follow_section_2_7():
+    h = make_youbot_hierarchy(1, initial="Am", transition_time=2.0)
+    np.testing.assert_array_equal(
+        h.transition_factors(5.0), [n in AM_LEVELS for n in h.level_index])
+    h.set_action("Ac", time=10.0)
+    for t in (9.0, 10.0, 10.5, 11.0, 11.7, 12.0, 20.0):
+        f = h.transition_factors(t)
+        e = max(t - 10.0, 0.0)
+        for n, k in h.level_index.items():
+            if n in AM_LEVELS and n in AC_LEVELS:
+                assert f[k] == 1.0
+            elif n in AC_LEVELS:
+                assert f[k] == pytest.approx(inc_bell_scalar(e, 0.0, 2.0))
+            elif n in AM_LEVELS:
+                assert f[k] == pytest.approx(dec_bell_scalar(e, 0.0, 2.0))
+            else:
+                assert f[k] == 0.0
+    # after the transition the old levels are gone from the solver's list
+    st = _state(time=12.5)
+    _set_targets(h, st)
+    h.update(st)
+    assert len(h.solver_levels()) == len(AC_LEVELS)
+
+
+def test_transition_is_continuous_in_the_output():
+    h = make_youbot_hierarchy(1, initial="Am", transition_time=1.0)
+    st = _state()
+    _set_targets(h, st)
+    h.update(st, time=0.99)
+    y_before = solve_tpik(h.solver_levels())
+    h.set_action("Ac", time=1.0)
+    ys = []
+    for t in np.linspace(1.0, 2.2, 121):
+        h.update(st, time=t)
+        ys.append(solve_tpik(h.solver_levels()))
+    ys = np.array(ys)
+    # at t0 the output is still the old action's; then it moves without jumps to the new one
+    np.testing.assert_allclose(ys[0], y_before, atol=1e-9)
+    assert np.max(np.abs(np.diff(ys, axis=0))) < 0.2 * np.max(np.abs(ys[-1] - ys[0]))
+    h2 = make_action_ac(1)
+    _set_targets(h2, st)
+    h2.update(st)
+    np.testing.assert_allclose(ys[-1], solve_tpik(h2.solver_levels()), atol=1e-12)
+
+
+def test_shared_task_at_two_priorities_is_updated_once_and_stacked_twice():
+    # the unified list U: A < D1 < B, C, D2 of section 2.7, with D = tool position
+    jl, pp, tp = JointLimitsTask(), PreferredPoseTask(), ToolPositionTask()
+    calls = []
+    orig = tp.update
+
+    def counting_update(state):
+        calls.append(1)
+        orig(state)
+
+    tp.update = counting_update
+    h = TaskHierarchy(
+        [Level("A", jl), Level("D1", tp), Level("BC", pp), Level("D2", tp)],
+        [Action("A1", ["A", "BC", "D2"]), Action("A2", ["A", "D1", "BC"])])
+    st = _state()
+    tp.set_target(st.tool_position + 0.1)
+    h.update(st)
+    assert len(calls) == 1
+    np.testing.assert_array_equal(h.jacobian[h.level_rows("D1")], st.tool_jacobian[:3])
+    np.testing.assert_array_equal(h.jacobian[h.level_rows("D2")], st.tool_jacobian[:3])
+    np.testing.assert_array_equal(h.activation[h.level_rows("D1")], 0.0)  # not in A1
+    np.testing.assert_array_equal(h.activation[h.level_rows("D2")], 1.0)
+    # the same tasks in a second hierarchy: copied task by task, same stacks
+    h2 = TaskHierarchy([Level("A", jl), Level("D1", tp), Level("BC", pp), Level("D2", tp)],
+                       [Action("A1", ["A", "BC", "D2"])])
+    assert not h2._fast_gather
+    h2.update(st)
+    np.testing.assert_array_equal(h2.activation, h.activation)
+    np.testing.assert_array_equal(h2.jacobian, h.jacobian)
+
+
+def test_bad_hierarchies_are_refused():
+    jl, pp = JointLimitsTask(), PreferredPoseTask()
+    levels = [Level("a", jl), Level("b", pp)]
+    with pytest.raises(ValueError, match="unknown level"):
+        TaskHierarchy(levels, [Action("x", ["a", "c"])])
+    with pytest.raises(ValueError, match="unified order"):
+        TaskHierarchy(levels, [Action("x", ["b", "a"])])
+    with pytest.raises(ValueError, match="distinct"):
+        TaskHierarchy([Level("a", jl), Level("a", pp)], [Action("x", ["a"])])
+    with pytest.raises(ValueError, match="both lam and theta"):
+        Level("m", jl, lam=1e-6)
+    with pytest.raises(ValueError, match="Task"):
+        Level("m", [])
+    h = TaskHierarchy(levels, [Action("x", ["a", "b"])])
+    with pytest.raises(ValueError, match="unknown action"):
+        h.set_action("y", time=0.0)
+    with pytest.raises(ValueError, match="unknown task names"):
+        make_youbot_hierarchy(task_params={"nope": {}})

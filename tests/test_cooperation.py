@@ -1,0 +1,368 @@
+"""Tests of controllers.cooperation (paper section 3, eqs. 8-20) against independent references.
+
+References used: numpy's own pinv (not the module's SVD code), the literal matrix formulas of
+the paper, and the orthogonal projector onto the intersection of the agents' motion spaces
+(computed from the null space of the stacked ``I - H_i``), which is what eq. 18 must equal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers import cooperation as coop
+
+
+def rng(seed: int = 0) -> np.random.Generator:
+    return np.random.default_rng(seed)
+
+
+def jacobian(g: np.random.Generator, rank: int = 6, n: int = 8) -> np.ndarray:
+    """A random 6 x n tool Jacobian of the given rank."""
+    return g.standard_normal((6, rank)) @ g.standard_normal((rank, n))
+
+
+def literal_eq18(xhat: np.ndarray, Hs: list[np.ndarray]) -> np.ndarray:
+    """H (I - C^# C) [xhat; ...; xhat] with numpy's pinv, built independently, (N, 6)."""
+    n = len(Hs)
+    C = np.zeros((6 * (n - 1), 6 * n))
+    for k in range(n - 1):
+        C[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] = Hs[k]
+        C[6 * k : 6 * k + 6, 6 * k + 6 : 6 * k + 12] = -Hs[k + 1]
+    H = np.zeros((6 * n, 6 * n))
+    for i, Hi in enumerate(Hs):
+        H[6 * i : 6 * i + 6, 6 * i : 6 * i + 6] = Hi
+    P = H @ (np.eye(6 * n) - np.linalg.pinv(C, rcond=1e-10) @ C)
+    return (P @ np.tile(xhat, n)).reshape(n, 6)
+
+
+def intersection_projector(Hs: list[np.ndarray]) -> np.ndarray:
+    """Orthogonal projector onto the intersection of the ranges of the H_i."""
+    A = np.vstack([np.eye(6) - H for H in Hs])
+    _, s, Vt = np.linalg.svd(A)
+    null = Vt[np.sum(s > 1e-9) :]
+    return null.T @ null
+
+
+# --------------------------------------------------------------------------------- eq. 9
+def test_motion_space_full_rank_is_exact_identity():
+    H = coop.motion_space(jacobian(rng(1)))
+    assert np.array_equal(H, np.eye(6))
+
+
+def test_motion_space_matches_numpy_pinv_for_defective_jacobian():
+    g = rng(2)
+    for rank in (1, 3, 5):
+        J = jacobian(g, rank)
+        H = coop.motion_space(J)
+        np.testing.assert_allclose(H, J @ np.linalg.pinv(J, rcond=1e-10), atol=1e-10)
+        np.testing.assert_allclose(H @ H, H, atol=1e-12)  # a projector
+        np.testing.assert_allclose(H, H.T, atol=1e-12)
+        assert round(np.trace(H)) == rank
+
+
+def test_motion_space_tool_that_cannot_move_along_z():
+    J = jacobian(rng(3))
+    J[2] = 0.0  # no joint moves the tool along world z
+    H = coop.motion_space(J)
+    expected = np.eye(6)
+    expected[2, 2] = 0.0
+    np.testing.assert_allclose(H, expected, atol=1e-12)
+
+
+def test_moore_penrose_matches_numpy():
+    g = rng(4)
+    for X in (g.standard_normal((6, 8)), jacobian(g, 4), g.standard_normal((12, 6))):
+        np.testing.assert_allclose(coop.moore_penrose(X), np.linalg.pinv(X), atol=1e-10)
+
+
+# --------------------------------------------------------------------------------- eqs. 17, 19
+def test_mu_weights_formula():
+    g = rng(5)
+    xbar = g.standard_normal(6)
+    X = g.standard_normal((3, 6))
+    mu = coop.mu_weights(xbar, X, 0.1)
+    np.testing.assert_allclose(mu, 0.1 + np.linalg.norm(xbar - X, axis=1))
+    np.testing.assert_array_equal(coop.mu_weights(xbar, X, 0.1, np.zeros(3)), mu)
+    c = np.array([0.5, -1.0, 2.0])
+    np.testing.assert_allclose(coop.mu_weights(xbar, X, 0.1, c), mu * np.exp(c))
+
+
+def test_fused_velocity_leans_toward_agent_in_difficulty():
+    xbar = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.05])
+    xa = xbar + np.array([0.0, 0.01, 0.0, 0.0, 0.0, 0.0])  # small error
+    xb = xbar + np.array([-0.05, 0.08, 0.02, 0.0, 0.0, 0.0])  # large error (e.g. obstacle)
+    X = np.stack([xa, xb])
+    xhat = coop.fuse(coop.mu_weights(xbar, X, 0.01), X)
+    assert np.linalg.norm(xhat - xb) < np.linalg.norm(xhat - xa)
+
+
+def test_fused_velocity_tends_to_leader_as_error_ratio_grows():
+    # ||e_a|| / ||e_b|| -> inf  =>  xhat -> xdot_a (paper, after eq. 19), measured relative
+    # to the distance between the two velocities.
+    xbar = np.zeros(6)
+    d_a = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    d_b = np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+    fractions = []
+    for eps in (1e-1, 1e-2, 1e-3, 1e-4):
+        X = np.stack([xbar + d_a, xbar + eps * d_b])
+        xhat = coop.fuse(coop.mu_weights(xbar, X, mu0=eps), X)
+        fractions.append(np.linalg.norm(xhat - X[0]) / np.linalg.norm(X[1] - X[0]))
+    assert all(b < a for a, b in zip(fractions, fractions[1:], strict=False))
+    assert fractions[-1] < 3e-4
+
+
+def test_fuse_invariant_to_weight_scale_and_identity_when_all_equal():
+    g = rng(6)
+    X = g.standard_normal((4, 6))
+    mu = g.uniform(0.1, 2.0, 4)
+    ref = (mu[:, None] * X).sum(0) / mu.sum()
+    np.testing.assert_allclose(coop.fuse(mu, X), ref, atol=1e-14)
+    for k in (1e-12, 3.0, 1e12, 1e300):
+        np.testing.assert_allclose(coop.fuse(k * mu, X), ref, atol=1e-14)
+    same = np.tile(X[0], (4, 1))
+    np.testing.assert_allclose(coop.fuse(mu, same), X[0], atol=1e-15)
+    np.testing.assert_allclose(coop.fuse(coop.equal_weights(4), X), X.mean(0), atol=1e-15)
+    np.testing.assert_array_equal(coop.fuse(coop.leader_weights(4, 2), X), X[2])
+
+
+# --------------------------------------------------------------------------------- eqs. 11, 18
+def test_constraint_matrix_structure():
+    g = rng(7)
+    Hs = [coop.motion_space(jacobian(g, r)) for r in (6, 5, 4)]
+    C = coop.constraint_matrix(Hs)
+    assert C.shape == (12, 18)
+    x = g.standard_normal(6)
+    P = intersection_projector(Hs)
+    # C [x; x; x] = 0 for x in all motion spaces; not for a generic x
+    np.testing.assert_allclose(C @ np.tile(P @ x, 3), 0.0, atol=1e-12)
+    assert np.linalg.norm(C @ np.tile(x, 3)) > 1e-3
+    np.testing.assert_array_equal(coop.constraint_matrix([np.eye(6)] * 2), np.hstack(
+        [np.eye(6), -np.eye(6)]))
+    np.testing.assert_array_equal(coop.blkdiag(Hs)[6:12, 6:12], Hs[1])
+    assert coop.blkdiag(Hs).shape == (18, 18)
+
+
+def test_identity_motion_spaces_pass_fused_velocity_unchanged():
+    xhat = rng(8).standard_normal(6)
+    for n in (2, 3, 4):
+        Hs = [np.eye(6)] * n
+        np.testing.assert_array_equal(coop.feasible_cooperative_velocity(xhat, Hs), xhat)
+        np.testing.assert_allclose(literal_eq18(xhat, Hs), np.tile(xhat, (n, 1)), atol=1e-14)
+
+
+@pytest.mark.parametrize("n", [2, 3, 4])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_projection_matches_literal_eq18_and_intersection(n, seed):
+    g = rng(100 + seed)
+    ranks = g.integers(3, 7, n)
+    ranks[0] = 6  # mix of full-rank and defective agents
+    ranks[1] = g.integers(3, 6)
+    Hs = [coop.motion_space(jacobian(g, int(r))) for r in ranks]
+    xhat = g.standard_normal(6)
+    stacked = coop.feasible_cooperative_velocities(xhat, Hs)
+    np.testing.assert_allclose(stacked, literal_eq18(xhat, Hs), atol=1e-10)
+    # all partitions equal (paper after eq. 13 / eq. 18)
+    assert coop.partition_spread(stacked) < 1e-12
+    xt = coop.feasible_cooperative_velocity(xhat, Hs)
+    # ... equal to the projection of xhat onto the intersection of the motion spaces
+    np.testing.assert_allclose(xt, intersection_projector(Hs) @ xhat, atol=1e-10)
+    # ... and feasible by every agent
+    for H in Hs:
+        np.testing.assert_allclose(H @ xt, xt, atol=1e-12)
+    # idempotent as a map
+    np.testing.assert_allclose(coop.feasible_cooperative_velocity(xt, Hs), xt, atol=1e-12)
+
+
+def test_projector_is_symmetric_idempotent():
+    g = rng(9)
+    Hs = [coop.motion_space(jacobian(g, r)) for r in (5, 4, 6)]
+    P = coop.constrained_motion_projector(Hs)
+    np.testing.assert_allclose(P @ P, P, atol=1e-12)
+    np.testing.assert_allclose(P, P.T, atol=1e-12)
+    W = coop.internal_wrench_projector(Hs)
+    np.testing.assert_allclose(W @ W, W, atol=1e-12)
+    # Span(H) splits orthogonally into constrained-motion and internal-wrench subspaces
+    np.testing.assert_allclose(P @ W, 0.0, atol=1e-12)
+    np.testing.assert_allclose(P + W, coop.blkdiag(Hs), atol=1e-12)
+
+
+def test_defective_z_agent_removes_z_from_cooperative_velocity():
+    g = rng(10)
+    Ja = jacobian(g)
+    Jb = jacobian(g)
+    Jb[2] = 0.0  # agent b cannot move its tool along world z
+    Hs = [coop.motion_space(Ja), coop.motion_space(Jb)]
+    xhat = np.array([0.1, -0.2, 0.3, 0.01, 0.02, 0.03])
+    xt = coop.feasible_cooperative_velocity(xhat, Hs)
+    expected = xhat.copy()
+    expected[2] = 0.0
+    np.testing.assert_allclose(xt, expected, atol=1e-12)
+
+
+def test_same_defect_in_both_agents():
+    g = rng(11)
+    Js = [jacobian(g), jacobian(g)]
+    for J in Js:
+        J[5] = 0.0  # neither can yaw the object
+    Hs = [coop.motion_space(J) for J in Js]
+    xhat = g.standard_normal(6)
+    xt = coop.feasible_cooperative_velocity(xhat, Hs)
+    np.testing.assert_allclose(xt, np.r_[xhat[:5], 0.0], atol=1e-12)
+    np.testing.assert_allclose(literal_eq18(xhat, Hs)[1], xt, atol=1e-12)
+
+
+# --------------------------------------------------------------------------------- eq. 20
+@pytest.mark.parametrize("n", [2, 3])
+def test_internal_wrench_term_lies_in_internal_subspace(n):
+    g = rng(12 + n)
+    Hs = [coop.motion_space(jacobian(g, r)) for r in ([6, 5, 4][:n])]
+    xw = g.standard_normal((n, 6))
+    w = coop.internal_wrench_velocity(Hs, xw)
+    P = coop.constrained_motion_projector(Hs)
+    C = coop.constraint_matrix(Hs)
+    np.testing.assert_allclose(P.T @ w.ravel(), 0.0, atol=1e-12)  # orthogonal to motion
+    kernel = np.eye(6 * n) - np.linalg.pinv(C, rcond=1e-10) @ C
+    np.testing.assert_allclose(kernel @ w.ravel(), 0.0, atol=1e-12)  # annihilated
+    W = coop.internal_wrench_projector(Hs)
+    np.testing.assert_allclose(W @ w.ravel(), w.ravel(), atol=1e-12)  # in Span(H C^# C)
+    assert np.linalg.norm(w) > 1e-3
+
+
+def test_squeeze_two_agents_full_rank():
+    grasps = np.array([[1.0, 0.0, 0.5], [-1.0, 0.0, 0.5]])
+    centre = np.array([0.0, 0.0, 0.5])
+    xw = coop.squeeze_requests(grasps, centre, 0.02)
+    np.testing.assert_allclose(xw[0], [-0.02, 0, 0, 0, 0, 0])
+    np.testing.assert_allclose(xw[1], [0.02, 0, 0, 0, 0, 0])
+    w = coop.internal_wrench_velocity([np.eye(6), np.eye(6)], xw)
+    np.testing.assert_allclose(w, xw, atol=1e-15)  # opposite requests are purely internal
+    # a common component of the requests is a motion, not a squeeze: it is removed
+    w2 = coop.internal_wrench_velocity([np.eye(6), np.eye(6)], xw + [0.1, 0, 0, 0, 0, 0])
+    np.testing.assert_allclose(w2, xw, atol=1e-15)
+    stretch = coop.squeeze_requests(grasps, centre, -0.02)
+    np.testing.assert_allclose(stretch, -xw)
+
+
+# --------------------------------------------------------------------------------- eq. 8
+def test_grasp_constraint_matrix():
+    g = rng(13)
+    Js = [jacobian(g), jacobian(g, 5), jacobian(g)]
+    G = coop.grasp_constraint_matrix(Js)
+    assert G.shape == (12, 24)
+    # independent identity: G = C(I, ..., I) blkdiag(J_1..J_N)
+    np.testing.assert_allclose(G, coop.constraint_matrix([np.eye(6)] * 3) @ coop.blkdiag(Js))
+    # any ydot in ker(G) moves all tools with the same twist
+    _, s, Vt = np.linalg.svd(G)
+    y = Vt[-1]
+    assert np.linalg.norm(G @ y) < 1e-12
+    twists = [J @ y[8 * i : 8 * i + 8] for i, J in enumerate(Js)]
+    np.testing.assert_allclose(twists[0], twists[1], atol=1e-12)
+    np.testing.assert_allclose(twists[1], twists[2], atol=1e-12)
+
+
+# --------------------------------------------------------------------------------- errors
+def test_bad_inputs_raise_naming_argument():
+    xbar = np.zeros(6)
+    X = np.zeros((2, 6))
+    bad = np.full(6, np.nan)
+    with pytest.raises(ValueError, match="xhat"):
+        coop.feasible_cooperative_velocity(bad, [np.eye(6)] * 2)
+    with pytest.raises(ValueError, match=r"H_list\[1\]"):
+        coop.feasible_cooperative_velocity(xbar, [np.eye(6), np.eye(5)])
+    with pytest.raises(ValueError, match="H_list"):
+        coop.constraint_matrix([np.eye(6)])
+    with pytest.raises(ValueError, match="tool_jacobian"):
+        coop.motion_space(np.zeros((5, 8)))
+    with pytest.raises(ValueError, match="tool_jacobian"):
+        coop.motion_space(np.full((6, 8), np.inf))
+    with pytest.raises(ValueError, match="mu0"):
+        coop.mu_weights(xbar, X, 0.0)
+    with pytest.raises(ValueError, match="xdot_noncoop"):
+        coop.mu_weights(xbar, np.zeros((2, 5)), 0.1)
+    with pytest.raises(ValueError, match="xdot_ref"):
+        coop.mu_weights(bad, X, 0.1)
+    with pytest.raises(ValueError, match="correction"):
+        coop.mu_weights(xbar, X, 0.1, np.zeros(3))
+    with pytest.raises(ValueError, match="correction"):
+        coop.mu_weights(xbar, X, 0.1, np.array([1000.0, 0.0]))
+    with pytest.raises(ValueError, match="mu"):
+        coop.fuse(np.array([-1.0, 2.0]), X)
+    with pytest.raises(ValueError, match="mu"):
+        coop.fuse(np.zeros(2), X)
+    with pytest.raises(ValueError, match="xw"):
+        coop.internal_wrench_velocity([np.eye(6)] * 2, np.zeros((3, 6)))
+    with pytest.raises(ValueError, match="grasp_positions"):
+        coop.squeeze_requests(np.zeros((2, 3)), np.zeros(3), 0.01)
+    with pytest.raises(ValueError, match="tool_jacobians"):
+        coop.grasp_constraint_matrix([np.zeros((6, 8))])
+    with pytest.raises(ValueError, match="leader"):
+        coop.leader_weights(2, 2)
+
+
+# --------------------------------------------------------------------------------- one cycle
+def test_cooperative_step_equals_the_chain_of_functions():
+    g = rng(20)
+    xbar = g.standard_normal(6)
+    X = xbar + 0.1 * g.standard_normal((3, 6))
+    Hs = [coop.motion_space(jacobian(g, r)) for r in (6, 5, 6)]
+    c = np.array([0.3, 0.0, -0.2])
+    step = coop.cooperative_step(xbar, X, Hs, mu0=0.05, correction=c)
+    mu = coop.mu_weights(xbar, X, 0.05, c)
+    np.testing.assert_allclose(step.mu, mu)
+    np.testing.assert_allclose(step.error_norm, np.linalg.norm(X - xbar, axis=1))
+    np.testing.assert_allclose(step.xhat, coop.fuse(mu, X))
+    np.testing.assert_allclose(step.xtilde, coop.feasible_cooperative_velocity(step.xhat, Hs),
+                               atol=1e-14)
+    np.testing.assert_allclose(step.references, np.tile(step.xtilde, (3, 1)), atol=1e-12)
+    # with internal-wrench requests, row i adds agent i's part of eq. 20
+    xw = g.standard_normal((3, 6))
+    step_w = coop.cooperative_step(xbar, X, Hs, mu0=0.05, correction=c, xw=xw)
+    np.testing.assert_allclose(
+        step_w.references - step_w.xtilde, coop.internal_wrench_velocity(Hs, xw), atol=1e-12)
+
+
+def test_cooperative_step_weightings():
+    g = rng(21)
+    xbar = np.zeros(6)
+    X = g.standard_normal((2, 6))
+    Hs = [np.eye(6)] * 2
+    eq = coop.cooperative_step(xbar, X, Hs, weighting="equal")
+    np.testing.assert_allclose(eq.xtilde, X.mean(0), atol=1e-15)
+    lead = coop.cooperative_step(xbar, X, Hs, weighting="leader", leader=1)
+    np.testing.assert_array_equal(lead.xtilde, X[1])
+    with pytest.raises(ValueError, match="weighting"):
+        coop.cooperative_step(xbar, X, Hs, weighting="boss")
+    with pytest.raises(ValueError, match="leader"):
+        coop.cooperative_step(xbar, X, Hs, weighting="leader")
+    with pytest.raises(ValueError, match="H_list"):
+        coop.cooperative_step(xbar, X, [np.eye(6)] * 3)
+
+
+def test_tool_velocity_mismatch():
+    g = rng(22)
+    T = g.standard_normal((4, 6))
+    brute = max(np.linalg.norm(T[i] - T[j]) for i in range(4) for j in range(4))
+    assert coop.tool_velocity_mismatch(T) == pytest.approx(brute)
+    assert coop.tool_velocity_mismatch(np.tile(T[0], (3, 1))) == 0.0
+
+
+def test_real_youbot_candle_pose_is_defective():
+    # The YouBot at the candle pose (q = 0): the tool Jacobian loses rank (4 of 6), so an agent
+    # there restricts the cooperative velocity to its motion space (the case eq. 18 handles).
+    from controllers.youbot import YouBotKinematics
+
+    kin = YouBotKinematics()
+    J_b = kin.tool_jacobian(np.zeros(5), np.zeros(3))
+    J_a = kin.tool_jacobian(np.array([0.3, 1.0, -1.2, 0.8, 0.2]), np.array([1.0, 0.0, 0.0]))
+    H_a, H_b = coop.motion_space(J_a), coop.motion_space(J_b)
+    assert np.array_equal(H_a, np.eye(6))
+    assert round(np.trace(H_b)) == 4
+    xhat = np.array([0.05, 0.02, 0.03, 0.0, 0.1, 0.2])
+    xt = coop.feasible_cooperative_velocity(xhat, [H_a, H_b])
+    np.testing.assert_allclose(xt, H_b @ xhat, atol=1e-12)
+    np.testing.assert_allclose(H_b @ xt, xt, atol=1e-12)
+    assert np.linalg.norm(xt) < np.linalg.norm(xhat)
+    # the result is reachable by b: J_b ydot = xt has an exact solution
+    y = np.linalg.lstsq(J_b, xt, rcond=None)[0]
+    np.testing.assert_allclose(J_b @ y, xt, atol=1e-10)

@@ -1,0 +1,201 @@
+"""Vehicle-arm coordination (paper section 2.8, Algorithm 1)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers.action import make_action_am
+from controllers.coordination import VCV_JACOBIAN, CoordinatedTPIK, coordinated_tpik
+from controllers.solver import solve_tpik
+from controllers.tasks.tool_attitude import orientation_error
+from controllers.youbot import YouBotKinematics, YouBotState
+
+Q0 = np.array([0.2, 0.8, -1.3, 1.1, 0.1])
+ETA0 = np.array([0.3, -0.2, 0.4])
+FAR_OBSTACLE = np.array([[3.0, 3.0, 0.2]])
+HAS_FAST = True
+try:
+    import controllers._fast  # noqa: F401
+except ImportError:  # pragma: no cover - the compiled solver lands separately
+    HAS_FAST = False
+BACKEND = "fast" if HAS_FAST else "numpy"
+
+
+def _rotz(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _setup(v=None):
+    h = make_action_am(1)
+    st = YouBotState(YouBotKinematics(), max_obstacles=1)
+    st.update(Q0, ETA0, base_velocity=np.zeros(3) if v is None else v, obstacles=FAR_OBSTACLE)
+    h.tasks["tool_position"].set_target(st.tool_position + np.array([0.4, 0.3, -0.1]))
+    h.tasks["tool_attitude"].set_target(_rotz(0.5) @ st.tool_rotation)
+    h.update(st)
+    return h, st
+
+
+def test_measured_velocity_equal_to_commanded_reproduces_plain_tpik():
+    # binary activations (far from every band) and lam = 0: the Appendix property is exact
+    h, st = _setup()
+    assert set(np.unique(h.activation)) <= {0.0, 1.0}
+    for kw in ({"lam": 0.0}, {"lam": 0.0, "eta": 1.0, "damping_level": False},
+               {"lam": 1e-4, "theta": 1e-4}):
+        y1 = solve_tpik(h.solver_levels(), **kw)
+        y, ydot1, ydot2 = coordinated_tpik(h.solver_levels(), y1[5:], return_parts=True, **kw)
+        np.testing.assert_allclose(ydot1, y1)
+        np.testing.assert_allclose(ydot2[5:], y1[5:], atol=1e-9)  # VCV on top is satisfied
+        np.testing.assert_allclose(y, y1, atol=1e-8)
+
+
+def test_backends_agree():
+    h, st = _setup()
+    v = np.array([0.05, -0.02, 0.1])
+    ref = coordinated_tpik(h.solver_levels(), v)
+    np.testing.assert_allclose(CoordinatedTPIK(h, backend="numpy").solve(v), ref, atol=1e-12)
+    if HAS_FAST:
+        np.testing.assert_allclose(CoordinatedTPIK(h, backend="fast").solve(v), ref, atol=1e-10)
+
+
+@pytest.mark.parametrize("kw", [{"lam": 1e-4, "theta": 1e-4}, {}])
+def test_arm_compensates_a_lagging_base(kw):
+    h, st = _setup()
+    y1 = solve_tpik(h.solver_levels(), **kw)
+    J = st.tool_jacobian
+    xdot_intended = J @ y1  # the tool twist TPIK 1 plans with the base doing v1
+    errors_plain, errors_coord = [], []
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        # the base does only part of what it is told, plus noise
+        v_meas = 0.4 * y1[5:] + rng.normal(scale=0.03, size=3)
+        y = coordinated_tpik(h.solver_levels(), v_meas, **kw)
+        np.testing.assert_allclose(y[5:], y1[5:])  # the command to the base is v1
+        errors_plain.append(np.linalg.norm(J @ np.r_[y1[:5], v_meas] - xdot_intended))
+        errors_coord.append(np.linalg.norm(J @ np.r_[y[:5], v_meas] - xdot_intended))
+    errors_plain, errors_coord = np.array(errors_plain), np.array(errors_coord)
+    assert np.all(errors_coord < errors_plain)
+    assert errors_coord.mean() < 0.5 * errors_plain.mean()
+
+
+def _closed_loop(coordinated: bool, tau: float = 0.6, steps: int = 400, dt: float = 0.01):
+    """Kinematic simulation: arm joints follow their command, the base a first-order lag.
+    Returns the tool position error norm [m] at every step."""
+    h, st = _setup()
+    target = h.tasks["tool_position"].target.copy()
+    coord = CoordinatedTPIK(h, backend=BACKEND, lam=1e-4, theta=1e-4)
+    q, eta, v = Q0.copy(), ETA0.copy(), np.zeros(3)
+    errors = []
+    for _ in range(steps):
+        st.update(q, eta, base_velocity=v)
+        h.update(st)
+        ydot = coord.solve(v).copy()
+        if not coordinated:
+            ydot[:5] = coord.ydot1[:5]
+        errors.append(np.linalg.norm(target - st.tool_position))
+        q = q + dt * ydot[:5]
+        v = v + (dt / tau) * (ydot[5:] - v)
+        eta = eta + dt * np.r_[_rotz(eta[2])[:2, :2] @ v[:2], v[2]]
+    return np.array(errors), h, st
+
+
+def test_coordination_lowers_the_tool_error_with_a_sloppy_base():
+    e_plain, _, _ = _closed_loop(False)
+    e_coord, h, st = _closed_loop(True)
+    assert e_coord.mean() < 0.85 * e_plain.mean()  # measured: 0.156 vs 0.205 m
+    assert e_coord[-1] < 0.02  # and it still converges
+    rot_err = np.linalg.norm(orientation_error(st.tool_rotation, h.tasks["tool_attitude"].target))
+    assert rot_err < 0.1
+
+
+def test_multi_rate_keeps_the_vehicle_part_between_tpik1_runs():
+    h, st = _setup()
+    coord = CoordinatedTPIK(h, vehicle_period=3, backend="numpy")
+    tp = h.tasks["tool_position"]
+    base_parts, arm_parts = [], []
+    for k in range(7):
+        tp.set_target(st.tool_position + np.array([0.4, 0.3 - 0.1 * k, -0.1]))
+        h.update(st)
+        y = coord.solve(np.zeros(3))
+        base_parts.append(y[5:].copy())
+        arm_parts.append(y[:5].copy())
+        # TPIK 2 runs every call: its arm part follows the current target
+        ref = coordinated_tpik(h.solver_levels(), np.zeros(3))
+        np.testing.assert_allclose(y[:5], ref[:5], atol=1e-12)
+    b = np.array(base_parts)
+    np.testing.assert_array_equal(b[1], b[0])
+    np.testing.assert_array_equal(b[2], b[0])
+    assert np.linalg.norm(b[3] - b[2]) > 1e-3
+    np.testing.assert_array_equal(b[4], b[3])
+    assert np.linalg.norm(b[6] - b[5]) > 1e-3
+    coord.reset()
+    np.testing.assert_array_equal(coord.ydot1, 0.0)
+
+
+def test_vcv_jacobian_and_bad_input():
+    np.testing.assert_array_equal(VCV_JACOBIAN, np.hstack([np.zeros((3, 5)), np.eye(3)]))
+    h, _ = _setup()
+    with pytest.raises(ValueError, match="base velocity"):
+        coordinated_tpik(h.solver_levels(), [0.0, np.nan, 0.0])
+    with pytest.raises(ValueError, match="base velocity"):
+        CoordinatedTPIK(h, backend="numpy").solve(np.zeros(2))
+    with pytest.raises(ValueError, match="vehicle_period"):
+        CoordinatedTPIK(h, vehicle_period=0)
+    with pytest.raises(ValueError, match="backend"):
+        CoordinatedTPIK(h, backend="cuda")
+
+
+@pytest.mark.skipif(not HAS_FAST, reason="compiled solver not available")
+def test_benchmark_case_runs_algorithm_1():
+    from controllers.coordination import benchmark_case
+
+    cycle = benchmark_case(0)
+    y = cycle().copy()
+    assert y.shape == (8,) and np.all(np.isfinite(y))
+    np.testing.assert_array_equal(cycle(), y)  # same state, same output
+
+
+def _observation(rng, K=1):
+    from controllers.youbot import quat_to_rotation
+
+    obs = np.zeros(39 + 4 * K)
+    obs[0:5] = Q0
+    obs[10:13] = ETA0
+    obs[13:16] = [0.05, -0.02, 0.1]
+    obs[23:26] = [0.05, 0.0, 0.12]
+    quat = rng.normal(size=4)
+    obs[26:30] = quat / np.linalg.norm(quat)
+    obs[30:36] = [0.1, -0.05, 0.02, 0.0, 0.05, 0.1]
+    obs[39:43] = [0.6, 0.3, 0.15, 1.0]
+    return obs, quat_to_rotation(obs[26:30])
+
+
+@pytest.mark.skipif(not HAS_FAST, reason="compiled solver not available")
+def test_agent_tpik_from_the_observation():
+    from controllers.action import make_action_ac
+    from controllers.coordination import AgentTPIK
+
+    rng = np.random.default_rng(4)
+    obs, R_grasp = _observation(rng)
+    agent = AgentTPIK(max_obstacles=1)
+    ydot, J = agent.noncoop(obs)
+    kin = YouBotKinematics(obs[23:26], R_grasp)
+    np.testing.assert_allclose(J, kin.tool_jacobian(Q0, ETA0), atol=1e-12)
+    # the same Am (velocity mode) built by hand
+    h = make_action_am(1, velocity_mode=True)
+    st = YouBotState(kin, max_obstacles=1)
+    st.update(Q0, ETA0, base_velocity=obs[13:16],
+              obstacles=[[ETA0[0] + 0.6, ETA0[1] + 0.3, 0.15]])
+    h.tasks["tool_velocity"].set_reference(obs[30:36])
+    h.update(st)
+    np.testing.assert_allclose(ydot, solve_tpik(h.solver_levels()), atol=1e-10)
+    # Ac with the constrained twist on top, through Algorithm 1
+    xtilde = np.array([0.08, -0.04, 0.0, 0.0, 0.0, 0.05])
+    y = agent.coop(obs, xtilde)
+    hc = make_action_ac(1)
+    hc.tasks["constrained_tool_velocity"].set_reference(xtilde)
+    hc.update(st)
+    np.testing.assert_allclose(y, coordinated_tpik(hc.solver_levels(), obs[13:16]), atol=1e-10)
+    with pytest.raises(ValueError, match="obstacle rows"):
+        agent.noncoop(np.zeros(39 + 8))

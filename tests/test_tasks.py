@@ -1,0 +1,270 @@
+"""Control tasks: Jacobians are the true derivatives of the task variables, activations and
+bands are right, reference rates point into the valid region, bad input is refused."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers.tasks import (
+    JointLimitsTask,
+    ManipulabilityTask,
+    ObstacleAvoidanceTask,
+    PreferredPoseTask,
+    ToolAttitudeTask,
+    ToolPositionTask,
+    ToolVelocityTask,
+    VehicleConstrainedVelocityTask,
+    dec_bell_scalar,
+    inc_bell_scalar,
+    orientation_error,
+    saturate,
+)
+from controllers.youbot import JOINT_LOWER, JOINT_UPPER, YouBotKinematics, YouBotState
+
+H = 1e-6
+
+
+def _rotz(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _rot(rvec):
+    th = np.linalg.norm(rvec)
+    if th < 1e-15:
+        return np.eye(3)
+    k = rvec / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+
+
+def _state(q, eta, obstacles=None, v=None, kin=None):
+    kin = kin or YouBotKinematics()
+    st = YouBotState(kin, max_obstacles=0 if obstacles is None else len(obstacles))
+    return st.update(q, eta, base_velocity=v, obstacles=obstacles)
+
+
+def _moved(q, eta, ydot, t):
+    """Configuration after moving with ydot for time t (first order: base velocities are in
+    the base frame, so eta_dot = [R(psi) v_xy; wz])."""
+    etadot = np.r_[_rotz(eta[2])[:2, :2] @ ydot[5:7], ydot[7]]
+    return q + t * ydot[:5], eta + t * etadot
+
+
+def _random_config(rng):
+    q = rng.uniform(JOINT_LOWER, JOINT_UPPER)
+    eta = np.array([rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-np.pi, np.pi)])
+    return q, eta
+
+
+def _fd_check(task, rng, obstacles=None, count=20, atol=1e-7):
+    for _ in range(count):
+        q, eta = _random_config(rng)
+        ydot = rng.normal(size=8)
+        task.update(_state(q, eta, obstacles))
+        J = task.jacobian.copy()
+        task.update(_state(*_moved(q, eta, ydot, H), obstacles))
+        xa = task.x.copy()
+        task.update(_state(*_moved(q, eta, ydot, -H), obstacles))
+        xb = task.x.copy()
+        np.testing.assert_allclose(J @ ydot, (xa - xb) / (2 * H), atol=atol)
+
+
+def test_scalar_bells_match_activation_module():
+    act = pytest.importorskip("controllers.activations")
+    for x in np.linspace(-0.5, 1.5, 41):
+        assert dec_bell_scalar(x, 0.1, 0.7) == pytest.approx(act.dec_bell(x, 0.1, 0.7), abs=1e-15)
+        assert inc_bell_scalar(x, 0.1, 0.7) == pytest.approx(act.inc_bell(x, 0.1, 0.7), abs=1e-15)
+
+
+def test_saturate_preserves_direction():
+    v = np.array([3.0, -4.0, 1.0])
+    saturate(v, 2.0)
+    np.testing.assert_allclose(v, np.array([3.0, -4.0, 1.0]) * 0.5)
+    w = np.array([0.1, 0.2])
+    saturate(w, 2.0)
+    np.testing.assert_allclose(w, [0.1, 0.2])
+
+
+def test_jacobians_are_derivatives_of_task_variables():
+    rng = np.random.default_rng(0)
+    _fd_check(JointLimitsTask(), rng)
+    _fd_check(PreferredPoseTask(joints=(1, 2, 4)), rng)
+    _fd_check(ToolPositionTask(), rng)
+    obstacles = np.array([[1.5, 0.5, 0.3], [-1.0, 2.0, 0.2], [0.0, 0.0, -1.0]])
+    _fd_check(ObstacleAvoidanceTask(max_obstacles=3), rng, obstacles)
+    # mu: where it is differentiable (away from exact singularities)
+    task = ManipulabilityTask()
+    checked = 0
+    for _ in range(40):
+        q, eta = _random_config(rng)
+        if _state(q, eta).mu < 2e-3:
+            continue
+        ydot = rng.normal(size=8)
+        task.update(_state(q, eta))
+        J = task.jacobian.copy()
+        assert np.all(J[0, 5:] == 0.0)
+        task.update(_state(*_moved(q, eta, ydot, H)))
+        xa = task.x[0]
+        task.update(_state(*_moved(q, eta, ydot, -H)))
+        np.testing.assert_allclose(J @ ydot, [(xa - task.x[0]) / (2 * H)], atol=1e-8)
+        checked += 1
+    assert checked > 20
+
+
+def test_tool_attitude_jacobian_is_the_tool_angular_velocity():
+    rng = np.random.default_rng(1)
+    kin = YouBotKinematics([0.0, 0.1, 0.2], _rotz(0.4))
+    task = ToolAttitudeTask()
+    for _ in range(20):
+        q, eta = _random_config(rng)
+        ydot = rng.normal(size=8)
+        st = _state(q, eta, kin=kin)
+        task.update(st)
+        R = st.tool_rotation.copy()
+        Ra = _state(*_moved(q, eta, ydot, H), kin=kin).tool_rotation
+        Rb = _state(*_moved(q, eta, ydot, -H), kin=kin).tool_rotation
+        W = (Ra - Rb) / (2 * H) @ R.T
+        np.testing.assert_allclose(task.jacobian @ ydot, [W[2, 1], W[0, 2], W[1, 0]], atol=1e-7)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 0.3, 1.5, 2.5, np.pi - 1e-7, np.pi])
+def test_orientation_error_is_the_rotation_vector(angle):
+    rng = np.random.default_rng(2)
+    for _ in range(10):
+        R1 = _rot(rng.normal(size=3))
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        R2 = _rot(angle * axis) @ R1
+        rho = orientation_error(R1, R2)
+        assert np.linalg.norm(rho) == pytest.approx(angle, abs=1e-7)
+        np.testing.assert_allclose(_rot(rho) @ R1, R2, atol=1e-7)
+        if 1e-6 < angle < np.pi - 1e-6:
+            np.testing.assert_allclose(rho, angle * axis, atol=1e-8)
+
+
+def test_attitude_reference_rate_reduces_the_error():
+    R_target = _rot(np.array([0.3, -2.0, 1.0]))
+    task = ToolAttitudeTask(target=R_target, gain=2.0, max_rate=0.5)
+
+    class S:
+        tool_rotation = np.eye(3)
+        tool_jacobian = np.zeros((6, 8))
+
+    s = S()
+    errors = []
+    for _ in range(1500):
+        task.update(s)
+        errors.append(np.linalg.norm(task.error))
+        assert np.max(np.abs(task.reference_rate)) <= 0.5 + 1e-12
+        s.tool_rotation = _rot(0.01 * task.reference_rate) @ s.tool_rotation
+    assert np.all(np.diff(errors) < 0) and errors[-1] < 1e-3
+
+
+def test_joint_limit_bands_and_reference_direction():
+    task = JointLimitsTask(delta=0.2, gain=1.0, max_rate=10.0)
+    lo, hi = JOINT_LOWER, JOINT_UPPER
+    mid = 0.5 * (lo + hi)
+    cases = [
+        (mid, np.zeros(5), 0),
+        (lo, np.ones(5), +1),
+        (hi, np.ones(5), -1),
+        (lo + 0.1, np.full(5, 0.5), +1),
+        (hi - 0.1, np.full(5, 0.5), -1),
+        (lo + 0.2, np.zeros(5), 0),
+        (lo - 0.05, np.ones(5), +1),
+    ]
+    for q, a, sign in cases:
+        task.update(_state(q, np.zeros(3)))
+        np.testing.assert_allclose(task.activation, a, atol=1e-12)
+        assert np.all(np.sign(np.round(task.reference_rate, 12)) == sign)
+        assert np.all((task.activation >= 0) & (task.activation <= 1))
+    # the reference brings q to the inner edge of the band
+    task.update(_state(lo + 0.05, np.zeros(3)))
+    np.testing.assert_allclose(task.reference_rate, np.full(5, 0.15))
+    with pytest.raises(ValueError, match="overlap"):
+        JointLimitsTask(delta=3.0)
+
+
+def test_obstacle_activation_and_reference_push_the_base_away():
+    task = ObstacleAvoidanceTask(max_obstacles=2, robot_radius=0.3, d_min=0.1, delta=0.2,
+                                 gain=1.0, max_rate=0.3)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        eta = np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
+        direction = rng.normal(size=2)
+        direction /= np.linalg.norm(direction)
+        d = rng.uniform(0.0, 0.5)
+        centre = (0.2 + 0.3 + d) * direction
+        obs = np.array([[centre[0], centre[1], 0.2], [0.0, 0.0, -1.0]])
+        task.update(_state(np.zeros(5), eta, obstacles=obs))
+        assert task.x[0] == pytest.approx(d)
+        assert task.activation[1] == 0.0 and task.reference_rate[1] == 0.0
+        expected_a = 1.0 if d <= 0.1 else (0.0 if d >= 0.3 else None)
+        if expected_a is not None:
+            assert task.activation[0] == pytest.approx(expected_a)
+        assert 0.0 <= task.activation[0] <= 1.0
+        if d < 0.3:
+            assert task.reference_rate[0] > 0
+            # base velocity along J^T xbar moves the base away from the obstacle
+            v = task.jacobian[0] * task.reference_rate[0]
+            world = _rotz(eta[2])[:2, :2] @ v[5:7]
+            assert world @ direction < 0
+        else:
+            assert task.reference_rate[0] == 0.0
+    with pytest.raises(ValueError, match="obstacle slots"):
+        task.update(_state(np.zeros(5), np.zeros(3), obstacles=np.zeros((1, 3))))
+
+
+def test_manipulability_band_and_reference_increase_mu():
+    task = ManipulabilityTask(mu_min=0.005, delta=0.005, gain=1.0, max_rate=1.0)
+    q = np.array([0.0, 0.3, -0.4, 0.3, 0.0])  # close to the singular candle pose
+    st = _state(q, np.zeros(3))
+    task.update(st)
+    assert st.mu < 0.005 and task.activation[0] == 1.0 and task.reference_rate[0] > 0
+    # a step along J^T xbar raises mu
+    qdot = task.jacobian[0, :5] * task.reference_rate[0]
+    mu_after = _state(q + 1e-2 * qdot / np.linalg.norm(qdot), np.zeros(3)).mu
+    assert mu_after > st.mu
+    task.update(_state(np.array([0.0, 0.8, -1.4, 1.2, 0.0]), np.zeros(3)))
+    assert task.x[0] > 0.01 and task.activation[0] == 0.0 and task.reference_rate[0] == 0.0
+
+
+def test_tool_position_and_preferred_pose_references_converge():
+    kin = YouBotKinematics()
+    q, eta = np.array([0.2, 0.7, -1.1, 0.9, 0.1]), np.array([0.3, -0.2, 0.5])
+    st = _state(q, eta, kin=kin)
+    target = st.tool_position + np.array([0.3, -0.4, 0.1])
+    task = ToolPositionTask(target=target, gain=1.0, max_rate=0.2)
+    task.update(st)
+    assert np.max(np.abs(task.reference_rate)) == pytest.approx(0.2)
+    d = target - st.tool_position
+    np.testing.assert_allclose(task.reference_rate / np.linalg.norm(task.reference_rate),
+                               d / np.linalg.norm(d))
+    np.testing.assert_allclose(task.jacobian, st.tool_jacobian[:3])
+    np.testing.assert_allclose(task.activation, 1.0)
+    pref = PreferredPoseTask(joints=(1, 3), gain=1.0, max_rate=1.0)
+    pref.update(st)
+    np.testing.assert_allclose(pref.reference_rate, pref.preferred[[1, 3]] - q[[1, 3]])
+    with pytest.raises(ValueError, match="target"):
+        task.set_target([1.0, np.nan, 0.0])
+    with pytest.raises(ValueError, match="joints"):
+        PreferredPoseTask(joints=(1, 1))
+
+
+def test_non_reactive_tasks():
+    kin = YouBotKinematics()
+    st = _state(np.zeros(5), np.array([0.0, 0.0, 0.3]), v=[0.1, -0.2, 0.3], kin=kin)
+    vcv = VehicleConstrainedVelocityTask()
+    a, J, xbar = vcv.compute(st)
+    np.testing.assert_allclose(J, np.hstack([np.zeros((3, 5)), np.eye(3)]))
+    np.testing.assert_allclose(xbar, [0.1, -0.2, 0.3])
+    np.testing.assert_allclose(a, 1.0)
+    tv = ToolVelocityTask(max_linear=0.1, max_angular=1.0)
+    tv.set_reference([0.2, 0.0, -0.1, 0.5, 0.0, 0.0])
+    a, J, xbar = tv.compute(st)
+    np.testing.assert_allclose(xbar, [0.1, 0.0, -0.05, 0.5, 0.0, 0.0])
+    np.testing.assert_allclose(J, st.tool_jacobian)
+    with pytest.raises(ValueError, match="twist"):
+        tv.set_reference(np.zeros(5))
