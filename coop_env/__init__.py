@@ -1,0 +1,64 @@
+"""Cooperative mobile manipulation: N KUKA YouBots carrying one object (MuJoCo + PettingZoo).
+
+``import coop_env`` registers (string entry points: nothing heavy is imported here):
+
+- PettingZoo: ``coop_env/CoopTransport-Teleop-v0``, ``coop_env/CoopTransport-Obstacle-v0``
+  (``pettingzoo.make("parallel", id, ...)`` or ``pettingzoo.make("aec", id, ...)``);
+- Gymnasium: ``coop_env/CoopTransportCentral-Teleop-v0``,
+  ``coop_env/CoopTransportCentral-Obstacle-v0`` (centralized single-agent view).
+"""
+
+from __future__ import annotations
+
+import gymnasium
+import pettingzoo
+
+__all__ = ["parallel_env", "env", "raw_env"]
+
+
+def parallel_env(scenario: str = "obstacle", **kwargs):
+    """The PettingZoo ``ParallelEnv`` (:class:`coop_env.env.CoopTransportEnv`)."""
+    from coop_env.transport_env import CoopTransportEnv
+
+    return CoopTransportEnv(scenario, **kwargs)
+
+
+def raw_env(scenario: str = "obstacle", **kwargs):
+    """AEC form without PettingZoo's order-enforcing wrapper (for wrapper authors)."""
+    from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+
+    return parallel_to_aec_wrapper(parallel_env(scenario, **kwargs))
+
+
+def env(scenario: str = "obstacle", **kwargs):
+    """AEC form through ``pettingzoo.utils.parallel_to_aec`` (order enforcing)."""
+    from pettingzoo.utils import parallel_to_aec
+
+    return parallel_to_aec(parallel_env(scenario, **kwargs))
+
+
+def _parallel_teleop(**kw):
+    return parallel_env("teleop", **kw)
+
+
+def _parallel_obstacle(**kw):
+    return parallel_env("obstacle", **kw)
+
+
+def _aec_teleop(**kw):
+    return env("teleop", **kw)
+
+
+def _aec_obstacle(**kw):
+    return env("obstacle", **kw)
+
+
+for _name in ("Teleop", "Obstacle"):
+    _pid = f"coop_env/CoopTransport-{_name}-v0"
+    pettingzoo.register("parallel", _pid, entry_point=f"coop_env:_parallel_{_name.lower()}")
+    pettingzoo.register("aec", _pid, entry_point=f"coop_env:_aec_{_name.lower()}")
+    _gid = f"coop_env/CoopTransportCentral-{_name}-v0"
+    if _gid not in gymnasium.registry:
+        gymnasium.register(_gid, entry_point="coop_env.central:CentralTransportEnv",
+                           kwargs={"scenario": _name.lower()})
+del _name, _pid, _gid

@@ -1,0 +1,206 @@
+"""Scenarios and their reference generators (the source of the desired object twist).
+
+The reference generator plays the role of the paper's operator or mission layer: at the start of
+every control cycle it produces the desired object twist ``xdot_ref = [v; w]`` (world frame, of
+the object frame origin), which the environment broadcasts in every agent's observation.
+
+- :class:`TeleopProfile` (scenario ``teleop``): a scripted operator, a list of
+  ``(duration_s, twist6)`` segments held piecewise constant; after the last one it commands zero.
+- :class:`GoalPositionLoop` (scenario ``obstacle``): a saturated proportional position loop on
+  the object's x, y and yaw toward the goal, holding z, roll and pitch at their start values.
+- :class:`KeyboardReference` (``reference="keyboard"``): a person drives the object live through
+  MuJoCo's viewer (human render mode).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+#: Default operator profile (section 4 of the paper, Fig. 5c/6): drive forward, then raise the
+#: object while tilting it about world x so that youbot_b's end (at -y) goes up, which stretches
+#: youbot_b's arm toward its singular straight configuration; then keep asking for more of the
+#: same (commands youbot_b cannot follow exactly); finally back off and turn.
+DEFAULT_TELEOP_PROFILE: tuple[tuple[float, tuple[float, ...]], ...] = (
+    (1.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+    (3.0, (0.10, 0.0, 0.0, 0.0, 0.0, 0.0)),
+    (4.0, (0.0, 0.0, 0.03, -0.10, 0.0, 0.0)),
+    (3.0, (0.0, 0.0, 0.04, -0.08, 0.0, 0.0)),
+    (4.0, (-0.05, 0.0, -0.02, 0.05, 0.0, 0.10)),
+)
+
+
+def validate_profile(profile) -> tuple[np.ndarray, np.ndarray]:
+    """Check a teleop profile and return (segment end times (S,), twists (S, 6))."""
+    try:
+        segments = list(profile)
+    except TypeError as exc:
+        raise ValueError("teleop profile must be a sequence of (duration_s, twist6)") from exc
+    if not segments:
+        raise ValueError("teleop profile must have at least one segment")
+    durations, twists = [], []
+    for k, seg in enumerate(segments):
+        try:
+            duration, twist = seg
+            duration = float(duration)
+            twist = np.asarray(twist, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"teleop profile segment {k} must be (duration_s, twist6)") from exc
+        if not np.isfinite(duration) or duration <= 0:
+            raise ValueError(f"teleop profile segment {k}: duration must be > 0, got {duration}")
+        if twist.shape != (6,) or not np.all(np.isfinite(twist)):
+            raise ValueError(f"teleop profile segment {k}: twist must be 6 finite numbers")
+        durations.append(duration)
+        twists.append(twist)
+    return np.cumsum(durations), np.array(twists)
+
+
+class TeleopProfile:
+    """Piecewise-constant operator twist: segment k holds for ``duration_k`` seconds."""
+
+    def __init__(self, profile: Sequence = DEFAULT_TELEOP_PROFILE):
+        self.ends, self.twists = validate_profile(profile)
+
+    @property
+    def duration(self) -> float:
+        return float(self.ends[-1])
+
+    def reset(self, object_pose: np.ndarray, goal: np.ndarray) -> None:
+        pass
+
+    def __call__(self, t: float, object_pos: np.ndarray, object_mat: np.ndarray) -> np.ndarray:
+        k = int(np.searchsorted(self.ends, t, side="right"))
+        if k >= len(self.ends):
+            return np.zeros(6)
+        return self.twists[k].copy()
+
+
+def object_yaw(mat: np.ndarray) -> float:
+    """Heading of the object's x axis in the world xy plane [rad]."""
+    return float(np.arctan2(mat[1, 0], mat[0, 0]))
+
+
+def _rotvec(r: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix (axis * angle)."""
+    c = np.clip((np.trace(r) - 1) / 2, -1.0, 1.0)
+    angle = np.arccos(c)
+    w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    s = np.sin(angle)
+    if s < 1e-9:
+        return 0.5 * w
+    return w * angle / (2 * s)
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+class GoalPositionLoop:
+    """Saturated position loop toward the goal (x, y, yaw); z, roll and pitch held at start.
+
+    ``v_xy = sat(k_p (goal_xy - p_xy), v_max)``, ``w_z = sat(k_p wrap(goal_yaw - yaw), w_max)``,
+    ``v_z = k_p (z_0 - z)`` and ``[w_x, w_y]`` from the orientation error to the start tilt
+    turned to the current yaw (a rotation-vector error, saturated with w_max).
+    """
+
+    def __init__(self, gain: float = 0.5, v_max: float = 0.15, w_max: float = 0.2):
+        for name, value in (("gain", gain), ("v_max", v_max), ("w_max", w_max)):
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"position loop {name} must be > 0, got {value!r}")
+        self.gain, self.v_max, self.w_max = float(gain), float(v_max), float(w_max)
+        self.goal = np.zeros(3)
+        self.z0 = 0.0
+        self.tilt0 = np.eye(3)  # start orientation with its yaw removed
+
+    def reset(self, object_pose: tuple[np.ndarray, np.ndarray], goal: np.ndarray) -> None:
+        pos, mat = object_pose
+        self.goal = np.asarray(goal, dtype=np.float64).copy()
+        self.z0 = float(pos[2])
+        self.tilt0 = _rot_z(-object_yaw(mat)) @ mat
+
+    def __call__(self, t: float, object_pos: np.ndarray, object_mat: np.ndarray) -> np.ndarray:
+        from coop_env._kernels import position_loop
+
+        out = np.zeros(6)
+        position_loop(self.goal, self.z0, self.tilt0, self.gain, self.v_max, self.w_max,
+                      np.ascontiguousarray(object_pos, dtype=np.float64),
+                      np.ascontiguousarray(object_mat, dtype=np.float64), out)
+        return out
+
+    def reference_numpy(self, object_pos: np.ndarray, object_mat: np.ndarray) -> np.ndarray:
+        """Plain-numpy version of :meth:`__call__` (the documented formula, used by tests)."""
+        k = self.gain
+        twist = np.zeros(6)
+        v = k * (self.goal[:2] - object_pos[:2])
+        speed = np.hypot(v[0], v[1])
+        if speed > self.v_max:
+            v *= self.v_max / speed
+        twist[:2] = v
+        twist[2] = np.clip(k * (self.z0 - object_pos[2]), -self.v_max, self.v_max)
+        yaw = object_yaw(object_mat)
+        e_yaw = (self.goal[2] - yaw + np.pi) % (2 * np.pi) - np.pi
+        twist[5] = np.clip(k * e_yaw, -self.w_max, self.w_max)
+        hold = _rot_z(yaw) @ self.tilt0
+        e_rot = _rotvec(hold @ object_mat.T)
+        twist[3:5] = np.clip(k * e_rot[:2], -self.w_max, self.w_max)
+        return twist
+
+
+class KeyboardReference:
+    """Live operator through MuJoCo's viewer key callback (human render mode only).
+
+    Keys (held state toggles per press, each press adds one step):
+    arrows: +-x / +-y at ``step`` m/s; PageUp/PageDown: +-z; Q/E: +-yaw rate;
+    space: stop. The current twist is printed on each change.
+    """
+
+    KEYS = {265: (0, 1), 264: (0, -1), 263: (1, 1), 262: (1, -1), 266: (2, 1), 267: (2, -1),
+            81: (5, 1), 69: (5, -1)}
+
+    def __init__(self, step: float = 0.03, rot_step: float = 0.05):
+        self.step, self.rot_step = step, rot_step
+        self.twist = np.zeros(6)
+
+    def reset(self, object_pose, goal) -> None:
+        self.twist[:] = 0.0
+
+    def key_callback(self, keycode: int) -> None:
+        if keycode == 32:
+            self.twist[:] = 0.0
+        elif keycode in self.KEYS:
+            axis, sign = self.KEYS[keycode]
+            self.twist[axis] += sign * (self.rot_step if axis >= 3 else self.step)
+        else:
+            return
+        print(f"xdot_ref = {np.round(self.twist, 3).tolist()}")
+
+    def __call__(self, t: float, object_pos: np.ndarray, object_mat: np.ndarray) -> np.ndarray:
+        return self.twist.copy()
+
+
+# ---------------------------------------------------------------------------------------------
+# Layouts of the obstacle scenario
+# ---------------------------------------------------------------------------------------------
+DEFAULT_GOAL = (4.0, 0.0, 0.0)
+"""Goal of the obstacle scenario: object frame at x = 4 m, y = 0, yaw 0 (start at the origin)."""
+DEFAULT_OBSTACLE_X = 2.0
+DEFAULT_OBSTACLE_RADIUS = 0.15
+
+
+def default_obstacles(base_xy_near: np.ndarray, goal: np.ndarray,
+                      radius: float = DEFAULT_OBSTACLE_RADIUS, fraction: float = 0.5,
+                      lateral: float = 0.0) -> np.ndarray:
+    """One cylinder on the straight path of the named agent's base toward the goal.
+
+    The ensemble translating straight from the start to the goal moves every base by the same
+    displacement, so the obstacle is put at ``fraction`` of that path, shifted ``lateral`` m
+    sideways of it.
+    """
+    start = np.asarray(base_xy_near, dtype=np.float64)
+    end = start + np.asarray(goal[:2], dtype=np.float64)  # object starts at the origin
+    d = end - start
+    n = np.array([-d[1], d[0]]) / max(np.hypot(*d), 1e-9)
+    c = start + fraction * d + lateral * n
+    return np.array([[c[0], c[1], radius]])

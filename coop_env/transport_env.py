@@ -1,0 +1,580 @@
+"""The PettingZoo parallel environment: N YouBots carrying one object (cooperative transport)."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import gymnasium
+import mujoco
+import numpy as np
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+from coop_env import _kernels as kn
+from coop_env import robot as rb
+from coop_env import scenarios as sc
+from coop_env import scene as scn
+
+OBS_FIXED = 39
+SCENARIOS = ("teleop", "obstacle")
+
+
+def observation_index(max_obstacles: int) -> dict[str, slice]:
+    """Name -> slice of one agent's observation (``docs/architecture.md``)."""
+    return {
+        "q": slice(0, 5), "qdot": slice(5, 10), "base_pose": slice(10, 13),
+        "base_vel": slice(13, 16), "object_pos": slice(16, 19), "object_quat": slice(19, 23),
+        "grasp_pos": slice(23, 26), "grasp_quat": slice(26, 30), "xdot_ref": slice(30, 36),
+        "goal": slice(36, 39), "obstacles": slice(39, 39 + 4 * max_obstacles),
+    }
+
+
+class CoopTransportEnv(ParallelEnv):
+    """N KUKA YouBots carrying one rigid object, welded to their grippers (PettingZoo parallel).
+
+    The scene (:mod:`coop_env.scene`): agents ``youbot_a``, ``youbot_b`` (then ``youbot_c`` ...)
+    stand radially around the object and face it; N = 2 carry a 0.6 kg bar along world y
+    (``youbot_a`` at +y, ``youbot_b`` at -y), N >= 3 a round tray (0.3 kg per agent). Each
+    gripper's ``tool`` site is welded to a grasp site on the object (firm grasp). Physics at
+    ``physics_hz`` (500 Hz, implicitfast), control at ``control_hz`` (100 Hz): one ``step`` holds
+    the commands for ``physics_hz / control_hz`` physics steps.
+
+    **Scenarios** (``scenario=``):
+
+    - ``"teleop"``: the desired object twist comes from an operator profile
+      (:data:`coop_env.scenarios.DEFAULT_TELEOP_PROFILE`, or ``profile=[(duration_s, twist6),
+      ...]``), which includes a phase that raises and tilts the object so that youbot_b's arm
+      stretches toward its singular configuration (paper Fig. 5c/6). ``reference="keyboard"``
+      lets a person drive it live in ``render_mode="human"`` (arrows x/y, PageUp/Down z, Q/E yaw,
+      space stop). The observation's goal is the object's start pose. No obstacles by default.
+    - ``"obstacle"``: the desired object twist is a saturated position loop toward the goal
+      (default (4, 0, 0): x, y, yaw; z, roll, pitch held at start;
+      :class:`coop_env.scenarios.GoalPositionLoop`). A cylinder (r = 0.15 m) stands halfway along
+      the straight path of the base of ``obstacle_near`` (default ``youbot_b``): driving the
+      ensemble straight to the goal makes that base hit it. ``obstacles=[(x, y, r), ...]`` and
+      ``goal=(x, y, yaw)`` override the defaults.
+    - ``randomize=True`` draws from the reset seed: initial arm poses (joint1 +-0.05 rad,
+      joints 2-4 +-0.08 rad around the default), and for ``obstacle`` the goal
+      (x in [3.5, 4.5], y in [-0.5, 0.5], yaw in [-0.3, 0.3]) and the obstacle (radius
+      [0.10, 0.20] m, at 35-65 % of the near agent's path, +-0.15 m sideways).
+
+    **Action** of each agent: ``Box(8)``, float64, the control vector ``ydot``:
+
+    | index | meaning | unit | bounds |
+    |---|---|---|---|
+    | 0:5 | arm joint velocities qdot_1..qdot_5 | rad/s | +-pi/2 |
+    | 5, 6 | base linear velocity vx, vy (base frame) | m/s | +-0.8 |
+    | 7 | base yaw rate wz | rad/s | +-2.0 |
+
+    Out-of-bound values are clipped to the bounds. NaN/inf, a wrong shape, a missing or unknown
+    agent raise ``ValueError`` naming the agent; the environment state is left untouched and it
+    stays usable. The arm commands go to velocity servos (gain ``arm_kv``, force limited to the
+    joint efforts, gravity compensated arm); the base command is rotated into the world-frame
+    slide joints with the yaw at the start of the cycle and tracked by velocity servos with time
+    constant ``base_time_constant``; ``base_noise`` > 0 adds seeded Gaussian noise (std, in the
+    base frame, m/s and rad/s) to the base command each control cycle (a sloppy base).
+
+    **Observation** of each agent: ``Box(39 + 4 K)``, float64, K = ``max_obstacles`` (default 4);
+    the same layout is ``env.unwrapped.obs_index`` (name -> slice):
+
+    | index | name | meaning | unit |
+    |---|---|---|---|
+    | 0:5 | q | arm joint positions | rad |
+    | 5:10 | qdot | arm joint velocities | rad/s |
+    | 10:13 | base_pose | base pose [x, y, psi], world | m, rad |
+    | 13:16 | base_vel | measured base velocity [vx, vy, wz], base frame | m/s, rad/s |
+    | 16:19 | object_pos | object frame origin, world | m |
+    | 19:23 | object_quat | object orientation, world (w, x, y, z) | - |
+    | 23:26 | grasp_pos | object frame origin in this agent's tool frame | m |
+    | 26:30 | grasp_quat | object orientation relative to the tool frame (w, x, y, z) | - |
+    | 30:36 | xdot_ref | desired object twist [v, w], world, of the object origin | m/s, rad/s |
+    | 36:39 | goal | object goal [x, y, yaw] (teleop: the object's start pose) | m, rad |
+    | 39:39+4K | obstacles | K rows (dx, dy, radius, valid), see below | m |
+
+    ``obstacles``: obstacle centre minus base position (world axes), radius, 1.0; sorted
+    nearest surface first; unused rows are all zero.
+
+    ``grasp_pos``/``grasp_quat`` are the nominal grasp transform of the episode (the weld's
+    definition), which the agent knows; the weld is stiff, so the measured one differs by < 1 mm.
+
+    **Infos** ``infos[agent]``: ``grasp_wrench`` (6: force [N] and torque [N m, about the object
+    frame origin] that this gripper's weld applies to the object, world frame, from the weld
+    rows of ``data.efc_force``), ``clearance`` (m: smallest horizontal distance from the agent's
+    base collision box to any obstacle surface, negative when penetrating, 100.0 with no
+    obstacle), ``collision`` (bool: a robot geom of this agent touches an obstacle), ``time``
+    (s), ``object_twist`` (6, world), ``goal_error`` ([dx, dy, dyaw]), ``base_cmd_world``
+    (3, the servo set-points applied), ``reward_terms`` (dict).
+
+    **Reward** (team, the same for every agent), per control cycle:
+    ``tracking = -|| object_twist - xdot_ref ||``; ``internal = -0.1 sum_i ||f_i|| / F_max``
+    (internal load on the grasps); ``progress = 10 (d_prev - d)`` (object distance to the goal
+    in the plane, obstacle scenario only); ``collision = -10`` when any robot touches an
+    obstacle; ``overload = -10`` when a grasp is overloaded; ``goal = +10`` when the goal is
+    reached.
+
+    **Termination** (all agents together): goal reached (obstacle scenario: planar position
+    error < ``goal_tolerance[0]`` m and yaw error < ``goal_tolerance[1]`` rad); any
+    robot-obstacle collision; a grasp overloaded (``||f_i|| > wrench_limit[0]`` N or
+    ``||tau_i|| > wrench_limit[1]`` N m, default 150 N / 30 N m, well beyond what the YouBot arm
+    could hold: the real grasp would slip or the arm would be damaged). **Truncation** after
+    ``max_cycles`` control cycles.
+
+    ``state()`` (``state_space``): ``[qpos, qvel, xdot_ref, goal, obstacles (K x [x, y, r,
+    valid], world)]``. ``env.unwrapped.model``/``.data`` are the ``MjModel``/``MjData``.
+    Render modes: ``rgb_array`` (``height`` x ``width``, default 480 x 640, a camera that
+    follows the object and keeps the robots in view), ``depth_array``, ``human``.
+    """
+
+    metadata = {
+        "name": "coop_transport_v0",
+        "render_modes": ["human", "rgb_array", "depth_array"],
+        "render_fps": 100,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        scenario: str = "obstacle",
+        *,
+        n_agents: int = 2,
+        max_cycles: int = 3000,
+        control_hz: float = 100.0,
+        physics_hz: float = 500.0,
+        render_mode: str | None = None,
+        width: int = 640,
+        height: int = 480,
+        arm_kv: float = 20.0,
+        base_time_constant: float = 0.05,
+        base_noise: float = 0.0,
+        randomize: bool = False,
+        obstacles=None,
+        goal=None,
+        obstacle_near: str = "youbot_b",
+        max_obstacles: int = 4,
+        profile=None,
+        reference: str = "auto",
+        wrench_limit: tuple[float, float] = (150.0, 30.0),
+        goal_tolerance: tuple[float, float] = (0.05, 0.05),
+        position_loop: dict | None = None,
+    ):
+        if scenario not in SCENARIOS:
+            raise ValueError(f"unknown scenario {scenario!r}; choose one of {SCENARIOS}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or "
+                             f"None, got {render_mode!r}")
+        if not isinstance(max_cycles, int | np.integer) or max_cycles < 1:
+            raise ValueError(f"max_cycles must be a positive int, got {max_cycles!r}")
+        for name, value in (("control_hz", control_hz), ("physics_hz", physics_hz)):
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be > 0, got {value!r}")
+        substeps = physics_hz / control_hz
+        if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
+            raise ValueError(f"physics_hz ({physics_hz}) must be an integer multiple of "
+                             f"control_hz ({control_hz})")
+        if not np.isfinite(base_noise) or base_noise < 0:
+            raise ValueError(f"base_noise must be >= 0, got {base_noise!r}")
+        if reference not in ("auto", "profile", "position_loop", "keyboard"):
+            raise ValueError(f"reference must be 'auto', 'profile', 'position_loop' or "
+                             f"'keyboard', got {reference!r}")
+        if reference == "keyboard" and render_mode != "human":
+            raise ValueError("reference='keyboard' needs render_mode='human' (MuJoCo viewer)")
+        self.scenario = scenario
+        self.render_mode = render_mode
+        self.width, self.height = int(width), int(height)
+        self.max_cycles = int(max_cycles)
+        self.control_hz, self.physics_hz = float(control_hz), float(physics_hz)
+        self.n_substeps = int(round(substeps))
+        self.base_noise = float(base_noise)
+        self.randomize = bool(randomize)
+        self.wrench_limit = np.asarray(wrench_limit, dtype=np.float64)
+        self.goal_tolerance = np.asarray(goal_tolerance, dtype=np.float64)
+        self._f_limit, self._t_limit = (float(v) for v in np.ravel(wrench_limit)[:2])
+        if self.wrench_limit.shape != (2,) or np.any(self.wrench_limit <= 0):
+            raise ValueError(f"wrench_limit must be (force_N, torque_Nm) > 0, got {wrench_limit}")
+
+        self.params = rb.RobotParams(arm_kv=arm_kv, base_time_constant=base_time_constant)
+        self.scene = scn.build_transport_scene(n_agents, max_obstacles=max_obstacles,
+                                               params=self.params)
+        self.model = self.scene.model
+        self.model.opt.timestep = 1.0 / self.physics_hz
+        self.data = mujoco.MjData(self.model)
+        self.possible_agents = list(self.scene.agents)
+        self.agents = list(self.possible_agents)
+        self.n = len(self.possible_agents)
+        self._agent_index = {a: i for i, a in enumerate(self.possible_agents)}
+        if obstacle_near not in self._agent_index:
+            raise ValueError(f"obstacle_near must be one of {self.possible_agents}, "
+                             f"got {obstacle_near!r}")
+        self.obstacle_near = obstacle_near
+        self.K = self.scene.max_obstacles
+        self._obstacles_arg = self._check_obstacles(obstacles)
+        self._goal_arg = self._check_goal(goal)
+
+        if reference == "auto":
+            reference = "profile" if scenario == "teleop" else "position_loop"
+        self.reference_kind = reference
+        if reference == "profile":
+            self.reference = sc.TeleopProfile(profile if profile is not None
+                                              else sc.DEFAULT_TELEOP_PROFILE)
+        elif reference == "position_loop":
+            self.reference = sc.GoalPositionLoop(**(position_loop or {}))
+        else:
+            self.reference = sc.KeyboardReference()
+
+        self.obs_index = observation_index(self.K)
+        self.obs_dim = OBS_FIXED + 4 * self.K
+        obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.obs_dim,), np.float64)
+        self.observation_spaces = {a: obs_space for a in self.possible_agents}
+        self.action_spaces = {
+            a: gymnasium.spaces.Box(rb.ACTION_LOW.copy(), rb.ACTION_HIGH.copy(), (8,),
+                                    np.float64)
+            for a in self.possible_agents
+        }
+        self.state_dim = self.model.nq + self.model.nv + 6 + 3 + 4 * self.K
+        self.state_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.state_dim,), np.float64)
+
+        # step-path buffers and index arrays
+        h = self.scene
+        self._act = np.zeros((self.n, 8))
+        self._ctrl_arm_idx = h.act_arm.ravel()
+        self._ctrl_base_idx = h.act_base.ravel()
+        self._qpos_arm = h.qpos_arm.ravel()
+        self._dof_arm = h.dof_arm.ravel()
+        self._qpos_base = h.qpos_base.ravel()
+        self._dof_base = h.dof_base.ravel()
+        self._weld_rows = 6 * self.n
+        self._obs = np.zeros((self.n, self.obs_dim))
+        self._xdot_ref = np.zeros(6)
+        self._goal = np.zeros(3)
+        self._obst = np.zeros((0, 3))
+        self._grasp_pos = np.zeros((self.n, 3))
+        self._grasp_quat = np.zeros((self.n, 4))
+        self._wrench = np.zeros((self.n, 6))
+        self._base_cmd = np.zeros((self.n, 3))
+        self._twist = np.zeros(6)
+        self._clear = np.full(self.n, 100.0)
+        self._zero_noise = np.zeros((self.n, 3))
+        self._qpos_yaw = np.ascontiguousarray(h.qpos_base[:, 2])
+        self._no_hit = np.zeros(self.n, dtype=bool)
+        self._no_hit.flags.writeable = False
+        # MjData's fixed-size arrays keep their buffers for its lifetime: cache the views
+        d = self.data
+        self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
+        self._xpos, self._xquat, self._xmat = d.xpos, d.xquat, d.xmat
+        self._last_frame = 0.0
+        self._renderer = None
+        self._depth_renderer = None
+        self._viewer = None
+        self._camera = None
+        self.np_random, self._seed = seeding.np_random(None)
+        self._cycle = 0
+        self._prev_dist = 0.0
+        self._ever_reset = False
+
+    # -----------------------------------------------------------------------------------------
+    # spaces
+    # -----------------------------------------------------------------------------------------
+    def observation_space(self, agent: str) -> gymnasium.spaces.Box:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> gymnasium.spaces.Box:
+        return self.action_spaces[agent]
+
+    @property
+    def unwrapped(self):
+        return self
+
+    # -----------------------------------------------------------------------------------------
+    # argument checks
+    # -----------------------------------------------------------------------------------------
+    def _check_obstacles(self, obstacles) -> np.ndarray | None:
+        if obstacles is None:
+            return None
+        arr = np.asarray(obstacles, dtype=np.float64).reshape(-1, 3) if len(obstacles) else \
+            np.zeros((0, 3))
+        if arr.shape[0] > self.K:
+            raise ValueError(f"{arr.shape[0]} obstacles given but max_obstacles={self.K}")
+        if not np.all(np.isfinite(arr)) or np.any(arr[:, 2] <= 0):
+            raise ValueError("obstacles must be finite (x, y, radius) rows with radius > 0")
+        return arr
+
+    @staticmethod
+    def _check_goal(goal) -> np.ndarray | None:
+        if goal is None:
+            return None
+        arr = np.asarray(goal, dtype=np.float64)
+        if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+            raise ValueError(f"goal must be 3 finite numbers (x, y, yaw), got {goal!r}")
+        return arr
+
+    # -----------------------------------------------------------------------------------------
+    # reset
+    # -----------------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None or not self._ever_reset:
+            self.np_random, self._seed = seeding.np_random(seed)
+        self._ever_reset = True
+        rng = self.np_random
+        bases, arms = scn.default_layout(self.n)
+        if self.randomize:
+            arms = arms + rng.uniform(-1, 1, arms.shape) * np.array([0.05, 0.08, 0.08, 0.08, 0])
+        near_xy = bases[self._agent_index[self.obstacle_near], :2]
+        if self.scenario == "obstacle":
+            if self._goal_arg is not None:
+                goal = self._goal_arg.copy()
+            elif self.randomize:
+                goal = np.array([rng.uniform(3.5, 4.5), rng.uniform(-0.5, 0.5),
+                                 rng.uniform(-0.3, 0.3)])
+            else:
+                goal = np.array(sc.DEFAULT_GOAL)
+            if self._obstacles_arg is not None:
+                obst = self._obstacles_arg.copy()
+            elif self.randomize:
+                obst = sc.default_obstacles(near_xy, goal, radius=rng.uniform(0.10, 0.20),
+                                            fraction=rng.uniform(0.35, 0.65),
+                                            lateral=rng.uniform(-0.15, 0.15))
+            else:
+                obst = sc.default_obstacles(near_xy, goal)
+            obst = obst[: self.K]
+        else:
+            goal = None
+            obst = self._obstacles_arg.copy() if self._obstacles_arg is not None else \
+                np.zeros((0, 3))
+        placed_goal = goal if goal is not None else np.zeros(3)
+        self._grasp_pos, self._grasp_quat = scn.place_scene(
+            self.scene, self.data, bases, arms, obst, placed_goal)
+        d = self.data
+        obj = self.scene.object_body
+        if goal is None:  # teleop: the goal is the object's start pose
+            mat = d.xmat[obj].reshape(3, 3)
+            goal = np.array([d.xpos[obj, 0], d.xpos[obj, 1], sc.object_yaw(mat)])
+            self.model.site_pos[self.scene.goal_site, :2] = goal[:2]
+        self._goal = np.ascontiguousarray(goal, dtype=np.float64)
+        self._obst = np.ascontiguousarray(np.reshape(obst, (-1, 3)), dtype=np.float64)
+        if not np.all(d.efc_type[: self._weld_rows] == mujoco.mjtConstraint.mjCNSTR_EQUALITY):
+            raise RuntimeError("weld constraint rows are not first in efc arrays")
+        self.reference.reset((d.xpos[obj].copy(), d.xmat[obj].reshape(3, 3).copy()),
+                             self._goal)
+        self._cycle = 0
+        self._prev_dist = float(np.hypot(*(goal[:2] - d.xpos[obj, :2])))
+        self._xdot_ref = self._reference_now()
+        self._measure()
+        self._base_cmd[:] = 0.0
+        self._obs[:] = 0.0
+        self.agents = list(self.possible_agents)
+        obs = self._observe()
+        e = goal[:2] - d.xpos[obj, :2]
+        yaw_err = (goal[2] - sc.object_yaw(d.xmat[obj].reshape(3, 3)) + np.pi) % (2 * np.pi) \
+            - np.pi
+        infos = self._infos(np.zeros(self.n, bool), {}, np.array([e[0], e[1], yaw_err]))
+        if self.render_mode == "human":
+            self.render()
+        return obs, infos
+
+    # -----------------------------------------------------------------------------------------
+    # step
+    # -----------------------------------------------------------------------------------------
+    def _read_actions(self, actions) -> np.ndarray:
+        """Stack the actions into the (N, 8) buffer, raising ValueError naming the agent."""
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions must be a dict agent -> array(8), got {type(actions)}")
+        act = self._act
+        for i, agent in enumerate(self.possible_agents):
+            try:
+                a = actions[agent]
+            except KeyError:
+                raise ValueError(f"missing action for agent {agent!r}") from None
+            shape = getattr(a, "shape", None)
+            if shape != (8,):
+                try:
+                    shape = np.shape(a)
+                except (TypeError, ValueError):
+                    shape = "not an array"
+                if shape != (8,):
+                    raise ValueError(f"action of agent {agent!r} must have shape (8,), "
+                                     f"got {shape}")
+            try:
+                act[i] = a
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"action of agent {agent!r} is not numeric") from exc
+        if len(actions) != self.n:
+            extra = sorted(set(actions) - set(self.possible_agents), key=str)
+            raise ValueError(f"actions for unknown agents {extra}")
+        return act
+
+    def step(self, actions):
+        if not self.agents:
+            raise ValueError("step() called after the episode ended: call reset()")
+        act = self._read_actions(actions)
+        if self.base_noise > 0:
+            noise = self.np_random.normal(0.0, self.base_noise, (self.n, 3))
+        else:
+            noise = self._zero_noise
+        h = self.scene
+        bad = kn.apply_actions(act, rb.ACTION_LOW, rb.ACTION_HIGH, noise, self._qpos,
+                               self._qpos_yaw, self._ctrl, h.act_base, h.act_arm,
+                               self._base_cmd)
+        if bad >= 0:
+            raise ValueError(f"action of agent {self.possible_agents[bad]!r} contains NaN "
+                             f"or inf")
+        d = self.data
+        mujoco.mj_step(self.model, d, nstep=self.n_substeps)
+        self._cycle += 1
+        kn.measure(self._qvel, self._xmat, d.efc_J, d.efc_force, self.model.nv,
+                   h.object_body, h.object_dof, self._wrench, self._twist)
+        collision = self._collisions()
+        xm = self._xmat[h.object_body]
+        ox, oy = self._xpos[h.object_body, 0], self._xpos[h.object_body, 1]
+        ex, ey = self._goal[0] - ox, self._goal[1] - oy
+        dist = math.hypot(ex, ey)
+        yaw_err = (self._goal[2] - math.atan2(xm[3], xm[0]) + math.pi) % (2 * math.pi) - math.pi
+        f_max, t_max, f_sum, track = kn.load_summary(self._wrench, self._twist, self._xdot_ref)
+        overload = f_max > self._f_limit or t_max > self._t_limit
+        any_collision = collision is not self._no_hit and bool(collision.any())
+        reached = (self.scenario == "obstacle" and dist < self.goal_tolerance[0]
+                   and abs(yaw_err) < self.goal_tolerance[1])
+        terms = {
+            "tracking": -track,
+            "internal": -0.1 * f_sum / self._f_limit,
+            "progress": 10.0 * (self._prev_dist - dist) if self.scenario == "obstacle" else 0.0,
+            "collision": -10.0 if any_collision else 0.0,
+            "overload": -10.0 if overload else 0.0,
+            "goal": 10.0 if reached else 0.0,
+        }
+        self._prev_dist = dist
+        reward = sum(terms.values())
+        terminated = reached or any_collision or overload
+        truncated = (not terminated) and self._cycle >= self.max_cycles
+        self._xdot_ref = self._reference_now()
+        obs = self._observe()
+        infos = self._infos(collision, terms, np.array([ex, ey, yaw_err]))
+        if terminated or truncated:
+            reason = ("goal" if reached else "collision" if any_collision else
+                      "overload" if overload else "max_cycles")
+            for info in infos.values():
+                info["end_reason"] = reason
+        agents = self.agents
+        rewards = dict.fromkeys(agents, reward)
+        terminations = dict.fromkeys(agents, terminated)
+        truncations = dict.fromkeys(agents, truncated)
+        if terminated or truncated:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    # -----------------------------------------------------------------------------------------
+    # measurements
+    # -----------------------------------------------------------------------------------------
+    def _reference_now(self) -> np.ndarray:
+        obj = self.scene.object_body
+        t = self._cycle / self.control_hz
+        return np.asarray(self.reference(t, self._xpos[obj], self._xmat[obj].reshape(3, 3)),
+                          dtype=np.float64)
+
+    def _measure(self) -> None:
+        d, h = self.data, self.scene
+        kn.measure(self._qvel, self._xmat, d.efc_J, d.efc_force, self.model.nv,
+                   h.object_body, h.object_dof, self._wrench, self._twist)
+
+    def _collisions(self) -> np.ndarray:
+        """Per agent: does any of its geoms touch an obstacle (only such pairs can collide)."""
+        d = self.data
+        if not d.ncon:
+            return self._no_hit
+        hit = np.zeros(self.n, dtype=bool)
+        if d.ncon:
+            geoms = d.contact.geom[: d.ncon].ravel()
+            owners = self.scene.geom_agent[geoms]
+            hit[owners[owners >= 0]] = True
+        return hit
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        h = self.scene
+        kn.observe(self._qpos, self._qvel, self._xpos, self._xquat, h.qpos_arm, h.dof_arm,
+                   h.qpos_base, h.dof_base, h.object_body, self._obst, self._grasp_pos,
+                   self._grasp_quat, self._xdot_ref, self._goal, rb.BASE_BOX_HALF, self._obs,
+                   self._clear)
+        out = self._obs.copy()
+        return {a: out[i] for i, a in enumerate(self.agents)}
+
+    def _infos(self, collision, terms, goal_error) -> dict:
+        t = self._cycle / self.control_hz
+        wrench = self._wrench.copy()
+        cmd = self._base_cmd.copy()
+        clear = self._clear.tolist()
+        twist = self._twist.copy()
+        return {
+            a: {"grasp_wrench": wrench[i], "clearance": clear[i],
+                "collision": bool(collision[i]), "time": t, "object_twist": twist,
+                "goal_error": goal_error, "base_cmd_world": cmd[i], "reward_terms": terms}
+            for i, a in enumerate(self.agents)
+        }
+
+    def state(self) -> np.ndarray:
+        d = self.data
+        obst = np.zeros((self.K, 4))
+        m = len(self._obst)
+        obst[:m, :3] = self._obst
+        obst[:m, 3] = 1.0
+        return np.concatenate([d.qpos, d.qvel, self._xdot_ref, self._goal, obst.ravel()])
+
+    # -----------------------------------------------------------------------------------------
+    # rendering
+    # -----------------------------------------------------------------------------------------
+    def _update_camera(self) -> mujoco.MjvCamera:
+        if self._camera is None:
+            self._camera = mujoco.MjvCamera()
+            self._camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+            self._camera.azimuth = 225.0
+            self._camera.elevation = -35.0
+        h, d = self.scene, self.data
+        pts = np.vstack([d.qpos[h.qpos_base][:, :2], d.xpos[h.object_body][None, :2]])
+        centre = pts.mean(axis=0)
+        spread = float(np.max(np.linalg.norm(pts - centre, axis=1)))
+        self._camera.lookat[:] = [centre[0], centre[1], 0.25]
+        self._camera.distance = 3.0 + 1.6 * spread
+        return self._camera
+
+    def render(self, *args: Any, **kwargs: Any):
+        """Render per ``render_mode``; extra arguments (RLlib passes some) are ignored."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without render_mode; pass render_mode=...")
+            return None
+        if self.render_mode == "human":
+            if self._viewer is None:
+                from mujoco import viewer as mj_viewer
+
+                cb = getattr(self.reference, "key_callback", None)
+                self._viewer = mj_viewer.launch_passive(self.model, self.data,
+                                                            key_callback=cb)
+            if self._viewer.is_running():
+                self._viewer.sync()
+            # pace the loop to real time so a person can drive (keyboard reference)
+            wait = 1.0 / self.control_hz - (time.perf_counter() - self._last_frame)
+            if wait > 0:
+                time.sleep(wait)
+            self._last_frame = time.perf_counter()
+            return None
+        cam = self._update_camera()
+        if self.render_mode == "rgb_array":
+            if self._renderer is None:
+                self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+            self._renderer.update_scene(self.data, camera=cam)
+            return self._renderer.render()
+        if self._depth_renderer is None:
+            self._depth_renderer = mujoco.Renderer(self.model, self.height, self.width)
+            self._depth_renderer.enable_depth_rendering()
+        self._depth_renderer.update_scene(self.data, camera=cam)
+        return self._depth_renderer.render()
+
+    def close(self) -> None:
+        for r in (self._renderer, self._depth_renderer):
+            if r is not None:
+                r.close()
+        self._renderer = self._depth_renderer = None
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None

@@ -1,0 +1,173 @@
+"""API conformance of the cooperative transport environment (PettingZoo, Gymnasium, SB3)."""
+
+import warnings
+
+import gymnasium
+import numpy as np
+import pettingzoo
+import pytest
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, state_test
+
+import coop_env
+
+SCENARIOS = ("teleop", "obstacle")
+
+
+@pytest.mark.parametrize("n_agents", [2, 3])
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_pettingzoo_suites(scenario, n_agents):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        parallel_api_test(coop_env.parallel_env(scenario, n_agents=n_agents, max_cycles=25),
+                          num_cycles=50)
+        parallel_seed_test(lambda: coop_env.parallel_env(
+            scenario, n_agents=n_agents, max_cycles=25, randomize=True, base_noise=0.02),
+            num_cycles=50)
+        api_test(coop_env.env(scenario, n_agents=n_agents, max_cycles=25), num_cycles=50)
+        state_test(coop_env.env(scenario, n_agents=n_agents, max_cycles=25),
+                   coop_env.parallel_env(scenario, n_agents=n_agents, max_cycles=25))
+
+
+def test_four_agents_build_and_step():
+    env = coop_env.parallel_env("obstacle", n_agents=4, max_cycles=5)
+    obs, _ = env.reset(seed=1)
+    assert env.agents == ["youbot_a", "youbot_b", "youbot_c", "youbot_d"]
+    obs, *_ = env.step({a: np.zeros(8) for a in env.agents})
+    assert all(o.shape == (55,) and np.all(np.isfinite(o)) for o in obs.values())
+
+
+def test_registries():
+    p = pettingzoo.make("parallel", "coop_env/CoopTransport-Teleop-v0", max_cycles=7)
+    assert p.scenario == "teleop" and p.max_cycles == 7
+    a = pettingzoo.make("aec", "coop_env/CoopTransport-Obstacle-v0", n_agents=3)
+    assert a.unwrapped.scenario == "obstacle" and len(a.possible_agents) == 3
+    g = gymnasium.make("coop_env/CoopTransportCentral-Obstacle-v0", max_cycles=3)
+    assert g.action_space.shape == (16,) and g.observation_space.shape == (110,)
+
+
+@pytest.mark.parametrize("scenario", ["Teleop", "Obstacle"])
+def test_central_view_check_env(scenario):
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        env = gymnasium.make(f"coop_env/CoopTransportCentral-{scenario}-v0", max_cycles=30)
+        check_env(env.unwrapped, skip_render_check=True)
+        sb3_check_env(env.unwrapped)
+
+
+def test_observation_layout_matches_contract():
+    env = coop_env.parallel_env("obstacle", max_obstacles=4)
+    idx = env.unwrapped.obs_index
+    expected = [("q", 0, 5), ("qdot", 5, 10), ("base_pose", 10, 13), ("base_vel", 13, 16),
+                ("object_pos", 16, 19), ("object_quat", 19, 23), ("grasp_pos", 23, 26),
+                ("grasp_quat", 26, 30), ("xdot_ref", 30, 36), ("goal", 36, 39),
+                ("obstacles", 39, 55)]
+    assert [(k, s.start, s.stop) for k, s in idx.items()] == expected
+    obs, infos = env.reset(seed=0)
+    o = obs["youbot_b"]
+    d, m = env.unwrapped.data, env.unwrapped.model
+    np.testing.assert_allclose(o[idx["base_pose"]],
+                               d.qpos[[m.joint(f"youbot_b/{j}").qposadr[0]
+                                       for j in ("base_x", "base_y", "base_yaw")]])
+    np.testing.assert_allclose(o[idx["object_pos"]], d.body("object").xpos)
+    np.testing.assert_allclose(o[idx["goal"]], [4.0, 0.0, 0.0])
+    # obstacle row: centre minus base position, radius, valid flag; then zero rows
+    rows = o[idx["obstacles"]].reshape(4, 4)
+    base = o[idx["base_pose"]]
+    np.testing.assert_allclose(rows[0], [2.0 - base[0], -0.8075736 - base[1], 0.15, 1.0],
+                               atol=1e-6)
+    assert np.all(rows[1:] == 0)
+    # grasp transform: object frame seen from the tool frame reproduces the object position
+    tool = d.site("youbot_b/tool")
+    np.testing.assert_allclose(tool.xpos + tool.xmat.reshape(3, 3) @ o[idx["grasp_pos"]],
+                               d.body("object").xpos, atol=1e-9)
+    for info in infos.values():
+        assert set(info) >= {"grasp_wrench", "clearance", "collision", "time"}
+        assert info["grasp_wrench"].shape == (6,)
+
+
+def _zero(env):
+    return {a: np.zeros(8) for a in env.agents}
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"youbot_a": np.zeros(8)}, "youbot_b"),
+    ({"youbot_a": np.zeros(8), "youbot_b": np.zeros(7)}, "youbot_b.*shape"),
+    ({"youbot_a": np.r_[np.nan, np.zeros(7)], "youbot_b": np.zeros(8)}, "youbot_a.*NaN"),
+    ({"youbot_a": np.zeros(8), "youbot_b": np.r_[np.zeros(7), np.inf]}, "youbot_b.*inf"),
+    ({"youbot_a": np.zeros(8), "youbot_b": np.zeros(8), "youbot_z": np.zeros(8)}, "youbot_z"),
+    ({"youbot_a": ["x"] * 8, "youbot_b": np.zeros(8)}, "youbot_a"),
+])
+def test_bad_actions_raise_and_leave_env_usable(bad, match):
+    env = coop_env.parallel_env("teleop", max_cycles=10)
+    env.reset(seed=0)
+    env.step(_zero(env))
+    before = env.unwrapped.state().copy()
+    with pytest.raises(ValueError, match=match):
+        env.step(bad)
+    np.testing.assert_array_equal(env.unwrapped.state(), before)
+    obs, *_ = env.step(_zero(env))
+    assert all(np.all(np.isfinite(o)) for o in obs.values())
+
+
+def test_out_of_bound_actions_are_clipped():
+    e1 = coop_env.parallel_env("teleop", max_cycles=10)
+    e2 = coop_env.parallel_env("teleop", max_cycles=10)
+    e1.reset(seed=0)
+    e2.reset(seed=0)
+    big = np.array([10, -10, 10, -10, 10, 5, -5, 50.0])
+    clipped = np.clip(big, e1.action_space("youbot_a").low, e1.action_space("youbot_a").high)
+    o1, *_ = e1.step({"youbot_a": big, "youbot_b": np.zeros(8)})
+    o2, *_ = e2.step({"youbot_a": clipped, "youbot_b": np.zeros(8)})
+    np.testing.assert_array_equal(o1["youbot_a"], o2["youbot_a"])
+
+
+def test_bad_constructor_arguments():
+    with pytest.raises(ValueError, match="scenario"):
+        coop_env.parallel_env("fly")
+    with pytest.raises(ValueError, match="obstacle_near"):
+        coop_env.parallel_env("obstacle", obstacle_near="youbot_q")
+    with pytest.raises(ValueError, match="integer multiple"):
+        coop_env.parallel_env("obstacle", physics_hz=450, control_hz=100)
+    with pytest.raises(ValueError, match="max_obstacles"):
+        coop_env.parallel_env("obstacle", obstacles=[(1, 1, 0.1)] * 5)
+    with pytest.raises(ValueError, match="goal"):
+        coop_env.parallel_env("obstacle", goal=(1.0, np.nan, 0.0))
+    with pytest.raises(ValueError, match="keyboard"):
+        coop_env.parallel_env("teleop", reference="keyboard")
+    with pytest.raises(ValueError, match="n_agents"):
+        coop_env.parallel_env("teleop", n_agents=0)
+
+
+def test_seeded_rollouts_are_deterministic_over_many_steps():
+    def rollout(seed):
+        env = coop_env.parallel_env("obstacle", max_cycles=400, randomize=True, base_noise=0.05)
+        obs, _ = env.reset(seed=seed)
+        rng = np.random.default_rng(123)
+        trace = [env.unwrapped.state().copy()]
+        for _ in range(300):
+            acts = {a: 0.2 * rng.standard_normal(8) for a in env.agents}
+            obs, *_ = env.step(acts)
+            if not env.agents:
+                break
+            trace.append(env.unwrapped.state().copy())
+        return np.array(trace)
+
+    a, b, c = rollout(5), rollout(5), rollout(6)
+    assert a.shape[0] > 100
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a[: len(c)][:1], c[:1])  # another seed: another layout
+
+
+def test_truncation_and_time():
+    env = coop_env.parallel_env("teleop", max_cycles=3)
+    env.reset(seed=0)
+    for _ in range(3):
+        _, _, term, trunc, infos = env.step(_zero(env))
+    assert all(trunc.values()) and not any(term.values())
+    assert infos["youbot_a"]["time"] == pytest.approx(0.03)
+    assert env.agents == []
+    with pytest.raises(ValueError, match="reset"):
+        env.step({})

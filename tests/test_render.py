@@ -1,0 +1,62 @@
+"""Headless rendering (MUJOCO_GL=egl): rgb_array and depth_array frames."""
+
+import os
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import coop_env  # noqa: E402
+
+
+def _renderable():
+    try:
+        import mujoco
+
+        m = mujoco.MjModel.from_xml_string("<mujoco/>")
+        r = mujoco.Renderer(m, 8, 8)
+        r.close()
+        return True
+    except Exception:  # no GL on this machine
+        return False
+
+
+pytestmark = pytest.mark.skipif(not _renderable(), reason="no OpenGL context (set MUJOCO_GL)")
+
+
+def test_rgb_array_frames_show_the_scene_and_follow_it():
+    env = coop_env.parallel_env("obstacle", render_mode="rgb_array", max_cycles=200)
+    obs, _ = env.reset(seed=0)
+    f0 = env.render()
+    assert f0.shape == (480, 640, 3) and f0.dtype == np.uint8
+    # the orange YouBots are in view: many strongly orange pixels
+    orange = (f0[..., 0] > 180) & (f0[..., 1] > 70) & (f0[..., 1] < 170) & (f0[..., 2] < 90)
+    assert orange.mean() > 0.01
+    for _ in range(100):
+        acts = {}
+        for a in env.agents:
+            psi = obs[a][12]
+            acts[a] = np.r_[np.zeros(5), 0.5 * np.cos(psi), -0.5 * np.sin(psi), 0.0]
+        obs, *_ = env.step(acts)
+    f1 = env.render("ignored", mode="ignored")  # tolerant signature (RLlib passes arguments)
+    orange1 = (f1[..., 0] > 180) & (f1[..., 1] > 70) & (f1[..., 1] < 170) & (f1[..., 2] < 90)
+    assert orange1.mean() > 0.01  # the camera kept the robots in view after 0.5 m of travel
+    assert not np.array_equal(f0, f1)
+    env.close()
+
+
+def test_depth_array_and_custom_size():
+    env = coop_env.parallel_env("teleop", render_mode="depth_array", width=160, height=120)
+    env.reset(seed=0)
+    depth = env.render()
+    assert depth.shape == (120, 160) and depth.dtype == np.float32
+    assert np.all(np.isfinite(depth)) and depth.min() > 0.5 and depth.max() > depth.min()
+    env.close()
+
+
+def test_render_without_mode_returns_none():
+    env = coop_env.parallel_env("teleop")
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.render() is None
