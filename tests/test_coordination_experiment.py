@@ -1,0 +1,35 @@
+"""The sloppy-base experiment (baselines.coordination_experiment): vehicle-arm coordination
+(Algorithm 1) lowers the tool position error when the base does not track its command."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from baselines import coordination_experiment as ce
+
+
+def test_coordination_lowers_tool_error_with_a_lagging_base():
+    res = ce.run_condition(3, 0, base_time_constant=0.5, base_noise=0.0, horizon=8.0,
+                           progress=False)
+    c = np.array([r["mean_position_error"] for r in res["coordinated"]])
+    p = np.array([r["mean_position_error"] for r in res["plain"]])
+    assert np.all(c < p)  # paired, each seeded target
+    table = ce.compare(res)
+    assert table["mean_position_error"]["difference"] < 0
+    assert table["mean_position_error"]["ci_low"] <= table["mean_position_error"]["difference"]
+    assert not any(r["collision"] for arm in res.values() for r in arm)
+
+
+def test_coordination_lowers_final_error_with_a_noisy_base():
+    res = ce.run_condition(2, 10, base_time_constant=0.05, base_noise=0.2, horizon=10.0,
+                           progress=False)
+    c = np.array([r["final_position_error"] for r in res["coordinated"]])
+    p = np.array([r["final_position_error"] for r in res["plain"]])
+    assert np.all(c < p)
+
+
+def test_table_and_cli(capsys):
+    assert ce.main(["--episodes", "1", "--horizon", "1", "--noise", "0", "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "| lagging (tau = 0.5 s) | mean position error [m] |" in text
+    assert ce.main(["--episodes", "1", "--lag", "0", "--noise", "0"]) == 2
