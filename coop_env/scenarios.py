@@ -18,16 +18,18 @@ from collections.abc import Sequence
 
 import numpy as np
 
-#: Default operator profile (section 4 of the paper, Fig. 5c/6): drive forward, then raise the
-#: object while tilting it about world x so that youbot_b's end (at -y) goes up, which stretches
-#: youbot_b's arm toward its singular straight configuration; then keep asking for more of the
-#: same (commands youbot_b cannot follow exactly); finally back off and turn.
+#: Default operator profile (section 4 of the paper, Fig. 5c/6): hold still, then tilt the
+#: object about world x (no linear velocity: the reference has zero z) so that youbot_b's end
+#: (at -y) rises and its arm stretches toward its singular straight configuration while
+#: youbot_a's end goes down; b's manipulability task activates (never fully), b cannot follow
+#: and the cooperative velocity gains a linear z the operator never asked for. Then tilt back
+#: while driving forward and turning; finally raise the object a little while tilting it
+#: gently the first way again.
 DEFAULT_TELEOP_PROFILE: tuple[tuple[float, tuple[float, ...]], ...] = (
-    (1.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
-    (3.0, (0.10, 0.0, 0.0, 0.0, 0.0, 0.0)),
-    (4.0, (0.0, 0.0, 0.03, -0.10, 0.0, 0.0)),
-    (3.0, (0.0, 0.0, 0.04, -0.08, 0.0, 0.0)),
-    (4.0, (-0.05, 0.0, -0.02, 0.05, 0.0, 0.10)),
+    (0.5, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+    (4.0, (0.0, 0.0, 0.0, -0.10, 0.0, 0.0)),
+    (2.5, (0.05, 0.0, 0.0, 0.10, 0.0, 0.10)),
+    (1.0, (0.0, 0.0, 0.02, -0.03, 0.0, 0.0)),
 )
 
 
@@ -103,9 +105,12 @@ class GoalPositionLoop:
     ``v_xy = sat(k_p (goal_xy - p_xy), v_max)``, ``w_z = sat(k_p wrap(goal_yaw - yaw), w_max)``,
     ``v_z = k_p (z_0 - z)`` and ``[w_x, w_y]`` from the orientation error to the start tilt
     turned to the current yaw (a rotation-vector error, saturated with w_max).
+
+    ``v_max`` defaults to 0.25 m/s (the object reaches the 4 m goal in ~19 s, near the
+    paper's pace; at 0.15 m/s the randomized goals at 4.5 m did not fit the 3000-cycle episode).
     """
 
-    def __init__(self, gain: float = 0.5, v_max: float = 0.15, w_max: float = 0.2):
+    def __init__(self, gain: float = 0.5, v_max: float = 0.25, w_max: float = 0.2):
         for name, value in (("gain", gain), ("v_max", v_max), ("w_max", w_max)):
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"position loop {name} must be > 0, got {value!r}")
@@ -187,20 +192,30 @@ DEFAULT_GOAL = (4.0, 0.0, 0.0)
 """Goal of the obstacle scenario: object frame at x = 4 m, y = 0, yaw 0 (start at the origin)."""
 DEFAULT_OBSTACLE_X = 2.0
 DEFAULT_OBSTACLE_RADIUS = 0.15
+DEFAULT_OBSTACLE_OUTWARD = 0.15
+"""Default shift [m] of the obstacle away from the object, perpendicular to the near agent's
+path. Centred exactly on the path, the avoidance may deflect the base either way, and when it
+deflects it outward the cylinder passes between the base and the object and hits the arm; a
+little outward (the base still hits it when driven straight: 0.15 m < the 0.18 m half-width
+of the base plus the radius) makes the ensemble deviate toward the object side, as in the
+paper's Fig. 8."""
 
 
 def default_obstacles(base_xy_near: np.ndarray, goal: np.ndarray,
                       radius: float = DEFAULT_OBSTACLE_RADIUS, fraction: float = 0.5,
-                      lateral: float = 0.0) -> np.ndarray:
+                      lateral: float = 0.0,
+                      outward: float = DEFAULT_OBSTACLE_OUTWARD) -> np.ndarray:
     """One cylinder on the straight path of the named agent's base toward the goal.
 
     The ensemble translating straight from the start to the goal moves every base by the same
     displacement, so the obstacle is put at ``fraction`` of that path, shifted ``lateral`` m
-    sideways of it.
+    sideways of it (along the path's left normal) and ``outward`` m away from the object's start
+    (the origin), see :data:`DEFAULT_OBSTACLE_OUTWARD`.
     """
     start = np.asarray(base_xy_near, dtype=np.float64)
     end = start + np.asarray(goal[:2], dtype=np.float64)  # object starts at the origin
     d = end - start
     n = np.array([-d[1], d[0]]) / max(np.hypot(*d), 1e-9)
-    c = start + fraction * d + lateral * n
+    away = n if float(n @ start) >= 0.0 else -n
+    c = start + fraction * d + lateral * n + outward * away
     return np.array([[c[0], c[1], radius]])

@@ -51,10 +51,11 @@ class CoopTransportEnv(ParallelEnv):
       space stop). The observation's goal is the object's start pose. No obstacles by default.
     - ``"obstacle"``: the desired object twist is a saturated position loop toward the goal
       (default (4, 0, 0): x, y, yaw; z, roll, pitch held at start;
-      :class:`coop_env.scenarios.GoalPositionLoop`). A cylinder (r = 0.15 m) stands halfway along
-      the straight path of the base of ``obstacle_near`` (default ``youbot_b``): driving the
-      ensemble straight to the goal makes that base hit it. ``obstacles=[(x, y, r), ...]`` and
-      ``goal=(x, y, yaw)`` override the defaults.
+      :class:`coop_env.scenarios.GoalPositionLoop`, up to 0.25 m/s). A cylinder (r = 0.15 m)
+      stands halfway along the straight path of the base of ``obstacle_near`` (default
+      ``youbot_b``), shifted 0.15 m outward (away from the object): driving the ensemble
+      straight to the goal makes that base hit it, and avoiding it outward swings no arm into
+      it. ``obstacles=[(x, y, r), ...]`` and ``goal=(x, y, yaw)`` override the defaults.
     - ``randomize=True`` draws from the reset seed: initial arm poses (joint1 +-0.05 rad,
       joints 2-4 +-0.08 rad around the default), and for ``obstacle`` the goal
       (x in [3.5, 4.5], y in [-0.5, 0.5], yaw in [-0.3, 0.3]) and the obstacle (radius

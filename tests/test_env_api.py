@@ -76,7 +76,8 @@ def test_observation_layout_matches_contract():
     # obstacle row: centre minus base position, radius, valid flag; then zero rows
     rows = o[idx["obstacles"]].reshape(4, 4)
     base = o[idx["base_pose"]]
-    np.testing.assert_allclose(rows[0], [2.0 - base[0], -0.8075736 - base[1], 0.15, 1.0],
+    # default obstacle: halfway along b's path, shifted 0.15 m outward (scenarios.py)
+    np.testing.assert_allclose(rows[0], [2.0 - base[0], -0.8075736 - 0.15 - base[1], 0.15, 1.0],
                                atol=1e-6)
     assert np.all(rows[1:] == 0)
     # grasp transform: object frame seen from the tool frame reproduces the object position

@@ -1,4 +1,5 @@
-"""Tests of the draft decentralized agent (controllers.policy) with injected linear solvers."""
+"""Tests of controllers.policy: the decentralized agent with injected linear solvers, and the
+ScriptedPolicy on the coop_env environment (channel, time-out stop, eq. 20, references)."""
 
 from __future__ import annotations
 
@@ -35,6 +36,7 @@ def cycle(agents, obs, now):
 
 
 def setup(n=2, channel_kw=None, **kw):
+    kw.setdefault("mu0", 0.1)
     g = np.random.default_rng(0)
     names = [f"youbot_{c}" for c in "abcd"[:n]]
     ch = Channel(names, **(channel_kw or {}))
@@ -55,6 +57,24 @@ def test_ideal_channel_agents_command_the_same_tool_twist(n):
     expected = coop.fuse(coop.mu_weights(obs[30:36], X, 0.1), X)
     np.testing.assert_allclose(twists[0], expected, atol=1e-12)
     assert all(a.info["cooperating"] for a in agents)
+
+
+@pytest.mark.parametrize("weighting,leader", [("paper", None), ("equal", None),
+                                              ("leader", "youbot_b")])
+def test_full_rank_fast_path_equals_cooperative_step(weighting, leader):
+    """With every H_i = I and no eq. 20 request the agent skips the projection; its result
+    must be cooperative_step's, bit for bit (with and without a correction)."""
+    agents, Js, biases, obs = setup(3, weighting=weighting, leader=leader)
+    agents[2].set_correction(0.7)
+    cycle(agents, obs, 0.0)
+    X = agents[0].info["xdot_noncoop"]  # J_i ydot_i as the agents computed them
+    np.testing.assert_allclose(X, obs[30:36] + np.stack(biases), atol=1e-12)
+    ref = coop.cooperative_step(obs[30:36], X, [np.eye(6)] * 3, weighting=weighting, mu0=0.1,
+                                leader=None if leader is None else 1,
+                                correction=[0.0, 0.0, 0.7])
+    for a in agents:
+        for got, want in zip(a.step_result, ref, strict=True):
+            np.testing.assert_array_equal(got, want)
 
 
 def test_leader_imposes_its_velocity_and_correction_travels():
@@ -102,3 +122,210 @@ def test_bad_construction_raises():
         CooperativeAgent("c", ch, None, None)
     with pytest.raises(ValueError, match="leader"):
         CooperativeAgent("a", ch, None, None, weighting="leader", leader="z")
+    with pytest.raises(ValueError, match="mu0"):
+        CooperativeAgent("a", ch, None, None, mu0=0.0)
+    with pytest.raises(ValueError, match="weighting"):
+        CooperativeAgent("a", ch, None, None, weighting="best")
+
+
+def test_stop_propagates_to_the_agent_that_was_cut_off():
+    """b's radio dies: a times out and stops; b still hears a, learns a stopped, stops too."""
+    agents, _, _, obs = setup(2, channel_kw={"timeout": 0.05})
+    ch = agents[0].channel
+    for k in range(3):
+        cycle(agents, obs, k * DT)
+    ch.set_loss(1.0, sender="youbot_b")
+    for k in range(3, 14):
+        out = cycle(agents, obs, k * DT)
+    assert agents[0].stopped and agents[1].stopped
+    assert agents[1].info["peer_stopped"] == ["youbot_a"]
+    np.testing.assert_array_equal(out[1], np.zeros(8))
+
+
+# ---------------------------------------------------------------------------------------------
+# ScriptedPolicy on the environment
+# ---------------------------------------------------------------------------------------------
+coop_env = pytest.importorskip("coop_env")
+from controllers.policy import ScriptedPolicy  # noqa: E402
+
+
+def run(env, policy, cycles, seed=0, on_cycle=None):
+    obs, _ = env.reset(seed=seed)
+    policy.reset(obs, seed=seed)
+    out = []
+    for k in range(cycles):
+        if on_cycle is not None:
+            on_cycle(k, policy)
+        act = policy.act(obs)
+        obs, _, term, trunc, infos = env.step(act)
+        out.append((act, policy.diagnostics, infos))
+        if any(term.values()) or any(trunc.values()):
+            break
+    return out
+
+
+@pytest.fixture(scope="module")
+def obstacle_env():
+    return coop_env.parallel_env("obstacle", max_cycles=3000)
+
+
+def test_policy_names_and_correction_validated(obstacle_env):
+    with pytest.raises(ValueError, match="unknown policy"):
+        ScriptedPolicy(obstacle_env, "best")
+    with pytest.raises(ValueError, match="leader"):
+        ScriptedPolicy(obstacle_env, "leader-youbot_z")
+    p = ScriptedPolicy(obstacle_env, "tpik")
+    with pytest.raises(ValueError, match="correction"):
+        p.set_mu_correction([0.0])
+    with pytest.raises(ValueError, match="unknown agents"):
+        p.set_mu_correction({"youbot_z": 1.0})
+    with pytest.raises(ValueError, match="finite"):
+        p.set_mu_correction([np.nan, 0.0])
+    obs, _ = obstacle_env.reset(seed=0)
+    p.reset(obs)
+    with pytest.raises(ValueError, match="youbot_b"):
+        p.act({"youbot_a": obs["youbot_a"]})
+
+
+def test_diagnostics_shapes_and_agreement(obstacle_env):
+    p = ScriptedPolicy(obstacle_env, "tpik")
+    steps = run(obstacle_env, p, 30)
+    act, d, _ = steps[-1]
+    assert set(act) == set(p.agents) and all(a.shape == (8,) for a in act.values())
+    assert d.xdot_noncoop.shape == (2, 6) and d.tool_twist_cmd.shape == (2, 6)
+    assert d.cooperating.all() and np.isclose(d.time, 29 * 0.01)
+    # obstacle scenario start: the position loop asks for +x at v_max; both agents agree
+    v_max = obstacle_env.unwrapped.reference.v_max
+    np.testing.assert_allclose(d.xdot_coop[0], v_max, atol=2e-3)
+    # after the bases' start-up transient the commanded tool twists agree (eq. 7)
+    assert max(s[1].tool_velocity_mismatch for s in steps[25:]) < 5e-3
+    # eq. 19 weights
+    np.testing.assert_allclose(d.mu, p.mu0 + d.error_norm)
+
+
+def test_correction_shifts_the_fusion_toward_the_boosted_agent():
+    env = coop_env.parallel_env("teleop", max_cycles=400)
+    base = run(env, ScriptedPolicy(env, "tpik"), 300)
+    p = ScriptedPolicy(env, "tpik")
+    p.set_mu_correction({"youbot_a": 3.0})
+    boosted = run(env, p, 300)
+    k = int(np.argmax([s[1].error_norm[1] - s[1].error_norm[0] for s in base]))
+    d0, d1 = base[k][1], boosted[k][1]
+    assert d0.error_norm[1] > d0.error_norm[0] + 0.01  # b in trouble at that cycle
+    # with a's weight x e^3 the fused velocity moves toward a's own velocity
+    dist = [np.linalg.norm(d.xdot_coop - d.xdot_noncoop[0]) for d in (d0, d1)]
+    assert dist[1] < 0.5 * dist[0]
+    assert np.isclose(d1.mu[0], (p.mu0 + d1.error_norm[0]) * np.exp(3.0))
+
+
+def test_timeout_safe_stop_on_the_env(obstacle_env):
+    """b's packets stop arriving at cycle 20: after the time-out every agent stops
+    cooperating and commands exactly zero (safe stop), and stays stopped."""
+    p = ScriptedPolicy(obstacle_env, "tpik", channel_timeout=0.1)
+
+    def cut(k, policy):
+        if k == 20:
+            policy.channel.set_loss(1.0, sender="youbot_b")
+
+    steps = run(obstacle_env, p, 60, on_cycle=cut)
+    coop_flags = np.array([s[1].cooperating for s in steps])
+    assert coop_flags[:20].all()
+    first_stop = int(np.argmax(~coop_flags.all(axis=1)))
+    assert 28 <= first_stop <= 33  # 0.1 s of silence + one cycle
+    assert not coop_flags[first_stop + 2:].any()
+    for act, _, _ in steps[first_stop + 2:]:
+        for a in act.values():
+            np.testing.assert_array_equal(a, np.zeros(8))
+
+
+def test_lossy_channel_still_cooperates():
+    env = coop_env.parallel_env("obstacle", max_cycles=200)
+    p = ScriptedPolicy(env, "tpik", channel_loss=0.3, channel_delay=0.02, channel_jitter=0.01,
+                       seed=3)
+    steps = run(env, p, 200)
+    assert steps[-1][1].cooperating.all()
+    stats = p.channel.stats("youbot_a", "youbot_b")
+    assert 0.2 < stats.lost / stats.sent < 0.4
+    # the agents work from stale packets: their commands drift apart a little, but far less
+    # than the object speed
+    assert np.median([s[1].tool_velocity_mismatch for s in steps[10:]]) < 0.03
+
+
+@pytest.mark.parametrize("policy", ["centralized", "noncoop", "leader-youbot_b", "equal"])
+def test_reference_policies_run_three_agents(policy):
+    env = coop_env.parallel_env("obstacle", n_agents=3, max_cycles=80)
+    p = ScriptedPolicy(env, policy)
+    steps = run(env, p, 80)
+    d = steps[-1][1]
+    assert d.xdot_noncoop.shape == (3, 6) and np.all(np.isfinite(d.xdot_coop))
+    if policy == "centralized":  # G ydot = 0 in both TPIKs: the commanded tool twists agree
+        assert max(s[1].tool_velocity_mismatch for s in steps) < 1e-9
+        np.testing.assert_allclose(d.xdot_coop, d.tool_twist_cmd[0])
+    if policy == "leader-youbot_b":
+        np.testing.assert_allclose(d.mu, [0.0, 1.0, 0.0])
+
+
+def _compression(infos, obs, agents, idx):
+    """Mean compressive force along the grasp lines [N]: each gripper's force on the object
+    projected on the unit vector from its grasp point toward the object centre."""
+    from controllers.policy import grasp_point_world
+
+    c = 0.0
+    for a in agents:
+        p = grasp_point_world(obs[a], idx)
+        u = obs[a][idx["object_pos"]] - p
+        u /= np.linalg.norm(u)
+        c += float(np.asarray(infos[a]["grasp_wrench"][:3]) @ u)
+    return c / len(agents)
+
+
+@pytest.mark.parametrize("n_agents", [2, 3])
+def test_eq20_squeeze_and_stretch_change_the_measured_internal_force(n_agents):
+    """eq. 20 with xw_i toward the object centre (sent in the packets): squeezing raises the
+    compressive internal force along the grasp lines measured by the welds, stretching lowers
+    it, compared with the same episode without requests."""
+    prof = [(1.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0))]
+    env = coop_env.parallel_env("teleop", profile=prof, n_agents=n_agents, max_cycles=100)
+    idx = env.unwrapped.obs_index
+    result = {}
+    for squeeze in (0.0, 0.02, -0.02):
+        p = ScriptedPolicy(env, "tpik", squeeze=squeeze)
+        obs, _ = env.reset(seed=0)
+        p.reset(obs, seed=0)
+        comp = []
+        for _ in range(60):
+            obs, _, _, _, infos = env.step(p.act(obs))
+            comp.append(_compression(infos, obs, p.agents, idx))
+        result[squeeze] = np.mean(comp[30:])
+        if squeeze:
+            xw = [ag.xw for ag in p.cooperative_agents]
+            assert all(np.isclose(np.linalg.norm(x[:3]), abs(squeeze)) for x in xw)
+    assert result[0.02] > result[0.0] + 2.0
+    assert result[-0.02] < result[0.0] - 2.0
+
+
+
+def test_joint_hold_counters_the_servo_sag():
+    """With a zero reference the velocity-servoed arms let the object sink; the optional joint
+    hold (hold_gain > 0) closes that loop. The diagnostics keep the kinematic layer's command."""
+    prof = [(3.0, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0))]
+    env = coop_env.parallel_env("teleop", profile=prof, max_cycles=300)
+    idx = env.unwrapped.obs_index["object_pos"]
+    sink = {}
+    for gain in (0.0, 2.0):
+        p = ScriptedPolicy(env, "tpik", hold_gain=gain)
+        obs, _ = env.reset(seed=0)
+        p.reset(obs)
+        z = []
+        for _ in range(300):
+            act = p.act(obs)
+            obs, *_ = env.step(act)
+            z.append(obs["youbot_a"][idx][2])
+        sink[gain] = z[100] - z[-1]  # drop over the last 2 s
+        ag = p.cooperative_agents[0]
+        if gain:
+            assert not np.allclose(act["youbot_a"], ag.kinematic_command)
+    assert sink[0.0] > 0.004
+    assert sink[2.0] < 0.7 * sink[0.0]
+    with pytest.raises(ValueError, match="hold_gain"):
+        ScriptedPolicy(env, "tpik", hold_gain=-1.0)

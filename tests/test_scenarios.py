@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import coop_env
+from coop_env import robot as rb
 from coop_env import scenarios as sc
 
 
@@ -81,11 +82,15 @@ def test_default_obstacle_blocks_youbot_b_straight_path():
     ob = obs["youbot_b"][idx["obstacles"]][:4]
     centre = base_b[:2] + ob[:2]
     goal = obs["youbot_b"][idx["goal"]]
-    # the straight translation of b's base to the goal passes through the obstacle centre
+    # the straight translation of b's base to the goal passes 0.15 m (DEFAULT_OBSTACLE_OUTWARD)
+    # from the obstacle centre: closer than the base box's half-length plus the radius, so
+    # driving straight makes b's base hit it
     d = goal[:2]
     t = np.dot(centre - base_b[:2], d) / np.dot(d, d)
     assert 0 < t < 1
-    assert np.linalg.norm(base_b[:2] + t * d - centre) < 1e-9
+    miss = np.linalg.norm(base_b[:2] + t * d - centre)
+    assert np.isclose(miss, sc.DEFAULT_OBSTACLE_OUTWARD)
+    assert miss < rb.BASE_BOX_HALF[0] + ob[2]
     # ... but not youbot_a's
     base_a = obs["youbot_a"][idx["base_pose"]]
     ta = np.dot(centre - base_a[:2], d) / np.dot(d, d)

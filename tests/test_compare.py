@@ -1,0 +1,153 @@
+"""``coop-env compare``: paired statistics on constructed cases with known answers, tuned-mu0
+grid search and caching, the command's outputs (with stand-in episodes), and the real path."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from baselines import compare as cmp
+from baselines import residual as res
+
+
+def _env():
+    from coop_env.transport_env import CoopTransportEnv
+
+    return CoopTransportEnv("obstacle", randomize=True)
+
+
+class FakePolicy:
+    def __init__(self, spec: str, mu0: float = 0.1) -> None:
+        self.spec, self.mu0 = spec, mu0
+
+
+def fake_factory(spec, env, **kw):
+    return FakePolicy(spec, **{k: v for k, v in kw.items() if k == "mu0"})
+
+
+def fake_runner(env, policy, seed):
+    """Known per-episode metrics: the force grows with |log(mu0 / 0.5)| (best mu0: 0.5);
+    ``better`` has exactly 1 N less internal force than ``tpik`` (mu0 = 0.1) on every
+    scenario; time to goal is
+    undefined (NaN) on failed episodes (every 5th seed fails for every policy)."""
+    base = 5.0 + (seed % 7)
+    ok = seed % 5 != 0
+    force = base + abs(np.log(policy.mu0 / 0.5))
+    if policy.spec == "better":
+        force -= 1.0
+    return {"success": ok, "mean_internal_force": force,
+            "time_to_goal": 20.0 + 0.1 * (seed % 3) if ok else float("nan"),
+            "tracking_error": 0.01 * (seed % 4), "label": "not a number"}
+
+
+def _results(deltas):
+    g = np.random.default_rng(1)
+    y = g.uniform(3, 8, deltas.size)
+    return {"tpik": {"mean_internal_force": y}, "res": {"mean_internal_force": y + deltas}}
+
+
+def test_constant_improvement_has_a_degenerate_interval_and_certain_improvement():
+    table, summary = cmp.comparison(_results(np.full(40, -1.0)), "tpik", n_resamples=2000)
+    d = summary["metrics"]["mean_internal_force"]["difference"]["res"]
+    assert d["mean"] == pytest.approx(-1.0)
+    assert d["ci"] == pytest.approx([-1.0, -1.0])
+    assert d["p_improvement"] == 1.0 and d["excludes_zero"]
+    assert "| better |" in table
+
+
+def test_symmetric_differences_give_no_difference_and_even_odds():
+    deltas = np.tile([1.0, -1.0], 25)
+    table, summary = cmp.comparison(_results(deltas), "tpik", n_resamples=4000)
+    d = summary["metrics"]["mean_internal_force"]["difference"]["res"]
+    assert d["mean"] == pytest.approx(0.0, abs=1e-12)
+    assert d["ci"][0] < 0 < d["ci"][1] and not d["excludes_zero"]
+    assert d["p_improvement"] == pytest.approx(0.5)
+    # the CI of a mean of +-1 with n = 50: half-width ~ 1.96 / sqrt(50)
+    assert d["ci"][1] == pytest.approx(1.96 / np.sqrt(50), rel=0.15)
+    assert "no difference" in table
+
+
+def test_worse_policy_is_called_worse():
+    _, summary = cmp.comparison(_results(np.linspace(0.5, 1.5, 30)), "tpik", n_resamples=2000)
+    d = summary["metrics"]["mean_internal_force"]["difference"]["res"]
+    assert d["mean"] == pytest.approx(1.0) and d["ci"][0] > 0 and d["p_improvement"] == 0.0
+
+
+def test_tuned_mu0_grid_search_picks_the_known_best_and_caches(tmp_path):
+    cache = tmp_path / "tuned_mu0.json"
+    seeds = res.train_seeds(6)
+    out = cmp.tune_mu0(_env, [0.05, 0.2, 0.5, 2.0], seeds, runner=fake_runner,
+                       factory=fake_factory, cache=cache, settings={"a": 1})
+    assert out["mu0"] == 0.5 and cache.exists()
+
+    def boom(*a, **k):
+        raise AssertionError("the cached result must be reused")
+
+    again = cmp.tune_mu0(_env, [0.05, 0.2, 0.5, 2.0], seeds, runner=boom,
+                         factory=fake_factory, cache=cache, settings={"a": 1})
+    assert again["mu0"] == 0.5
+    with pytest.raises(ValueError, match="training"):
+        cmp.tune_mu0(_env, [0.1], [1, 3], runner=fake_runner, factory=fake_factory)
+    with pytest.raises(ValueError, match="grid"):
+        cmp.tune_mu0(_env, [0.0], seeds, runner=fake_runner, factory=fake_factory)
+
+
+def test_compare_command_writes_table_summary_and_plots(tmp_path):
+    out = tmp_path / "cmp"
+    rc = cmp.main(["--episodes", "20", "--policies", "tpik,tuned-mu0,better", "--out", str(out),
+                   "--tune-episodes", "4", "--tune-grid", "0.1", "0.5", "--n-resamples",
+                   "1000"], runner=fake_runner, factory=fake_factory)
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seeds"] == res.heldout_seeds(20) and summary["tuned_mu0"] == 0.5
+    force = summary["metrics"]["mean_internal_force"]["difference"]
+    assert force["better"]["mean"] == pytest.approx(-1.0)
+    assert force["better"]["ci"] == pytest.approx([-1.0, -1.0])
+    # tuned-mu0 (0.5) saves |log(0.1 / 0.5)| on every scenario; time_to_goal: finite pairs only
+    assert force["tuned-mu0"]["mean"] == pytest.approx(-np.log(5.0))
+    assert force["tuned-mu0"]["p_improvement"] == 1.0
+    ttg = summary["metrics"]["time_to_goal"]["difference"]["better"]
+    assert ttg["n"] == sum(1 for s in res.heldout_seeds(20) if s % 5 != 0)
+    table = (out / "table.md").read_text()
+    assert "mean_internal_force" in table and "label" not in table
+    for m in ("success", "mean_internal_force", "time_to_goal"):
+        assert (out / f"paired_{m}.png").stat().st_size > 1000
+        assert (out / f"box_{m}.png").exists()
+    episodes = json.loads((out / "episodes.json").read_text())
+    assert [e["seed"] for e in episodes["better"]] == summary["seeds"]
+    assert episodes["tpik"][0]["conditions"] == res.episode_conditions(summary["seeds"][0])
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["--policies", "tpik"], "at least two"),
+    (["--policies", "tpik,better", "--baseline", "equal"], "baseline"),
+    (["--policies", "tpik,better", "--episodes", "0"], "n, start"),
+])
+def test_compare_rejects_bad_arguments(tmp_path, argv, msg, capsys):
+    assert cmp.main([*argv, "--out", str(tmp_path)], runner=fake_runner,
+                    factory=fake_factory) == 2
+    assert msg in capsys.readouterr().err
+
+
+def test_real_path_residual_zero_equals_tpik_and_tuned_mu0_runs(tmp_path):
+    """The real evaluation (baselines.evaluate.run_episode) behind the command: short
+    episodes; residual:zero must give exactly tpik's metrics (a zero paired difference)."""
+    out = tmp_path / "real"
+    rc = cmp.main(["--episodes", "2", "--max-cycles", "120", "--policies",
+                   "tpik,residual:zero,tuned-mu0", "--tune-episodes", "1", "--tune-grid", "0.01",
+                   "0.1", "--n-resamples", "200", "--no-plots", "--out", str(out)])
+    assert rc == 0
+    episodes = json.loads((out / "episodes.json").read_text())
+    assert episodes["residual:zero"] == episodes["tpik"]
+    assert all(e["mean_internal_force"] > 0 for e in episodes["tpik"])
+    summary = json.loads((out / "summary.json").read_text())
+    force = summary["metrics"]["mean_internal_force"]["difference"]["residual:zero"]
+    assert force["mean"] == 0.0 and force["ci"] == [0.0, 0.0]
+    tuned = json.loads((out / "tuned_mu0.json").read_text())
+    assert tuned["mu0"] in (0.01, 0.1) and tuned["settings"]["seeds"] == [0]
+    from controllers.policy import DEFAULT_MU0
+
+    if tuned["mu0"] == DEFAULT_MU0:  # the tuned rule at the default mu0 is the rule itself
+        assert episodes["tuned-mu0"] == episodes["tpik"]

@@ -1,0 +1,325 @@
+"""Residual mu-learning environments and the deployed residual policy (baselines.residual)."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+import coop_env  # noqa: F401  (registers the ids)
+from baselines import residual as res
+from controllers.policy import ScriptedPolicy
+from coop_env.transport_env import CoopTransportEnv
+
+th.set_num_threads(1)
+
+SHORT = 300  # control cycles per test episode (3 s): keeps every test fast
+
+
+def _run_scripted(seed, *, max_cycles=SHORT, conditions=None, policy=None, **env_kw):
+    """Drive a CoopTransportEnv with a policy; record every cycle's actions and observations."""
+    par = CoopTransportEnv("obstacle", randomize=True, max_cycles=max_cycles, **env_kw)
+    if conditions is not None:
+        res.apply_conditions(par, conditions)
+    pol = ScriptedPolicy(par, "tpik") if policy is None else policy(par)
+    obs, _ = par.reset(seed=seed)
+    pol.reset(obs, seed=seed)
+    acts, observations = [], [np.stack([obs[a] for a in par.possible_agents])]
+    while par.agents:
+        a = pol.act(obs)
+        acts.append(np.stack([a[k] for k in par.possible_agents]))
+        obs, _, _, _, infos = par.step(a)
+        if obs:
+            observations.append(np.stack([obs[k] for k in par.possible_agents]))
+    return np.array(acts), np.array(observations), infos
+
+
+def _record_learning_env(env: res.MuResidualEnv, scenario_seed: int, action_fn):
+    """Run the learning env for one episode, recording every inner control cycle."""
+    acts, observations = [], []
+    inner_step = env.par.step
+
+    def step(actions):
+        acts.append(np.stack([actions[k] for k in env.agents]))
+        out = inner_step(actions)
+        if out[0]:
+            observations.append(np.stack([out[0][k] for k in env.agents]))
+        return out
+
+    env.par.step = step
+    obs, info = env.reset(options={"scenario_seed": scenario_seed})
+    observations.append(np.stack([env._obs[k] for k in env.agents]))
+    feats, done, last = [obs], False, info
+    while not done:
+        obs, _, term, trunc, last = env.step(action_fn(obs))
+        feats.append(obs)
+        done = term or trunc
+    return np.array(acts), np.array(observations), np.array(feats), last
+
+
+@pytest.mark.parametrize("imperfect", [False, True])
+def test_zero_action_reproduces_the_scripted_policy_cycle_by_cycle(imperfect):
+    """Every cycle's actions and observations, bit for bit; with imperfections over the whole
+    episode (to its end at the goal or the learning env's length limit)."""
+    seed = 6  # an even (training) scenario seed
+    imp = res.DEFAULT_IMPERFECTIONS if imperfect else None
+    cycles = res.DEFAULT_MAX_CYCLES["obstacle"] if imperfect else SHORT
+    env = res.MuResidualEnv("obstacle", hold=5, imperfections=imp, max_cycles=cycles)
+    acts, obs, _, last = _record_learning_env(env, seed, lambda o: np.zeros(2, np.float32))
+    cond = res.episode_conditions(seed, imp)
+    ref_acts, ref_obs, ref_infos = _run_scripted(seed, conditions=cond, max_cycles=cycles)
+    assert acts.shape == ref_acts.shape and acts.shape[1:] == (2, 8)
+    np.testing.assert_array_equal(acts, ref_acts)
+    np.testing.assert_array_equal(obs, ref_obs)
+    assert last["cycles"] == len(ref_acts) and "is_success" in last
+    assert last["end_reason"] == ref_infos["youbot_a"]["end_reason"]
+    if not imperfect:
+        assert last["cycles"] == SHORT
+    else:
+        assert last["is_success"] == (last["end_reason"] == "goal")
+        assert cond["base_time_constant"] != 0.05 and cond["base_noise"] > 0
+        nominal_acts, _, _ = _run_scripted(seed)
+        assert not np.array_equal(nominal_acts, ref_acts)  # the imperfections act
+
+
+def test_correction_scales_the_rule_weights_by_exp_beta_a():
+    beta = 0.7
+    env = res.MuResidualEnv("obstacle", beta=beta, imperfections=None, max_cycles=SHORT)
+    env.reset(options={"scenario_seed": 2})
+    a = np.array([0.5, -1.0], np.float32)
+    for _ in range(3):
+        _, _, _, _, info = env.step(a)
+        d = env.policy.diagnostics
+        rule = env.policy.mu0 + d.error_norm
+        np.testing.assert_allclose(info["mu"], rule * np.exp(beta * a.astype(np.float64)),
+                                   rtol=1e-12)
+    # out-of-range actions are clipped to [-1, 1]
+    env.step(np.array([5.0, -5.0], np.float32))
+    d = env.policy.diagnostics
+    np.testing.assert_allclose(d.mu, (env.policy.mu0 + d.error_norm) * np.exp([beta, -beta]),
+                               rtol=1e-12)
+
+
+def test_a_correction_changes_the_trajectory():
+    env = res.MuResidualEnv("obstacle", imperfections=None, max_cycles=SHORT)
+    zero, _, _, _ = _record_learning_env(env, 4, lambda o: np.zeros(2, np.float32))
+    env2 = res.MuResidualEnv("obstacle", imperfections=None, max_cycles=SHORT)
+    tilted, _, _, _ = _record_learning_env(env2, 4, lambda o: np.array([1, -1], np.float32))
+    assert np.abs(zero - tilted).max() > 1e-6
+
+
+@pytest.mark.parametrize("env_id", ["coop_env/MuResidual-Obstacle-v0",
+                                    "coop_env/MuResidual-Teleop-v0"])
+def test_check_env_passes(env_id):
+    from stable_baselines3.common.env_checker import check_env
+
+    env = gym.make(env_id, max_cycles=50)
+    check_env(env.unwrapped, warn=True, skip_render_check=True)
+    obs, _ = env.reset(seed=1)
+    assert env.observation_space.contains(obs)
+    assert env.action_space.shape == (2,)
+    assert len(env.unwrapped.feature_names) == obs.shape[0] == 27
+
+
+def test_seed_splits_are_disjoint_by_construction():
+    train = res.MuResidualEnv("obstacle", seed_split="train", max_cycles=5)
+    ev = res.MuResidualEnv("obstacle", seed_split="eval", max_cycles=5)
+    train.reset(seed=3)
+    ev.reset(seed=3)
+    tr_seeds, ev_seeds = [train.scenario_seed], [ev.scenario_seed]
+    for _ in range(15):
+        tr_seeds.append(train.reset()[1]["scenario_seed"])
+        ev_seeds.append(ev.reset()[1]["scenario_seed"])
+    held = res.heldout_seeds(50)
+    assert all(s % 2 == 0 for s in tr_seeds)
+    assert all(s % 2 == 1 and s >= 2 * res.HELDOUT_BLOCK + 1 for s in ev_seeds)
+    assert all(s % 2 == 1 and s < 2 * res.HELDOUT_BLOCK for s in held)
+    assert not set(res.train_seeds(100)) & set(held)
+    assert len(set(tr_seeds)) == len(tr_seeds)
+    # reproducible from the reset seed
+    again = res.MuResidualEnv("obstacle", seed_split="train", max_cycles=5)
+    again.reset(seed=3)
+    assert again.scenario_seed == tr_seeds[0]
+    with pytest.raises(ValueError, match="scenario_seed"):
+        train.reset(options={"scenario_seed": 3})
+    with pytest.raises(ValueError, match="scenario_seed"):
+        ev.reset(options={"scenario_seed": 4})
+    with pytest.raises(ValueError, match="n, start"):
+        res.heldout_seeds(10, start=res.HELDOUT_BLOCK - 5)
+
+
+def test_conditions_are_deterministic_and_in_range():
+    a = res.episode_conditions(11)
+    assert a == res.episode_conditions(11) and a != res.episode_conditions(13)
+    lo, hi = res.DEFAULT_IMPERFECTIONS["base_time_constant"]
+    assert lo <= a["base_time_constant"] <= hi
+    assert res.episode_conditions(11, None) == res.NOMINAL_CONDITIONS
+    with pytest.raises(ValueError, match="imperfections"):
+        res.episode_conditions(1, {"base_time_constant": (0.0, 0.1)})
+    with pytest.raises(ValueError, match="unknown keys"):
+        res.episode_conditions(1, {"wheel_slip": (0.0, 0.1)})
+
+
+def test_failure_ends_the_episode_with_the_penalty_and_no_success():
+    from coop_env.scene import default_layout
+
+    bases, _ = default_layout(2)
+    x, y = bases[1, :2]  # youbot_b's base: an obstacle right in front of it
+    env = res.MuResidualEnv("obstacle", randomize=False, imperfections=None,
+                            obstacles=[(x + 0.25, y, 0.1)], max_cycles=SHORT)
+    env.reset(seed=0)
+    done, info = False, {}
+    while not done:
+        _, r, term, trunc, info = env.step(np.zeros(2, np.float32))
+        done = term or trunc
+    assert term and info["end_reason"] == "collision"
+    assert info["is_success"] is False
+    assert info["reward_terms"]["failure"] == -res.DEFAULT_REWARD_WEIGHTS["failure"]
+    assert r == pytest.approx(sum(info["reward_terms"].values()))
+    with pytest.raises(ValueError, match="after the episode ended"):
+        env.step(np.zeros(2, np.float32))
+
+
+def test_reward_terms_and_observation_are_finite_and_documented():
+    env = res.MuResidualEnv("obstacle", max_cycles=SHORT)
+    obs, _ = env.reset(seed=0)
+    a = np.array([0.3, -0.2], np.float32)
+    _, r, _, _, info = env.step(a)
+    assert set(info["reward_terms"]) == set(res.DEFAULT_REWARD_WEIGHTS) | {"correction_change"}
+    assert info["reward_terms"]["correction"] == pytest.approx(-0.05 * np.mean(a**2), rel=1e-6)
+    assert info["reward_terms"]["correction_change"] == pytest.approx(
+        -0.05 * np.mean(a**2), rel=1e-6)
+    assert np.isfinite(r)
+    obs2, _, _, _, info = env.step(a)
+    names = env.feature_names
+    np.testing.assert_allclose(obs2[names.index("youbot_a/last_action")], 0.3, rtol=1e-6)
+    assert info["reward_terms"]["correction_change"] == 0.0
+    assert np.all(np.abs(obs2) <= res.OBS_BOUND) and np.isfinite(obs2).all()
+
+
+@pytest.mark.parametrize("bad, match", [
+    (np.array([np.nan, 0.0]), "NaN"), (np.zeros(3), "shape"), ("x", "action"),
+])
+def test_bad_actions_raise(bad, match):
+    env = res.MuResidualEnv("obstacle", max_cycles=20)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=match):
+        env.step(bad)
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"hold": 0}, "hold"), ({"beta": float("nan")}, "beta"), ({"seed_split": "test"}, "split"),
+    ({"reward_weights": {"speed": 1.0}}, "reward_weights"),
+])
+def test_bad_arguments_raise(kw, match):
+    with pytest.raises(ValueError, match=match):
+        res.MuResidualEnv("obstacle", **kw)
+
+
+def test_residual_zero_policy_gives_exactly_the_tpik_trajectory():
+    seed = res.heldout_seeds(1, start=3)[0]
+    ref_acts, ref_obs, _ = _run_scripted(seed)
+    acts, obs, _ = _run_scripted(seed, policy=lambda par: res.make_residual_policy("zero", par))
+    np.testing.assert_array_equal(acts, ref_acts)
+    np.testing.assert_array_equal(obs, ref_obs)
+
+
+class _LinearModel:
+    """A deterministic 'trained model' with non-zero corrections (tanh of a fixed map)."""
+
+    def __init__(self, dim: int, n: int) -> None:
+        g = np.random.default_rng(0)
+        self.W = 0.5 * g.standard_normal((n, dim)).astype(np.float32)
+        self.observation_space = gym.spaces.Box(-10, 10, (dim,), np.float32)
+
+    def predict(self, obs, deterministic=True):
+        return np.tanh(self.W @ obs).astype(np.float32), None
+
+
+def test_deployed_policy_reproduces_the_learning_env_with_a_nonzero_model():
+    seed = 8
+    env = res.MuResidualEnv("obstacle", hold=4, beta=0.8, imperfections=None, max_cycles=SHORT)
+    model = _LinearModel(env.observation_space.shape[0], 2)
+    acts, obs, _, _ = _record_learning_env(env, seed, lambda o: model.predict(o)[0])
+    ref_acts, ref_obs, _ = _run_scripted(
+        seed, policy=lambda par: res.ResidualPolicy(model, par, hold=4, beta=0.8))
+    np.testing.assert_array_equal(acts, ref_acts)
+    np.testing.assert_array_equal(obs, ref_obs)
+    zero_acts, _, _ = _run_scripted(seed)
+    assert np.abs(zero_acts - ref_acts).max() > 1e-6
+
+
+def test_train_save_reload_evaluate_and_resume(tmp_path):
+    from baselines import train as train_mod
+
+    env_kwargs = json.dumps({"max_cycles": 100, "imperfections": None})
+    common = ["--env", "coop_env/MuResidual-Obstacle-v0", "--algo", "sac", "--n-envs", "1",
+              "--net-arch", "16", "16", "--batch-size", "32", "--learning-starts", "20",
+              "--buffer-size", "2000", "--eval-freq", "0", "--no-progress",
+              "--env-kwargs", env_kwargs, "--beta", "0.5", "--initial-std", "0.3"]
+    out = tmp_path / "run"
+    assert train_mod.main([*common, "--timesteps", "80", "--checkpoint-freq", "40",
+                           "--out", str(out)]) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["num_timesteps"] == 80 and cfg["env_steps_per_s"] > 0
+    ckpt = out / "checkpoints" / "model_40_steps.zip"
+    assert ckpt.exists()
+
+    # reload through the evaluate path: hold/beta come from config.json
+    par = CoopTransportEnv("obstacle", randomize=True, max_cycles=100)
+    pol = res.make_residual_policy(out / "model.zip", par)
+    assert pol.beta == 0.5 and pol.hold == 5
+    # the deployed policy reproduces the learning env driven by the same model
+    env = res.MuResidualEnv("obstacle", beta=0.5, imperfections=None, max_cycles=100)
+    acts, _, _, _ = _record_learning_env(
+        env, 10, lambda o: pol.model.predict(o, deterministic=True)[0])
+    ref_acts, _, _ = _run_scripted(
+        10, max_cycles=100, policy=lambda p: res.make_residual_policy(out, p))
+    np.testing.assert_array_equal(acts, ref_acts)
+    assert np.abs(pol.model.predict(np.ones(27, np.float32), deterministic=True)[0]).max() > 0
+    # the committed-model layout: baselines/pretrained/NAME.zip beside NAME.json (config)
+    pre = tmp_path / "pretrained"
+    pre.mkdir()
+    (pre / "mu.zip").write_bytes((out / "model.zip").read_bytes())
+    (pre / "mu.json").write_text((out / "config.json").read_text())
+    pol2 = res.make_residual_policy(pre / "mu.zip", par)
+    assert pol2.beta == 0.5
+    feat = np.linspace(-1, 1, 27).astype(np.float32)
+    np.testing.assert_array_equal(pol2.model.predict(feat, deterministic=True)[0],
+                                  pol.model.predict(feat, deterministic=True)[0])
+    from baselines.evaluate import evaluate
+
+    ev = evaluate("obstacle", f"residual:{out / 'model.zip'}", episodes=1, seed=11,
+                  randomize=True, max_cycles=100, progress=False)
+    assert ev["episodes"][0]["cycles"] == 100 and ev["summary"]["success_rate"] == 0.0
+
+    # resume from the checkpoint continues the counter to the new total
+    out2 = tmp_path / "resumed"
+    assert train_mod.main([*common, "--timesteps", "120", "--checkpoint-freq", "0",
+                           "--resume", str(ckpt), "--out", str(out2)]) == 0
+    cfg2 = json.loads((out2 / "config.json").read_text())
+    assert cfg2["start_timesteps"] == 40 and cfg2["num_timesteps"] == 120
+
+
+def test_evaluate_residual_zero_gives_exactly_the_tpik_results():
+    from baselines.evaluate import evaluate
+
+    kw = dict(episodes=2, seed=res.heldout_seeds(1, start=7)[0], randomize=True, max_cycles=200,
+              progress=False)
+    tpik = evaluate("obstacle", "tpik", **kw)
+    zero = evaluate("obstacle", "residual:zero", **kw)
+    assert zero["episodes"] == tpik["episodes"]
+    assert zero["summary"] == tpik["summary"]
+
+
+def test_make_residual_policy_rejects_a_missing_model_and_a_wrong_observation_size(tmp_path):
+    par = CoopTransportEnv("obstacle", max_cycles=10)
+    with pytest.raises(ValueError, match="no model"):
+        res.make_residual_policy(tmp_path / "nothing.zip", par)
+    with pytest.raises(ValueError, match="observation shape"):
+        res.ResidualPolicy(_LinearModel(30, 2), par)
+    with pytest.raises(ValueError, match="hold"):
+        res.make_residual_policy("zero", par, hold=0)
