@@ -131,7 +131,8 @@ def _agent_panel(ax, t, values, agents, title, ylabel) -> None:
     ax.set_xlabel("time [s]")
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
+    # outside the axes: inside, it tends to cover the obstacle the plot is about
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
 
 
 def _panels(arrays, agents, scenario) -> list[tuple[str, str, Callable]]:
@@ -185,15 +186,16 @@ def _top_view(ax, arrays, agents) -> None:
         from matplotlib.patches import Circle
 
         for k, (x, y, r) in enumerate(arrays["obstacles"]):
-            ax.add_patch(Circle((x, y), r, color="tab:gray", alpha=0.6,
-                                label="obstacle" if k == 0 else None))
+            ax.add_patch(Circle((x, y), r, facecolor="tab:gray", edgecolor="black", alpha=0.8,
+                                zorder=3, label="obstacle" if k == 0 else None))
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title("top view: object path" + (", bases" if "base_pose" in arrays else ""),
                  fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
+    # outside the axes: inside, it tends to cover the obstacle the plot is about
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
 
 
 def plot_trace(trace: Mapping[str, np.ndarray], out_dir, scenario: str,
@@ -271,11 +273,11 @@ def plot_trace(trace: Mapping[str, np.ndarray], out_dir, scenario: str,
     paths.append(path)
 
     if scenario == "obstacle":
-        fig, ax = plt.subplots(figsize=(7, 4.5))
+        fig, ax = plt.subplots(figsize=(8, 4.5))
         _top_view(ax, arrays, agents)
         fig.tight_layout()
         path = out / f"{stem}_top_view.png"
-        fig.savefig(path, dpi=dpi)
+        fig.savefig(path, dpi=dpi, bbox_inches="tight")  # keep the outside legend
         plt.close(fig)
         paths.append(path)
     return paths

@@ -26,7 +26,7 @@ COLUMNS = (
     ("success", lambda s: f"{s['success_rate']:.2f}"),
     ("collision", lambda s: f"{s['collision_rate']:.2f}"),
     ("time to goal [s]", lambda s: _fmt(s.get("time_to_goal_s"), "{:.1f}")),
-    ("min clearance [m]", lambda s: _fmt(s.get("worst_clearance_m"), "{:.3f}")),
+    ("min clearance [m]", lambda s: _clearance(s.get("worst_clearance_m"))),
     ("min manipulability", lambda s: _fmt(s.get("worst_manipulability"), "{:.4f}")),
     ("grasp force max [N]", lambda s: f"{s['internal_force_max_N']:.1f}"),
     ("internal force max / rms [N]",
@@ -38,6 +38,11 @@ COLUMNS = (
 
 def _fmt(value, pattern: str) -> str:
     return "-" if value is None else pattern.format(value)
+
+
+def _clearance(value) -> str:
+    # the env reports NO_OBSTACLE_CLEARANCE (100 m) when a scene has no obstacle
+    return "-" if value is None or value >= 99.0 else f"{value:.3f}"
 
 
 def markdown_table(summaries: dict[tuple[str, str], dict]) -> str:

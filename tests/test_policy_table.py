@@ -17,7 +17,7 @@ def _summary(**over):
 def test_markdown_table_rows_and_missing_time():
     table = policy_table.markdown_table({
         ("obstacle", "tpik"): _summary(),
-        ("teleop", "noncoop"): _summary(time_to_goal_s=None, worst_clearance_m=None),
+        ("teleop", "noncoop"): _summary(time_to_goal_s=None, worst_clearance_m=100.0),
     })
     lines = table.splitlines()
     assert len(lines) == 4
