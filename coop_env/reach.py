@@ -173,7 +173,7 @@ class YouBotReachEnv(gymnasium.Env):
         self.hold_cycles = int(round(success_hold * self.control_hz))
         self.terminate_on_success = bool(terminate_on_success)
         self.K = int(max_obstacles)
-        self._obstacles_arg = self._check_obstacles(obstacles)
+        self._obstacles_arg = scn.check_obstacles(obstacles, self.K)
         self._target_arg = self._check_target(target)
 
         self.params = rb.RobotParams(arm_kv=arm_kv, base_time_constant=base_time_constant)
@@ -245,17 +245,6 @@ class YouBotReachEnv(gymnasium.Env):
         model = spec.compile()
         rb.set_base_gains(model, [PREFIX], self.params.base_time_constant)
         return model
-
-    def _check_obstacles(self, obstacles) -> np.ndarray | None:
-        if obstacles is None:
-            return None
-        arr = np.asarray(obstacles, dtype=np.float64).reshape(-1, 3) if len(obstacles) else \
-            np.zeros((0, 3))
-        if arr.shape[0] > self.K:
-            raise ValueError(f"{arr.shape[0]} obstacles given but max_obstacles={self.K}")
-        if not np.all(np.isfinite(arr)) or np.any(arr[:, 2] <= 0):
-            raise ValueError("obstacles must be finite (x, y, radius) rows with radius > 0")
-        return arr
 
     @staticmethod
     def _check_target(target):

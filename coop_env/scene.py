@@ -111,6 +111,19 @@ def add_robots(spec: mujoco.MjSpec, agents: list[str], params: rb.RobotParams) -
         spec.attach(rb.build_youbot_spec(params), prefix=name + "/", frame=frame)
 
 
+def check_obstacles(obstacles, max_obstacles: int) -> np.ndarray | None:
+    """Validate user obstacles ``[(x, y, radius), ...]`` -> (k, 3) array (None passes through)."""
+    if obstacles is None:
+        return None
+    arr = np.asarray(obstacles, dtype=np.float64).reshape(-1, 3) if len(obstacles) else \
+        np.zeros((0, 3))
+    if arr.shape[0] > max_obstacles:
+        raise ValueError(f"{arr.shape[0]} obstacles given but max_obstacles={max_obstacles}")
+    if not np.all(np.isfinite(arr)) or np.any(arr[:, 2] <= 0):
+        raise ValueError("obstacles must be finite (x, y, radius) rows with radius > 0")
+    return arr
+
+
 def add_obstacle_slots(spec: mujoco.MjSpec, max_obstacles: int) -> None:
     """``max_obstacles`` cylinder slots ``obstacle_<k>``, parked far away until placed.
 

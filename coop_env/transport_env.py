@@ -210,7 +210,7 @@ class CoopTransportEnv(ParallelEnv):
                              f"got {obstacle_near!r}")
         self.obstacle_near = obstacle_near
         self.K = self.scene.max_obstacles
-        self._obstacles_arg = self._check_obstacles(obstacles)
+        self._obstacles_arg = scn.check_obstacles(obstacles, self.K)
         self._goal_arg = self._check_goal(goal)
 
         if reference == "auto":
@@ -290,17 +290,6 @@ class CoopTransportEnv(ParallelEnv):
     # -----------------------------------------------------------------------------------------
     # argument checks
     # -----------------------------------------------------------------------------------------
-    def _check_obstacles(self, obstacles) -> np.ndarray | None:
-        if obstacles is None:
-            return None
-        arr = np.asarray(obstacles, dtype=np.float64).reshape(-1, 3) if len(obstacles) else \
-            np.zeros((0, 3))
-        if arr.shape[0] > self.K:
-            raise ValueError(f"{arr.shape[0]} obstacles given but max_obstacles={self.K}")
-        if not np.all(np.isfinite(arr)) or np.any(arr[:, 2] <= 0):
-            raise ValueError("obstacles must be finite (x, y, radius) rows with radius > 0")
-        return arr
-
     @staticmethod
     def _check_goal(goal) -> np.ndarray | None:
         if goal is None:
