@@ -694,6 +694,21 @@ class TPIKSolver:
             raise ValueError(_STATUS[status])
         return out
 
+    def solve_prepared(self, a: np.ndarray, J: np.ndarray, xbar: np.ndarray,
+                       out: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`solve` for callers that own preallocated stacks: contiguous float64 arrays
+        of this solver's shapes (a hierarchy's ``stack``), not checked again in Python. The
+        kernel still rejects non-finite values and activations outside [0, 1]."""
+        if out is None:
+            out = np.empty(self.n)
+        status = tpik_kernel(
+            a, J, xbar, self.offsets, self._lams, self._thetas, self._params, self._limits,
+            self._flags, self._fws, self._rows, out,
+        )  # fmt: skip
+        if status:
+            raise ValueError(_STATUS[status])
+        return out
+
 
 def solve_levels_fast(levels, lam, theta, eta, damping_level, limits) -> np.ndarray:
     """``solve_tpik(..., backend="fast")``: pack validated :class:`LevelData` and solve."""

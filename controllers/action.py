@@ -186,6 +186,7 @@ class TaskHierarchy:
                 r += t.dim
             self._slots.append(slots)
         self._select_factors: dict[str, np.ndarray] = {}
+        self._select_row_factors: dict[str, np.ndarray] = {}
         self._current: Action | None = None
         self._previous: Action | None = None
         self._t0 = 0.0
@@ -269,7 +270,15 @@ class TaskHierarchy:
                 factors[self.level_index[n]] = 1.0
             self._select_factors[name] = factors
         self.transition_factor[:] = factors
-        self._gather(factors)
+        row_factor = self._select_row_factors.get(name) if self._identity_rows else None
+        if row_factor is None:
+            self._gather(factors)
+            if self._identity_rows:
+                self._select_row_factors[name] = self._row_factor.copy()
+            return
+        # identity rows: the stacks' J and xbar are the task buffer and the activation is
+        # task_a * row factor, as _gather computes it (the same product, bit for bit)
+        np.multiply(self._task_a, row_factor, out=self.activation)
 
     def _gather(self, factors: np.ndarray) -> None:
         a, J, xbar = self.activation, self.jacobian, self.reference_rate

@@ -83,9 +83,18 @@ class _Link:
     stats: LinkStats = field(default_factory=LinkStats)
 
 
+#: Immutable scalar types a payload passes through unchanged (checked first: the common case).
+_ATOMIC = frozenset({float, int, bool, str, type(None), np.float64, np.bool_, np.int64})
+
+
 def _freeze(payload: Any) -> Any:
     """Copy numpy arrays (also inside tuples/lists) so a sender reusing buffers cannot change a
     packet in flight, and make them read-only so a receiver cannot either."""
+    kind = type(payload)
+    if kind in _ATOMIC:
+        return payload
+    if kind is tuple:  # the cooperative agents' datagrams
+        return tuple([_freeze(p) for p in payload])
     if isinstance(payload, np.ndarray):
         a = payload.copy()
         a.setflags(write=False)

@@ -36,6 +36,7 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 __all__ = [
     "RANK_ATOL",
@@ -155,7 +156,61 @@ def blkdiag(*blocks) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # eq. 9: motion space
 # ---------------------------------------------------------------------------------------------
-def motion_space(tool_jacobian, *, rtol: float = RANK_RTOL) -> np.ndarray:
+#: Relative threshold of the full-rank certificate on the eigenvalues of ``G = J J^T``:
+#: ``lambda_min(G) > 1e-12 trace(G)`` means
+#: ``s_min^2 > 1e-12 s_max^2`` since ``s_max^2 <= trace(G)``, i.e. ``s_min > 1e-6 s_max``,
+#: three orders above RANK_RTOL. The rounding of G and of the Cholesky factorization (~1e-15
+#: trace(G) relative) and of LAPACK's singular values (~1e-16 s_max) are far below that
+#: margin, so a passed certificate never disagrees with the SVD's rank-6 verdict; a failed one
+#: only sends the call to the SVD.
+_FULL_RANK_GRAM_RTOL = 1e-12
+#: The certificate is used only for rank tolerances it covers with margin.
+_FULL_RANK_MAX_RTOL = 1e-8
+
+
+@njit(cache=True)
+def _clearly_full_rank_kernel(J, tau_rel):
+    """True when ``G - tau I`` (``G = J J^T``, 6x6, ``tau = tau_rel trace(G)``) has a Cholesky
+    factorization with positive pivots, i.e. ``lambda_min(J J^T) > tau``."""
+    m = J.shape[0]
+    n = J.shape[1]
+    G = np.empty((m, m))
+    tr = 0.0
+    for i in range(m):
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(n):
+                acc += J[i, k] * J[j, k]
+            G[i, j] = acc
+        tr += G[i, i]
+    # s_max >= sqrt(trace / m) must clear RANK_ATOL by far
+    if not tr > 1e-20:
+        return False
+    tau = tau_rel * tr
+    for i in range(m):
+        G[i, i] -= tau
+    for j in range(m):  # in-place lower Cholesky
+        d = G[j, j]
+        for k in range(j):
+            d -= G[j, k] * G[j, k]
+        if not d > 0.0:
+            return False
+        d = np.sqrt(d)
+        G[j, j] = d
+        for i in range(j + 1, m):
+            acc = G[i, j]
+            for k in range(j):
+                acc -= G[i, k] * G[j, k]
+            G[i, j] = acc / d
+    return True
+
+
+def _clearly_full_rank(J: np.ndarray) -> bool:
+    """Cheap sufficient test that the 6 x n Jacobian has rank 6 under ``RANK_RTOL``."""
+    return bool(_clearly_full_rank_kernel(J, _FULL_RANK_GRAM_RTOL))
+
+
+def motion_space(tool_jacobian, *, rtol: float = RANK_RTOL, fast: bool = True) -> np.ndarray:
     """Motion space ``H_i = J_t,i J_t,i^#`` of one agent's tool (eq. 9), 6x6.
 
     ``tool_jacobian`` is the 6 x n tool Jacobian (world-frame twist of the object frame <o>
@@ -163,8 +218,17 @@ def motion_space(tool_jacobian, *, rtol: float = RANK_RTOL) -> np.ndarray:
     range of ``J_t,i``: with ``J = U S V^T`` and rank r, ``H_i = U_r U_r^T``. When the rank is
     6 the exact identity is returned (a read-only ``np.eye(6)``), which downstream functions
     recognise to skip the projection (``H_i = I`` is the common, non-defective case).
+
+    ``fast`` (default): first try a compiled certificate of full rank (a Cholesky of
+    ``J J^T`` shifted by ``1e-12 trace``, see ``_FULL_RANK_GRAM_RTOL``) that returns the
+    identity without the SVD when ``J`` is clearly full rank; the SVD decides otherwise. The
+    result is the same as with ``fast=False`` (SVD only).
     """
     J = _as_array("tool_jacobian", tool_jacobian, (6, None))
+    # The per-cycle hot path: a compiled certificate that J is far from rank-deficient decides
+    # "rank 6" without the SVD (the answer the SVD would give; see _FULL_RANK_RTOL).
+    if fast and rtol <= _FULL_RANK_MAX_RTOL and _clearly_full_rank(J):
+        return _EYE6
     # singular values alone are cheaper; U is needed only in the (rare) defective case
     if _rank(np.linalg.svd(J, compute_uv=False), rtol) == 6:
         return _EYE6

@@ -117,7 +117,9 @@ class CoordinatedTPIK:
 
     def _solve(self, out: np.ndarray) -> None:
         if self.backend == "fast":
-            self._solver.solve(self.activation, self.jacobian, self.reference_rate, out=out)
+            # the stacks are this object's own arrays, of the solver's shapes
+            self._solver.solve_prepared(self.activation, self.jacobian, self.reference_rate,
+                                        out=out)
             return
         h = self.hierarchy
         levels = []
@@ -134,7 +136,10 @@ class CoordinatedTPIK:
     def solve(self, base_velocity) -> np.ndarray:
         """``[qdot2; v1]`` for the hierarchy's current stacks and the measured base velocity
         ``v`` (base frame). Returns the internal ``ydot`` array (copy it to keep it)."""
-        v = _check_v(base_velocity)
+        return self.solve_prepared(_check_v(base_velocity))
+
+    def solve_prepared(self, v: np.ndarray) -> np.ndarray:
+        """:meth:`solve` for a ``v`` known to be a finite float64 (3,) vector (no check)."""
         h = self.hierarchy
         self.activation[3:] = h.activation
         self.jacobian[3:] = h.jacobian
@@ -216,11 +221,15 @@ class AgentTPIK:
         obs_index: name -> slice (``env.unwrapped.obs_index``); default the documented layout.
         vehicle_period: multi-rate option of Algorithm 1.
         task_params: per-task constructor overrides (see ``youbot_tasks``).
+        fast: parse the observation with compiled helpers, validate it once and call the
+            solvers without re-checking their preallocated stacks (default); False: the
+            readable reference path (:meth:`_observe_reference`, checked solver calls). The
+            numbers are the same bit for bit.
         solver_kwargs: lam, theta, eta, damping_level, velocity_limits of every TPIK.
     """
 
     def __init__(self, max_obstacles: int, obs_index=None, *, vehicle_period: int = 1,
-                 task_params=None, **solver_kwargs):
+                 task_params=None, fast: bool = True, **solver_kwargs):
         from controllers.action import make_cooperative_hierarchy
         from controllers.youbot import YouBotKinematics, YouBotState
 
@@ -229,6 +238,7 @@ class AgentTPIK:
         if missing:
             raise ValueError(f"obs_index lacks {sorted(missing)}")
         self.max_obstacles = int(max_obstacles)
+        self.fast = bool(fast)
         self.kinematics = YouBotKinematics()
         self.state = YouBotState(self.kinematics, max_obstacles=self.max_obstacles)
         self.hierarchy = make_cooperative_hierarchy(self.max_obstacles, task_params=task_params)
@@ -236,8 +246,58 @@ class AgentTPIK:
         self.coordinator = CoordinatedTPIK(self.hierarchy, vehicle_period=vehicle_period,
                                            **solver_kwargs)
         self._last_obs: np.ndarray | None = None
+        ix = self.obs_index
+        self._ix = tuple(ix[k] for k in ("q", "base_pose", "base_vel", "grasp_pos",
+                                         "grasp_quat", "xdot_ref", "obstacles"))
+        self._tool_velocity = self.hierarchy.tasks["tool_velocity"]
+        self._constrained = self.hierarchy.tasks["constrained_tool_velocity"]
+        self._observe_tasks = [t for t in self.hierarchy.tasks.values()
+                               if t is not self._constrained]
 
     def _observe(self, obs) -> None:
+        """Kinematics and every task from the observation, once per observation (Am and Ac
+        of the same cycle share them). ``fast``: the same arithmetic with the validation done
+        once and no intermediate arrays; else the readable path (:meth:`_observe_reference`)."""
+        if not self.fast:
+            self._observe_reference(obs)
+            return
+        obs = np.asarray(obs, dtype=np.float64)
+        last = self._last_obs
+        # exact comparison (the first entry, a joint angle, usually settles it at once); last
+        # is finite, so a NaN in obs compares unequal and is rejected below
+        if last is not None and obs.shape == last.shape and obs[0] == last[0] and \
+                (obs == last).all():
+            return  # same cycle: kinematics and tasks are up to date
+        from controllers.youbot import obstacles_into, quat_to_rotation_into
+
+        if not np.isfinite(obs).all():
+            raise ValueError("observation contains non-finite values")
+        q_sl, eta_sl, v_sl, gp_sl, gq_sl, xref_sl, obst_sl = self._ix
+        rows = obs[obst_sl]
+        if rows.size != 4 * self.max_obstacles:
+            raise ValueError(f"observation has {rows.size / 4:g} obstacle rows, expected "
+                             f"{self.max_obstacles}")
+        kin = self.kinematics
+        quat_to_rotation_into(obs[gq_sl], kin.tool_offset_rotation)  # raises before writing
+        kin.tool_offset_position[:] = obs[gp_sl]
+        st = self.state
+        st.q[:] = obs[q_sl]
+        eta = st.eta
+        eta[:] = obs[eta_sl]
+        st.base_velocity[:] = obs[v_sl]
+        if rows.size:  # obstacles_from_observation, written into the state's slots
+            obstacles_into(rows.reshape(-1, 4), eta, st.obstacles)
+        kin.update_state(st)
+        self._tool_velocity.twist[:] = obs[xref_sl]  # finite: checked above
+        # The stacks are filled by select() in noncoop/coop (the hierarchy never transitions).
+        # The constrained tool-velocity task is left to coop(), which sets its reference
+        # first: Am_velocity does not use it (its rows have zero activation there).
+        for task in self._observe_tasks:
+            task.update(st)
+        self._last_obs = obs.copy()
+
+    def _observe_reference(self, obs) -> None:
+        """The readable form of :meth:`_observe` (tests compare the two)."""
         from controllers.youbot import obstacles_from_observation, quat_to_rotation
 
         obs = np.asarray(obs, dtype=np.float64)
@@ -267,15 +327,20 @@ class AgentTPIK:
         """``(ydot_i, J_t,i)``: the agent's TPIK with action Am (velocity mode), as if alone."""
         self._observe(obs)
         self.hierarchy.select("Am_velocity")
-        ydot = self._am_solver.solve(*self.hierarchy.stack)
+        if self.fast:  # the stacks have the solver's shapes by construction
+            ydot = self._am_solver.solve_prepared(*self.hierarchy.stack)
+        else:
+            ydot = self._am_solver.solve(*self.hierarchy.stack)
         return ydot.copy(), self.state.tool_jacobian.copy()
 
     def coop(self, obs, xtilde) -> np.ndarray:
         """``ydot`` of Algorithm 1 with action Ac tracking ``xtilde`` (6, world twist of the
         object frame)."""
         self._observe(obs)
-        task = self.hierarchy.tasks["constrained_tool_velocity"]
+        task = self._constrained
         task.set_reference(xtilde)
         task.update(self.state)
         self.hierarchy.select("Ac")
+        if self.fast:  # the state's base velocity is finite (the observation was checked)
+            return self.coordinator.solve_prepared(self.state.base_velocity).copy()
         return self.coordinator.solve(self.state.base_velocity).copy()

@@ -40,7 +40,10 @@ import numpy as np
 
 from controllers.channel import Channel
 from controllers.cooperation import (
+    _EYE6,
     CooperativeStep,
+    _clearly_full_rank,
+    _is_identity,
     cooperative_step,
     motion_space,
     tool_velocity_mismatch,
@@ -99,7 +102,6 @@ NoncoopSolver = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 CoopSolver = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 _N_ARM = 5
-_EYE6 = np.eye(6)
 
 
 def _quat_to_rot(q: np.ndarray) -> np.ndarray:
@@ -136,6 +138,8 @@ class CooperativeAgent:
         obs_index: ``env.unwrapped.obs_index``.
         hold_gain, dt: joint-position hold of the arm part (``DEFAULT_HOLD_GAIN``; 0 disables
             it) and the control period used to integrate the reference.
+        fast: motion space by the compiled full-rank certificate before any SVD (default);
+            False: the SVD every cycle (the reference; the same result).
     """
 
     def __init__(
@@ -153,6 +157,7 @@ class CooperativeAgent:
         obs_index: Mapping[str, slice] | None = None,
         hold_gain: float = 0.0,
         dt: float = 0.01,
+        fast: bool = True,
     ) -> None:
         if name not in channel.agents:
             raise ValueError(f"name: {name!r} is not one of the channel's agents "
@@ -161,6 +166,7 @@ class CooperativeAgent:
             raise ValueError(f"weighting: expected 'paper', 'equal' or 'leader', got "
                              f"{weighting!r}")
         self.name = name
+        self.fast = bool(fast)
         self.channel = channel
         self.agents: Sequence[str] = list(channel.agents)
         self.index = self.agents.index(name)
@@ -230,8 +236,10 @@ class CooperativeAgent:
         self._obs = obs
         ydot, J = self.noncoop(obs)
         xdot = J @ ydot
-        H = motion_space(J)
-        full = bool(np.array_equal(H, _EYE6))  # the common case: eq. 18 is the identity
+        # fast: the compiled certificate first (a non-finite J fails it and motion_space
+        # raises), then the same motion_space as the reference
+        H = _EYE6 if self.fast and _clearly_full_rank(J) else motion_space(J, fast=self.fast)
+        full = _is_identity(H)  # the common case: eq. 18 is the identity
         self.ydot_noncoop, self.tool_jacobian, self.xdot_noncoop = ydot, J, xdot
         if self.squeeze != 0.0:
             p = grasp_point_world(obs, self.obs_index)
@@ -405,6 +413,10 @@ class ScriptedPolicy:
             policies only).
         hold_gain: arm joint-position hold gain [1/s] (``DEFAULT_HOLD_GAIN``; all policies).
         theta: solver theta of every TPIK (``DEFAULT_THETA``).
+        fast: the optimized per-cycle code (default); False runs the readable reference path
+            of every agent (observation parsing, motion space by SVD, checked solver calls,
+            diagnostics). Both give the same numbers bit for bit
+            (``tests/test_policy_speedup_equivalence.py``); the fast one is ~1.5x quicker.
         controller_kwargs: to :class:`controllers.coordination.AgentTPIK` (vehicle_period,
             task_params, lam, eta, damping_level, velocity_limits).
 
@@ -420,7 +432,8 @@ class ScriptedPolicy:
                  channel_jitter: float = 0.0, channel_timeout: float = DEFAULT_TIMEOUT,
                  seed: int | None = None, squeeze: float = 0.0,
                  hold_gain: float = DEFAULT_HOLD_GAIN, theta: float = DEFAULT_THETA,
-                 theta2: float | None = DEFAULT_THETA2, **controller_kwargs):
+                 theta2: float | None = DEFAULT_THETA2, fast: bool = True,
+                 **controller_kwargs):
         from controllers.coordination import AgentTPIK
 
         u = getattr(env, "unwrapped", env)
@@ -443,8 +456,9 @@ class ScriptedPolicy:
                                jitter=channel_jitter, timeout=channel_timeout, cycle=self.dt,
                                seed=seed)
         self._seed = seed
+        self.fast = bool(fast)
         self.tpiks = [AgentTPIK(self.max_obstacles, self.obs_index, theta=theta,
-                                **controller_kwargs) for _ in self.agents]
+                                fast=self.fast, **controller_kwargs) for _ in self.agents]
         if theta2 is not None and theta2 != theta:
             for t in self.tpiks:
                 _split_theta_coordinator(t, float(theta2), controller_kwargs)
@@ -453,7 +467,7 @@ class ScriptedPolicy:
             CooperativeAgent(a, self.channel, tpik=t, weighting=self.weighting if coop
                              else "paper", mu0=self.mu0, leader=leader,
                              squeeze=squeeze if coop else 0.0, obs_index=self.obs_index,
-                             hold_gain=hold_gain, dt=self.dt)
+                             hold_gain=hold_gain, dt=self.dt, fast=self.fast)
             for a, t in zip(self.agents, self.tpiks, strict=True)]
         self._central = None
         if self.weighting == "centralized":
@@ -461,6 +475,11 @@ class ScriptedPolicy:
                 k: v for k, v in controller_kwargs.items()
                 if k in ("lam", "eta", "damping_level")})
         self._lower, self._upper = _joint_limits()
+        # the tasks the diagnostics read, looked up once
+        self._diag_tasks = [(t.hierarchy.tasks["manipulability"],
+                             t.hierarchy.tasks["obstacle_avoidance"],
+                             t.hierarchy.tasks["joint_limits"]) for t in self.tpiks]
+        self._diag_y = np.empty(8)
         self._correction = np.zeros(len(self.agents))
         self.diagnostics = CycleDiagnostics.empty(len(self.agents))
         self._time = 0.0
@@ -536,7 +555,68 @@ class ScriptedPolicy:
 
     def _diagnose(self, obs: list[np.ndarray], cmds: list[np.ndarray], now: float) -> None:
         """Fill :attr:`diagnostics`; ``cmds`` are the kinematic layer's commands (before the
-        optional joint hold)."""
+        optional joint hold). ``fast``: the same values as :meth:`_diagnose_reference` with
+        the per-agent work cut to the products and reads it needs."""
+        if not self.fast:
+            self._diagnose_reference(obs, cmds, now)
+            return
+        n = len(self.agents)
+        ix = self.obs_index
+        xref = obs[0][ix["xdot_ref"]].copy()
+        X = np.empty((n, 6))
+        T = np.empty((n, 6))
+        S = np.empty((n, 6))
+        am, ao, aj = np.empty(n), np.zeros(n), np.empty(n)
+        manip = np.empty(n)
+        Q = np.empty((n, _N_ARM))
+        coop_flags = np.zeros(n, dtype=bool)
+        y = self._diag_y
+        q_sl = ix["q"]
+        agents = self.cooperative_agents
+        for i, (ag, t, (t_m, t_o, t_j)) in enumerate(zip(agents, self.tpiks, self._diag_tasks,
+                                                        strict=True)):
+            J = ag.tool_jacobian
+            cmd = cmds[i]
+            X[i] = ag.xdot_noncoop
+            np.dot(J, cmd, out=S[i])
+            # the arm part against the measured base (see _diagnose_reference)
+            y[:_N_ARM] = cmd[:_N_ARM]
+            y[_N_ARM:] = t.state.base_velocity
+            np.dot(J, y, out=T[i])
+            am[i] = t_m.activation[0]
+            if t_o.dim:  # max over a few rows: the builtin on a list beats a numpy reduction
+                ao[i] = max(t_o.activation.tolist())
+            aj[i] = max(t_j.activation.tolist())
+            manip[i] = t.state.mu
+            Q[i] = obs[i][q_sl]
+            coop_flags[i] = ag.info.get("cooperating", False)
+        margin = np.minimum((Q - self._lower).min(axis=1), (self._upper - Q).min(axis=1))
+        if n == 2:
+            dT = T[0] - T[1]
+            mismatch = float(np.sqrt(dT @ dT))
+        else:
+            mismatch = tool_velocity_mismatch(T)
+        step = next((ag.step_result for ag in agents if ag.info.get("cooperating")), None)
+        if self.weighting in ("noncoop", "centralized") or step is None:
+            dX = X - xref
+            e = np.sqrt(np.einsum("ij,ij->i", dX, dX))
+        if self.weighting in ("noncoop", "centralized"):
+            mu = self.mu0 + e
+            xhat = S.mean(axis=0) if self.weighting == "noncoop" else T[0].copy()
+            xcoop = xhat.copy()
+            coop_flags[:] = [not ag.stopped for ag in agents]
+        elif step is not None:
+            mu, xhat, xcoop = step.mu.copy(), step.xhat.copy(), step.xtilde.copy()
+            e = step.error_norm.copy()
+        else:  # nobody cooperates (waiting or stopped): the safe stop commands zero
+            mu, xhat, xcoop = self.mu0 + e, np.zeros(6), np.zeros(6)
+        self.diagnostics = CycleDiagnostics(
+            now, xref, X, xcoop, mu, e, am, ao, aj, manip, margin, T, coop_flags, S, xhat,
+            mismatch)
+
+    def _diagnose_reference(self, obs: list[np.ndarray], cmds: list[np.ndarray],
+                            now: float) -> None:
+        """The readable form of :meth:`_diagnose` (tests compare the two)."""
         n = len(self.agents)
         ix = self.obs_index
         xref = obs[0][ix["xdot_ref"]].copy()
@@ -617,6 +697,10 @@ def _split_theta_coordinator(tpik, theta2: float, solver_kwargs: dict):
         def solve(self, a, J, xbar, out=None):
             s = solver2 if a[0] > 0.0 else solver1
             return s.solve(a, J, xbar, out=out)
+
+        def solve_prepared(self, a, J, xbar, out=None):
+            s = solver2 if a[0] > 0.0 else solver1
+            return s.solve_prepared(a, J, xbar, out=out)
 
     c._solver = _Switch()
 

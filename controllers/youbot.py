@@ -497,6 +497,50 @@ def quat_to_rotation(quat, out: np.ndarray | None = None) -> np.ndarray:
     return R
 
 
+@njit(cache=True)
+def _quat_to_rotation_kernel(quat, out):
+    """:func:`quat_to_rotation` compiled (the same operations in the same order); returns
+    False, leaving ``out`` untouched, for a non-finite or zero quaternion."""
+    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (math.isfinite(n) and n > 1e-12):
+        return False
+    w, x, y, z = w / n, x / n, y / n, z / n
+    out[0, 0] = 1 - 2 * (y * y + z * z)
+    out[0, 1] = 2 * (x * y - w * z)
+    out[0, 2] = 2 * (x * z + w * y)
+    out[1, 0] = 2 * (x * y + w * z)
+    out[1, 1] = 1 - 2 * (x * x + z * z)
+    out[1, 2] = 2 * (y * z - w * x)
+    out[2, 0] = 2 * (x * z - w * y)
+    out[2, 1] = 2 * (y * z + w * x)
+    out[2, 2] = 1 - 2 * (x * x + y * y)
+    return True
+
+
+def quat_to_rotation_into(quat: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Fast path of :func:`quat_to_rotation` for a float64 (4,) ``quat`` and a (3, 3)
+    ``out`` (the control loop's); same result, same ValueError."""
+    if not _quat_to_rotation_kernel(quat, out):
+        raise ValueError(f"quaternion must be finite and non-zero, got {quat!r}")
+    return out
+
+
+@njit(cache=True)
+def _obstacle_rows_kernel(rows, eta, out):
+    for k in range(rows.shape[0]):
+        out[k, 0] = eta[0] + rows[k, 0]
+        out[k, 1] = eta[1] + rows[k, 1]
+        out[k, 2] = rows[k, 2] if rows[k, 3] > 0.5 else -1.0
+
+
+def obstacles_into(rows: np.ndarray, eta: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Fast path of :func:`obstacles_from_observation`: float64 ``rows`` (K, 4), ``eta`` (3,)
+    and ``out`` (K, 3) of matching K, not checked; same values."""
+    _obstacle_rows_kernel(rows, eta, out)
+    return out
+
+
 def obstacles_from_observation(rows, eta) -> np.ndarray:
     """World obstacle rows ``[cx, cy, radius]`` (K, 3) from the observation's rows
     ``(dx, dy, radius, valid)`` (K, 4): centre minus base position in world axes, see

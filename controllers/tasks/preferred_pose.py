@@ -34,11 +34,16 @@ class PreferredPoseTask(Task):
         self.gain = check_positive("gain", gain)
         self.max_rate = check_positive("max_rate", max_rate, allow_inf=True)
         self.activation[:] = 1.0
+        self._all_joints = self.joints.tolist() == [0, 1, 2, 3, 4]
         for row, j in enumerate(self.joints):
             self.jacobian[row, j] = 1.0
 
     def update(self, state) -> None:
-        self.x[:] = state.q[self.joints]
-        np.subtract(self.preferred[self.joints], self.x, out=self.reference_rate)
+        if self._all_joints:  # the default: the same values without two fancy indexings
+            self.x[:] = state.q
+            np.subtract(self.preferred, self.x, out=self.reference_rate)
+        else:
+            self.x[:] = state.q[self.joints]
+            np.subtract(self.preferred[self.joints], self.x, out=self.reference_rate)
         self.reference_rate *= self.gain
         saturate(self.reference_rate, self.max_rate)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from controllers.tasks.base import Task, check_positive, saturate
@@ -24,13 +26,16 @@ class ToolVelocityTask(Task):
 
     def set_reference(self, twist) -> None:
         t = np.asarray(twist, dtype=float)
-        if t.shape != (6,) or not np.all(np.isfinite(t)):
+        if t.shape != (6,) or not np.isfinite(t).all():
             raise ValueError(f"tool twist must be a finite (6,) vector, got {twist!r}")
         self.twist[:] = t
 
     def update(self, state) -> None:
         self.jacobian[:] = state.tool_jacobian
         self.reference_rate[:] = self.twist
-        saturate(self.reference_rate[:3], self.max_linear)
-        saturate(self.reference_rate[3:], self.max_angular)
+        # unbounded by default: skip the no-op saturations (this runs a few times per cycle)
+        if self.max_linear != math.inf:
+            saturate(self.reference_rate[:3], self.max_linear)
+        if self.max_angular != math.inf:
+            saturate(self.reference_rate[3:], self.max_angular)
         self.x[:] = self.reference_rate
