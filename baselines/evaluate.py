@@ -310,11 +310,19 @@ def evaluate(scenario: str, policy_spec: str, episodes: int = 1, seed: int = 0, 
     (:class:`baselines.video.VideoRecorder`)."""
     if int(episodes) != episodes or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
-    render_mode = "rgb_array" if video_path is not None else None
+    env_kwargs = dict(env_kwargs or {})
+    render_mode = None
+    if video_path is not None:
+        # the video's frame size (CPU rendering costs ~4x more at the env's default 640x480)
+        from baselines.video import VIDEO_HEIGHT, VIDEO_WIDTH
+
+        render_mode = "rgb_array"
+        env_kwargs.setdefault("width", VIDEO_WIDTH)
+        env_kwargs.setdefault("height", VIDEO_HEIGHT)
     env = make_env(scenario, n_agents=n_agents, randomize=randomize,
                    obstacle_near=obstacle_near, base_time_constant=base_time_constant,
                    base_noise=base_noise, max_cycles=max_cycles, render_mode=render_mode,
-                   **(env_kwargs or {}))
+                   **env_kwargs)
     kw = dict(policy_kwargs or {})
     if not policy_spec.startswith("residual:") or channel_loss or channel_delay or \
             channel_jitter:
