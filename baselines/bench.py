@@ -7,7 +7,30 @@ Each benchmark lives in its own module (``bench_env``, ``bench_tpik``, ``bench_p
 from __future__ import annotations
 
 import importlib
+import os
 import sys
+
+#: thread pools that must be single-threaded before numpy/numba load them (one-core figures)
+THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+               "NUMBA_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
+
+
+def single_thread() -> None:
+    """Set every thread-pool size to 1; call before numpy is imported."""
+    for var in THREAD_VARS:
+        os.environ[var] = "1"
+
+
+def pin_one_core() -> str:
+    """Pin this process to one CPU where the OS allows it; returns what was done, for printing."""
+    if not hasattr(os, "sched_setaffinity"):
+        return "not pinned (no sched_setaffinity)"
+    core = max(os.sched_getaffinity(0))
+    try:
+        os.sched_setaffinity(0, {core})
+    except OSError as exc:  # containers may forbid it
+        return f"not pinned ({exc})"
+    return f"pinned to core {core}"
 
 BENCHMARKS = {
     "env": ("baselines.bench_env", "control cycles/s of the parallel env vs raw mj_step"),

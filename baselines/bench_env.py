@@ -3,16 +3,21 @@
 Both loops run the same compiled model with the same number of physics substeps per control
 cycle; the env loop sends zero actions through ``env.step`` (validation, command rotation,
 observations, infos, rewards), the raw loop calls ``mujoco.mj_step(model, data, nstep)``. The
-overhead is ``env_time / raw_time - 1`` (target: <= 25 %).
+overhead is ``env_time / raw_time - 1`` (target: <= 25 %). Like the other benchmarks it runs
+single-threaded and pinned to one core.
 """
 
 from __future__ import annotations
 
-import argparse
-import time
+from baselines.bench import pin_one_core, single_thread
 
-import mujoco
-import numpy as np
+single_thread()  # before numpy/numba load their thread pools
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
 
 
 def _bench_env(env, cycles: int) -> float:
@@ -42,6 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cycles", type=int, default=5000, help="control cycles per repeat")
     parser.add_argument("--repeats", type=int, default=5, help="best of this many repeats")
     args = parser.parse_args(argv)
+    pin = pin_one_core()
 
     import coop_env
 
@@ -57,7 +63,8 @@ def main(argv: list[str] | None = None) -> int:
     raw_rate = args.cycles / min(t_raw)
     sub = env.unwrapped.n_substeps
     print(f"scenario={args.scenario} n_agents={args.n_agents} substeps={sub} "
-          f"(physics {env.unwrapped.physics_hz:g} Hz, control {env.unwrapped.control_hz:g} Hz)")
+          f"(physics {env.unwrapped.physics_hz:g} Hz, control {env.unwrapped.control_hz:g} Hz), "
+          f"single thread, {pin}")
     print(f"env  step (zero actions): {env_rate:10.0f} control cycles/s "
           f"({1e6 / env_rate:7.1f} us/cycle)")
     print(f"raw  mj_step x{sub}:        {raw_rate:10.0f} control cycles/s "

@@ -14,11 +14,9 @@ Episodes that end (goal, collision) are reset; the reset is not timed.
 
 from __future__ import annotations
 
-import os
+from baselines.bench import pin_one_core, single_thread
 
-for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
-             "NUMBA_NUM_THREADS", "VECLIB_MAXIMUM_THREADS"):
-    os.environ[_var] = "1"  # before numpy/numba load their thread pools
+single_thread()  # before numpy/numba load their thread pools
 
 import argparse  # noqa: E402
 import time  # noqa: E402
@@ -26,18 +24,6 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 POLICIES = ("tpik", "equal", "noncoop", "centralized")
-
-
-def _pin_one_core() -> str:
-    if not hasattr(os, "sched_setaffinity"):
-        return "not pinned (no sched_setaffinity)"
-    cores = sorted(os.sched_getaffinity(0))
-    core = cores[-1]
-    try:
-        os.sched_setaffinity(0, {core})
-    except OSError as exc:  # containers may forbid it
-        return f"not pinned ({exc})"
-    return f"pinned to core {core}"
 
 
 def run_cycles(env, policy, cycles: int, obs, *, seed: int):
@@ -77,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--n-agents must be >= 2")
     if args.cycles < 1 or args.repeats < 1 or args.warmup < 0:
         parser.error("--cycles and --repeats must be >= 1, --warmup >= 0")
-    pin = "not pinned (--no-pin)" if args.no_pin else _pin_one_core()
+    pin = "not pinned (--no-pin)" if args.no_pin else pin_one_core()
 
     t_start = time.perf_counter()
     import coop_env

@@ -13,12 +13,12 @@ the numba/OpenMP/BLAS thread counts to 1 before numpy is imported.
 
 from __future__ import annotations
 
-import os
+from baselines.bench import pin_one_core, single_thread
 
-for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-    os.environ[_var] = "1"
+single_thread()  # before numpy/numba load their thread pools
 
 import argparse  # noqa: E402
+import os  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
@@ -94,14 +94,6 @@ def bench_coordinated_cycle(reps: int, warmup: int, seed: int) -> float | None:
     return median_time(make_case(seed), reps, warmup)
 
 
-def _pin_one_core() -> str:
-    if not hasattr(os, "sched_setaffinity"):
-        return "not pinned (no sched_setaffinity on this platform)"
-    cpu = min(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {cpu})
-    return f"pinned to CPU {cpu}"
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="coop-env bench tpik", description=__doc__.split("\n")[0])
     parser.add_argument("--reps", type=int, default=2000, help="timed repetitions per figure")
@@ -111,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.reps < 1 or args.warmup < 0:
         parser.error("--reps must be >= 1 and --warmup >= 0")
 
-    pin = _pin_one_core()
+    pin = pin_one_core()
     t0 = time.perf_counter()
     from controllers import TPIKSolver, solve_tpik  # numba cache load / first compile
 
