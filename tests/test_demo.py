@@ -1,25 +1,10 @@
 """``coop-env demo`` (short version) and ``coop-env bench policy`` smoke runs."""
 
 import json
-import os
 
 import numpy as np
 import pytest
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-
-def _renderable():
-    try:
-        import mujoco
-
-        m = mujoco.MjModel.from_xml_string("<mujoco/>")
-        r = mujoco.Renderer(m, 8, 8)
-        r.close()
-        return True
-    except Exception:  # no GL on this machine
-        return False
-
+from conftest import needs_gl
 
 EPISODE_KEYS = {"success", "collision", "grasp_broken", "cooperation_stopped", "time_to_goal_s",
                 "min_clearance_m", "min_manipulability", "internal_force_max_N",
@@ -56,7 +41,7 @@ def test_short_demo_writes_summary_trace_and_figures(n_agents, tmp_path, capsys)
     assert "goal reached: NO" in text and "summary.json" in text and "youbot_b" in text
 
 
-@pytest.mark.skipif(not _renderable(), reason="no OpenGL context (set MUJOCO_GL)")
+@needs_gl
 def test_short_demo_with_video(tmp_path):
     import imageio.v2 as imageio
 

@@ -1,28 +1,12 @@
 """Headless rendering (MUJOCO_GL=egl): rgb_array and depth_array frames."""
 
-import os
-
 import numpy as np
 import pytest
+from conftest import needs_gl
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import coop_env
 
-import coop_env  # noqa: E402
-
-
-def _renderable():
-    try:
-        import mujoco
-
-        m = mujoco.MjModel.from_xml_string("<mujoco/>")
-        r = mujoco.Renderer(m, 8, 8)
-        r.close()
-        return True
-    except Exception:  # no GL on this machine
-        return False
-
-
-pytestmark = pytest.mark.skipif(not _renderable(), reason="no OpenGL context (set MUJOCO_GL)")
+pytestmark = needs_gl
 
 
 def test_rgb_array_frames_show_the_scene_and_follow_it():

@@ -1,29 +1,11 @@
 """MP4 recording through the env's rgb_array renderer (baselines.video), headless."""
 
-import os
-
 import numpy as np
 import pytest
+from conftest import needs_gl
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-import coop_env  # noqa: E402
-from baselines.video import VideoRecorder  # noqa: E402
-
-
-def _renderable():
-    try:
-        import mujoco
-
-        m = mujoco.MjModel.from_xml_string("<mujoco/>")
-        r = mujoco.Renderer(m, 8, 8)
-        r.close()
-        return True
-    except Exception:  # no GL on this machine
-        return False
-
-
-needs_gl = pytest.mark.skipif(not _renderable(), reason="no OpenGL context (set MUJOCO_GL)")
+import coop_env
+from baselines.video import VideoRecorder
 
 
 @needs_gl
