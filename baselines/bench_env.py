@@ -44,8 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="coop-env bench env", description=__doc__.split("\n")[0])
     parser.add_argument("--scenario", default="obstacle", choices=["teleop", "obstacle"])
     parser.add_argument("--n-agents", type=int, default=2)
-    parser.add_argument("--cycles", type=int, default=5000, help="control cycles per repeat")
-    parser.add_argument("--repeats", type=int, default=5, help="best of this many repeats")
+    parser.add_argument("--cycles", type=int, default=3000, help="control cycles per repeat")
+    parser.add_argument("--repeats", type=int, default=12,
+                        help="best of this many interleaved repeats (noisy on a shared box)")
     args = parser.parse_args(argv)
     pin = pin_one_core()
 

@@ -179,3 +179,30 @@ def position_loop(goal, z0, tilt0, gain, v_max, w_max, pos, mat, out):
     ey = scale * (re[0, 2] - re[2, 0])
     out[3] = min(max(gain * ex, -w_max), w_max)
     out[4] = min(max(gain * ey, -w_max), w_max)
+
+
+@njit(cache=True)
+def after_step(qpos, qvel, xpos, xquat, xmat, efc_j, efc_force, nv, obj_body, obj_dof, index,
+               obst, grasp, goal, box_half, ref_old, ref_new, wrench, twist, obs, clearance):
+    """Everything a control cycle computes after ``mj_step``, in one compiled call.
+
+    One numba dispatch costs about as much as the arithmetic it runs, so :func:`measure`,
+    :func:`load_summary`, the goal error and :func:`observe` run here together (each exactly
+    as when called alone). The load summary compares the twist with ``ref_old`` (the reference
+    the cycle was driven by); the observations carry ``ref_new`` (the next cycle's).
+    Each array argument adds ~0.1 us of dispatch, so the per-agent address arrays come packed
+    as ``index`` (N, 16) = [qpos_arm | dof_arm | qpos_base | dof_base] and the grasp transform
+    as ``grasp`` (N, 7) = [grasp_pos | grasp_quat].
+    Returns ``(f_max, t_max, f_sum, track, ex, ey, yaw_err)``; the caller takes the goal
+    distance with Python's ``math.hypot``, whose correctly rounded result differs in the last
+    bit from the C library's ``hypot`` that numba calls.
+    """
+    measure(qvel, xmat, efc_j, efc_force, nv, obj_body, obj_dof, wrench, twist)
+    fmax, tmax, fsum, track = load_summary(wrench, twist, ref_old)
+    ex, ey = goal[0] - xpos[obj_body, 0], goal[1] - xpos[obj_body, 1]
+    r = xmat[obj_body]
+    yaw_err = (goal[2] - math.atan2(r[3], r[0]) + math.pi) % (2 * math.pi) - math.pi
+    observe(qpos, qvel, xpos, xquat, index[:, 0:5], index[:, 5:10], index[:, 10:13],
+            index[:, 13:16], obj_body, obst, grasp[:, 0:3], grasp[:, 3:7], ref_new, goal,
+            box_half, obs, clearance)
+    return fmax, tmax, fsum, track, ex, ey, yaw_err

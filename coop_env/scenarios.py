@@ -14,9 +14,12 @@ the object frame origin), which the environment broadcasts in every agent's obse
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Sequence
 
 import numpy as np
+
+from coop_env._kernels import position_loop
 
 #: Default operator profile (section 4 of the paper, Fig. 5c/6): hold still, then tilt the
 #: object about world x (no linear velocity: the reference has zero z) so that youbot_b's end
@@ -63,6 +66,8 @@ class TeleopProfile:
 
     def __init__(self, profile: Sequence = DEFAULT_TELEOP_PROFILE):
         self.ends, self.twists = validate_profile(profile)
+        # Python floats for bisect: np.searchsorted on a scalar costs ~1 us per control cycle
+        self._ends_list = self.ends.tolist()
 
     @property
     def duration(self) -> float:
@@ -72,8 +77,8 @@ class TeleopProfile:
         pass
 
     def __call__(self, t: float, object_pos: np.ndarray, object_mat: np.ndarray) -> np.ndarray:
-        k = int(np.searchsorted(self.ends, t, side="right"))
-        if k >= len(self.ends):
+        k = bisect.bisect_right(self._ends_list, t)  # == np.searchsorted(side="right")
+        if k >= len(self._ends_list):
             return np.zeros(6)
         return self.twists[k].copy()
 
@@ -92,6 +97,14 @@ def _rotvec(r: np.ndarray) -> np.ndarray:
     if s < 1e-9:
         return 0.5 * w
     return w * angle / (2 * s)
+
+
+_F64 = np.dtype(np.float64)
+
+
+def _is_f64_c(a) -> bool:
+    # identity test on the dtype: cheap, and a miss only costs a (value-preserving) copy
+    return type(a) is np.ndarray and a.dtype is _F64 and a.flags.c_contiguous
 
 
 def _rot_z(a: float) -> np.ndarray:
@@ -126,12 +139,13 @@ class GoalPositionLoop:
         self.tilt0 = _rot_z(-object_yaw(mat)) @ mat
 
     def __call__(self, t: float, object_pos: np.ndarray, object_mat: np.ndarray) -> np.ndarray:
-        from coop_env._kernels import position_loop
-
-        out = np.zeros(6)
+        out = np.zeros(6)  # fresh: the caller may keep it (the env stores it as xdot_ref)
+        # the env passes MjData's float64 C-contiguous views: skip the conversion copies
+        if not (_is_f64_c(object_pos) and _is_f64_c(object_mat)):  # lists etc.: as before
+            object_pos = np.ascontiguousarray(object_pos, dtype=np.float64)
+            object_mat = np.ascontiguousarray(object_mat, dtype=np.float64)
         position_loop(self.goal, self.z0, self.tilt0, self.gain, self.v_max, self.w_max,
-                      np.ascontiguousarray(object_pos, dtype=np.float64),
-                      np.ascontiguousarray(object_mat, dtype=np.float64), out)
+                      object_pos, object_mat, out)
         return out
 
     def reference_numpy(self, object_pos: np.ndarray, object_mat: np.ndarray) -> np.ndarray:

@@ -252,6 +252,9 @@ class CoopTransportEnv(ParallelEnv):
         self._obst = np.zeros((0, 3))
         self._grasp_pos = np.zeros((self.n, 3))
         self._grasp_quat = np.zeros((self.n, 4))
+        self._grasp = np.zeros((self.n, 7))  # [grasp_pos | grasp_quat] for kn.after_step
+        self._index = np.ascontiguousarray(np.concatenate(  # packed for kn.after_step
+            [h.qpos_arm, h.dof_arm, h.qpos_base, h.dof_base], axis=1), dtype=np.int64)
         self._wrench = np.zeros((self.n, 6))
         self._base_cmd = np.zeros((self.n, 3))
         self._twist = np.zeros(6)
@@ -264,6 +267,12 @@ class CoopTransportEnv(ParallelEnv):
         d = self.data
         self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
         self._xpos, self._xquat, self._xmat = d.xpos, d.xquat, d.xmat
+        self._obj_pos = d.xpos[h.object_body]
+        self._obj_mat = d.xmat[h.object_body].reshape(3, 3)
+        self._nv = self.model.nv
+        self._is_obstacle = self.scenario == "obstacle"
+        # numpy scalars, not floats: the comparisons must keep giving np.bool_ as before
+        self._goal_tol_xy, self._goal_tol_yaw = self.goal_tolerance[0], self.goal_tolerance[1]
         self._last_frame = 0.0
         self._renderer = None
         self._depth_renderer = None
@@ -335,6 +344,8 @@ class CoopTransportEnv(ParallelEnv):
         placed_goal = goal if goal is not None else np.zeros(3)
         self._grasp_pos, self._grasp_quat = scn.place_scene(
             self.scene, self.data, bases, arms, obst, placed_goal)
+        self._grasp = np.ascontiguousarray(np.hstack([self._grasp_pos, self._grasp_quat]),
+                                           dtype=np.float64)
         d = self.data
         obj = self.scene.object_body
         if goal is None:  # teleop: the goal is the object's start pose
@@ -410,25 +421,28 @@ class CoopTransportEnv(ParallelEnv):
             raise ValueError(f"action of agent {self.possible_agents[bad]!r} contains NaN "
                              f"or inf")
         d = self.data
-        mujoco.mj_step(self.model, d, nstep=self.n_substeps)
+        mujoco.mj_step(self.model, d, self.n_substeps)  # positional: pybind11 kwargs cost
         self._cycle += 1
-        kn.measure(self._qvel, self._xmat, d.efc_J, d.efc_force, self.model.nv,
-                   h.object_body, h.object_dof, self._wrench, self._twist)
+        # the next cycle's reference first (it needs only the new pose), then one compiled
+        # call for wrenches, twist, load summary (against the reference of this cycle), goal
+        # error and observations: each extra numba dispatch costs ~0.5-1 us
+        ref_old = self._xdot_ref
+        self._xdot_ref = self._reference_now()
+        f_max, t_max, f_sum, track, ex, ey, yaw_err = kn.after_step(
+            self._qpos, self._qvel, self._xpos, self._xquat, self._xmat, d.efc_J, d.efc_force,
+            self._nv, h.object_body, h.object_dof, self._index, self._obst, self._grasp,
+            self._goal, rb.BASE_BOX_HALF, ref_old, self._xdot_ref, self._wrench, self._twist,
+            self._obs, self._clear)
+        dist = math.hypot(ex, ey)  # Python's, as before (see kn.after_step)
         collision = self._collisions()
-        xm = self._xmat[h.object_body]
-        ox, oy = self._xpos[h.object_body, 0], self._xpos[h.object_body, 1]
-        ex, ey = self._goal[0] - ox, self._goal[1] - oy
-        dist = math.hypot(ex, ey)
-        yaw_err = (self._goal[2] - math.atan2(xm[3], xm[0]) + math.pi) % (2 * math.pi) - math.pi
-        f_max, t_max, f_sum, track = kn.load_summary(self._wrench, self._twist, self._xdot_ref)
         overload = f_max > self._f_limit or t_max > self._t_limit
         any_collision = collision is not self._no_hit and bool(collision.any())
-        reached = (self.scenario == "obstacle" and dist < self.goal_tolerance[0]
-                   and abs(yaw_err) < self.goal_tolerance[1])
+        reached = (self._is_obstacle and dist < self._goal_tol_xy
+                   and abs(yaw_err) < self._goal_tol_yaw)
         terms = {
             "tracking": -track,
             "internal": -0.1 * f_sum / self._f_limit,
-            "progress": 10.0 * (self._prev_dist - dist) if self.scenario == "obstacle" else 0.0,
+            "progress": 10.0 * (self._prev_dist - dist) if self._is_obstacle else 0.0,
             "collision": -10.0 if any_collision else 0.0,
             "overload": -10.0 if overload else 0.0,
             "goal": 10.0 if reached else 0.0,
@@ -437,8 +451,7 @@ class CoopTransportEnv(ParallelEnv):
         reward = sum(terms.values())
         terminated = reached or any_collision or overload
         truncated = (not terminated) and self._cycle >= self.max_cycles
-        self._xdot_ref = self._reference_now()
-        obs = self._observe()
+        obs = self._copy_obs()
         infos = self._infos(collision, terms, np.array([ex, ey, yaw_err]))
         if terminated or truncated:
             reason = ("goal" if reached else "collision" if any_collision else
@@ -459,10 +472,8 @@ class CoopTransportEnv(ParallelEnv):
     # measurements
     # -----------------------------------------------------------------------------------------
     def _reference_now(self) -> np.ndarray:
-        obj = self.scene.object_body
-        t = self._cycle / self.control_hz
-        return np.asarray(self.reference(t, self._xpos[obj], self._xmat[obj].reshape(3, 3)),
-                          dtype=np.float64)
+        return np.asarray(self.reference(self._cycle / self.control_hz, self._obj_pos,
+                                         self._obj_mat), dtype=np.float64)
 
     def _measure(self) -> None:
         d, h = self.data, self.scene
@@ -487,6 +498,10 @@ class CoopTransportEnv(ParallelEnv):
                    h.qpos_base, h.dof_base, h.object_body, self._obst, self._grasp_pos,
                    self._grasp_quat, self._xdot_ref, self._goal, rb.BASE_BOX_HALF, self._obs,
                    self._clear)
+        return self._copy_obs()
+
+    def _copy_obs(self) -> dict[str, np.ndarray]:
+        # one copy per cycle: callers may keep the returned arrays across steps
         out = self._obs.copy()
         return {a: out[i] for i, a in enumerate(self.agents)}
 
@@ -495,10 +510,11 @@ class CoopTransportEnv(ParallelEnv):
         wrench = self._wrench.copy()
         cmd = self._base_cmd.copy()
         clear = self._clear.tolist()
+        hit = collision.tolist()  # Python bools, as bool(collision[i]) but in one call
         twist = self._twist.copy()
         return {
             a: {"grasp_wrench": wrench[i], "clearance": clear[i],
-                "collision": bool(collision[i]), "time": t, "object_twist": twist,
+                "collision": hit[i], "time": t, "object_twist": twist,
                 "goal_error": goal_error, "base_cmd_world": cmd[i], "reward_terms": terms}
             for i, a in enumerate(self.agents)
         }
