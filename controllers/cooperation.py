@@ -38,6 +38,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from controllers._fast import _chol
+
 __all__ = [
     "RANK_ATOL",
     "RANK_RTOL",
@@ -186,23 +188,8 @@ def _clearly_full_rank_kernel(J, tau_rel):
     # s_max >= sqrt(trace / m) must clear RANK_ATOL by far
     if not tr > 1e-20:
         return False
-    tau = tau_rel * tr
-    for i in range(m):
-        G[i, i] -= tau
-    for j in range(m):  # in-place lower Cholesky
-        d = G[j, j]
-        for k in range(j):
-            d -= G[j, k] * G[j, k]
-        if not d > 0.0:
-            return False
-        d = np.sqrt(d)
-        G[j, j] = d
-        for i in range(j + 1, m):
-            acc = G[i, j]
-            for k in range(j):
-                acc -= G[i, k] * G[j, k]
-            G[i, j] = acc / d
-    return True
+    # the solver's Cholesky of G - tau I (reads the lower triangle only)
+    return _chol(G, m, tau_rel * tr, np.empty((m, m)))
 
 
 def _clearly_full_rank(J: np.ndarray) -> bool:

@@ -139,19 +139,11 @@ class YouBotReachEnv(gymnasium.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or "
                              f"None, got {render_mode!r}")
-        if not isinstance(max_cycles, int | np.integer) or max_cycles < 1:
-            raise ValueError(f"max_cycles must be a positive int, got {max_cycles!r}")
-        for name, value in (("control_hz", control_hz), ("physics_hz", physics_hz),
-                            ("position_tolerance", position_tolerance),
+        substeps = scn.check_timing(max_cycles, control_hz, physics_hz, base_noise)
+        for name, value in (("position_tolerance", position_tolerance),
                             ("attitude_tolerance", attitude_tolerance)):
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be > 0, got {value!r}")
-        substeps = physics_hz / control_hz
-        if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
-            raise ValueError(f"physics_hz ({physics_hz}) must be an integer multiple of "
-                             f"control_hz ({control_hz})")
-        if not np.isfinite(base_noise) or base_noise < 0:
-            raise ValueError(f"base_noise must be >= 0, got {base_noise!r}")
         if not np.isfinite(success_hold) or success_hold < 0:
             raise ValueError(f"success_hold must be >= 0, got {success_hold!r}")
         if not isinstance(max_obstacles, int | np.integer) or max_obstacles < 1:
@@ -164,7 +156,7 @@ class YouBotReachEnv(gymnasium.Env):
         self.width, self.height = int(width), int(height)
         self.max_cycles = int(max_cycles)
         self.control_hz, self.physics_hz = float(control_hz), float(physics_hz)
-        self.n_substeps = int(round(substeps))
+        self.n_substeps = substeps
         self.base_noise = float(base_noise)
         self.base_time_constant = float(base_time_constant)
         self.target_distance = (lo, hi)

@@ -111,6 +111,25 @@ def add_robots(spec: mujoco.MjSpec, agents: list[str], params: rb.RobotParams) -
         spec.attach(rb.build_youbot_spec(params), prefix=name + "/", frame=frame)
 
 
+def check_timing(max_cycles, control_hz: float, physics_hz: float, base_noise: float) -> int:
+    """Validate the arguments every env shares; returns the physics substeps per control cycle.
+
+    ``physics_hz`` must be an integer multiple of ``control_hz`` so that one ``step`` holds the
+    commands for a whole number of physics steps."""
+    if not isinstance(max_cycles, int | np.integer) or max_cycles < 1:
+        raise ValueError(f"max_cycles must be a positive int, got {max_cycles!r}")
+    for name, value in (("control_hz", control_hz), ("physics_hz", physics_hz)):
+        if not np.isfinite(value) or value <= 0:
+            raise ValueError(f"{name} must be > 0, got {value!r}")
+    substeps = physics_hz / control_hz
+    if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
+        raise ValueError(f"physics_hz ({physics_hz}) must be an integer multiple of "
+                         f"control_hz ({control_hz})")
+    if not np.isfinite(base_noise) or base_noise < 0:
+        raise ValueError(f"base_noise must be >= 0, got {base_noise!r}")
+    return int(round(substeps))
+
+
 def check_obstacles(obstacles, max_obstacles: int) -> np.ndarray | None:
     """Validate user obstacles ``[(x, y, radius), ...]`` -> (k, 3) array (None passes through)."""
     if obstacles is None:

@@ -165,17 +165,7 @@ class CoopTransportEnv(ParallelEnv):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or "
                              f"None, got {render_mode!r}")
-        if not isinstance(max_cycles, int | np.integer) or max_cycles < 1:
-            raise ValueError(f"max_cycles must be a positive int, got {max_cycles!r}")
-        for name, value in (("control_hz", control_hz), ("physics_hz", physics_hz)):
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"{name} must be > 0, got {value!r}")
-        substeps = physics_hz / control_hz
-        if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
-            raise ValueError(f"physics_hz ({physics_hz}) must be an integer multiple of "
-                             f"control_hz ({control_hz})")
-        if not np.isfinite(base_noise) or base_noise < 0:
-            raise ValueError(f"base_noise must be >= 0, got {base_noise!r}")
+        substeps = scn.check_timing(max_cycles, control_hz, physics_hz, base_noise)
         if reference not in ("auto", "profile", "position_loop", "keyboard"):
             raise ValueError(f"reference must be 'auto', 'profile', 'position_loop' or "
                              f"'keyboard', got {reference!r}")
@@ -186,7 +176,7 @@ class CoopTransportEnv(ParallelEnv):
         self.width, self.height = int(width), int(height)
         self.max_cycles = int(max_cycles)
         self.control_hz, self.physics_hz = float(control_hz), float(physics_hz)
-        self.n_substeps = int(round(substeps))
+        self.n_substeps = substeps
         self.base_noise = float(base_noise)
         self.randomize = bool(randomize)
         self.wrench_limit = np.asarray(wrench_limit, dtype=np.float64)
