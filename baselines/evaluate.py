@@ -388,6 +388,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--base-time-constant", type=float, default=None)
     p.add_argument("--base-noise", type=float, default=None)
     p.add_argument("--max-cycles", type=int, default=None)
+    p.add_argument("--reference-accel", type=float, nargs=2, default=None,
+                   metavar=("A_LIN", "A_ANG"),
+                   help="limit the reference's acceleration [m/s^2, rad/s^2] (default: off)")
     p.add_argument("--json", default=None, help="write episodes + summary here")
     p.add_argument("--trace", default=None, help="write the first episode's trace (.npz)")
     p.add_argument("--plots", default=None, help="draw Fig. 6 / Fig. 8 panels into this folder")
@@ -427,7 +430,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             base_time_constant=args.base_time_constant, base_noise=args.base_noise,
             max_cycles=args.max_cycles, record_trace=bool(args.trace or args.plots),
             video_path=args.video, progress=not args.no_progress,
-            policy_kwargs=policy_kwargs)
+            policy_kwargs=policy_kwargs,
+            env_kwargs=({"reference_accel": tuple(args.reference_accel)}
+                        if args.reference_accel else None))
     except ValueError as exc:
         print(f"coop-env evaluate: {exc}", file=sys.stderr)
         return 2

@@ -10,6 +10,9 @@ the object frame origin), which the environment broadcasts in every agent's obse
   the object's x, y and yaw toward the goal, holding z, roll and pitch at their start values.
 - :class:`KeyboardReference` (``reference="keyboard"``): a person drives the object live through
   MuJoCo's viewer (human render mode).
+- :class:`AccelerationLimited` (``reference_accel=(a_lin, a_ang)``): wraps any of them so the twist
+  changes by at most ``a * dt`` per control cycle, as a real operator's joystick or a mission
+  layer would; off by default.
 """
 
 from __future__ import annotations
@@ -233,3 +236,38 @@ def default_obstacles(base_xy_near: np.ndarray, goal: np.ndarray,
     away = n if float(n @ start) >= 0.0 else -n
     c = start + fraction * d + lateral * n + outward * away
     return np.array([[c[0], c[1], radius]])
+
+
+class AccelerationLimited:
+    """Acceleration limit on any reference generator: per control cycle each linear component
+    changes by at most ``a_lin * dt`` (m/s) and each angular one by ``a_ang * dt`` (rad/s).
+
+    Steps of the inner reference (the start of the position loop, teleop segment changes) then
+    become ramps, so the bases are not asked for a velocity jump they can only follow with a
+    lag: with a lagging base, Algorithm 1 asks each 5-joint arm to make up the difference,
+    which it cannot do exactly for a sideways motion (README, "Six policies")."""
+
+    def __init__(self, inner, a_lin: float, a_ang: float, dt: float):
+        for name, value in (("a_lin", a_lin), ("a_ang", a_ang), ("dt", dt)):
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"reference_accel: {name} must be > 0, got {value!r}")
+        self.inner = inner
+        self.max_step = np.array([a_lin] * 3 + [a_ang] * 3, dtype=np.float64) * float(dt)
+        self._last = np.zeros(6)
+
+    @property
+    def duration(self) -> float:  # teleop profiles
+        return self.inner.duration
+
+    @property
+    def key_callback(self):  # keyboard teleoperation
+        return getattr(self.inner, "key_callback", None)
+
+    def reset(self, object_pose, goal) -> None:
+        self.inner.reset(object_pose, goal)
+        self._last = np.zeros(6)  # every episode starts at rest
+
+    def __call__(self, t: float, object_pos: np.ndarray, object_mat: np.ndarray) -> np.ndarray:
+        target = np.asarray(self.inner(t, object_pos, object_mat), dtype=np.float64)
+        self._last = self._last + np.clip(target - self._last, -self.max_step, self.max_step)
+        return self._last.copy()

@@ -60,6 +60,9 @@ class CoopTransportEnv(ParallelEnv):
       joints 2-4 +-0.08 rad around the default), and for ``obstacle`` the goal
       (x in [3.5, 4.5], y in [-0.5, 0.5], yaw in [-0.3, 0.3]) and the obstacle (radius
       [0.10, 0.20] m, at 35-65 % of the near agent's path, +-0.15 m sideways).
+    - ``reference_accel=(a_lin, a_ang)`` (m/s^2, rad/s^2; default None: off) limits how fast
+      the desired twist may change (:class:`coop_env.scenarios.AccelerationLimited`), turning
+      the reference's steps into ramps.
 
     **Action** of each agent: ``Box(8)``, float64, the control vector ``ydot``:
 
@@ -159,6 +162,7 @@ class CoopTransportEnv(ParallelEnv):
         wrench_limit: tuple[float, float] = (150.0, 30.0),
         goal_tolerance: tuple[float, float] = (0.05, 0.05),
         position_loop: dict | None = None,
+        reference_accel: tuple[float, float] | None = None,
     ):
         if scenario not in SCENARIOS:
             raise ValueError(f"unknown scenario {scenario!r}; choose one of {SCENARIOS}")
@@ -213,6 +217,14 @@ class CoopTransportEnv(ParallelEnv):
             self.reference = sc.GoalPositionLoop(**(position_loop or {}))
         else:
             self.reference = sc.KeyboardReference()
+        if reference_accel is not None:
+            try:
+                a_lin, a_ang = reference_accel
+            except (TypeError, ValueError) as exc:
+                raise ValueError("reference_accel must be (a_lin [m/s^2], a_ang [rad/s^2]) or "
+                                 "None") from exc
+            self.reference = sc.AccelerationLimited(self.reference, float(a_lin), float(a_ang),
+                                                    1.0 / control_hz)
 
         self.obs_index = observation_index(self.K)
         self.obs_dim = OBS_FIXED + 4 * self.K

@@ -163,3 +163,32 @@ def test_position_loop_kernel_matches_numpy_formula():
                         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
         np.testing.assert_allclose(loop(0.0, pos, mat), loop.reference_numpy(pos, mat),
                                    atol=1e-9)
+
+
+def test_reference_acceleration_limit_ramps_the_steps():
+    dt = 0.01
+    free = coop_env.parallel_env("obstacle")
+    ramped = coop_env.parallel_env("obstacle", reference_accel=(0.5, 1.0))
+    idx = free.unwrapped.obs_index["xdot_ref"]
+    zero = {a: np.zeros(8) for a in free.possible_agents}
+    o_free, _ = free.reset(seed=0)
+    o_ramp, _ = ramped.reset(seed=0)
+    # the position loop asks for its full 0.25 m/s at once; the limited one starts at 0.5 * dt
+    assert o_free["youbot_a"][idx][0] == pytest.approx(0.25)
+    assert o_ramp["youbot_a"][idx][0] == pytest.approx(0.5 * dt)
+    prev = o_ramp["youbot_a"][idx]
+    bound = np.array([0.5] * 3 + [1.0] * 3) * dt + 1e-12
+    for _ in range(80):
+        o_ramp, *_ = ramped.step(zero)
+        ref = o_ramp["youbot_a"][idx]
+        assert np.all(np.abs(ref - prev) <= bound)
+        prev = ref
+    # after the ramp (0.5 s) it has reached the loop's saturated speed
+    assert prev[0] == pytest.approx(0.25, abs=1e-9)
+    # a reset starts at rest again
+    o_ramp, _ = ramped.reset(seed=1)
+    assert abs(o_ramp["youbot_a"][idx][0]) <= 0.5 * dt + 1e-12
+    with pytest.raises(ValueError, match="reference_accel"):
+        coop_env.parallel_env("obstacle", reference_accel=(0.5, -1.0))
+    with pytest.raises(ValueError, match="reference_accel"):
+        coop_env.parallel_env("teleop", reference_accel=0.5)
