@@ -63,6 +63,9 @@ __all__ = [
     "squeeze_requests",
     "tool_velocity_mismatch",
     "tracking_errors",
+    "arm_motion_constraint",
+    "agree_on_arm_motion",
+    "ARM_AGREEMENT_RTOL",
     "WEIGHTINGS",
 ]
 
@@ -548,6 +551,69 @@ def cooperative_step(
         Xw = _as_array("xw", xw, (n, 6))
         refs += _apply_H(Hs, _apply_constraint_projector(Xw, V))
     return CooperativeStep(e, mu, xhat, stacked[0].copy(), refs)
+
+
+# ---------------------------------------------------------------------------------------------
+# Algorithm 1 across agents: what every arm can do this cycle
+# ---------------------------------------------------------------------------------------------
+#: Relative rank tolerance of the stacked arm constraints in :func:`agree_on_arm_motion`. Its
+#: rows are unit normals; two agents' normals closer than ~8 degrees (a singular value below
+#: 0.1 of the largest) count as one constraint, solved in least squares, so the correction
+#: stays within ~10 times the residual it removes instead of growing without bound.
+ARM_AGREEMENT_RTOL = 0.1
+
+#: Number of arm columns of the 6 x 8 tool Jacobian (the base's three follow).
+_N_ARM_COLS = 5
+
+
+def arm_motion_constraint(tool_jacobian, base_velocity, *, rtol: float = RANK_RTOL):
+    """The tool twists this agent's arm can produce this cycle, as linear equations.
+
+    Algorithm 1 solves the arm part (TPIK 2) against the *measured* base velocity ``v``: the
+    tool then moves at ``J_b v + J_a qdot`` (``J_a``, ``J_b``: the arm and base columns of the
+    6x8 tool Jacobian, prolonged to the object frame). A 5-joint arm spans only a 5-D subspace
+    of twists, so while the base has not reached its set-point the agent can realise a twist
+    ``x`` only if ``N (x - J_b v) = 0``, where the rows of ``N`` span the orthogonal complement
+    of ``range(J_a)`` (one row for a non-singular YouBot arm; more at arm singularities).
+
+    Returns:
+        ``(N, c)``: ``N`` (k, 6) with orthonormal rows, ``c = N J_b v`` (k,), ``k >= 1``.
+    """
+    J = _as_array("tool_jacobian", tool_jacobian, (6, 8))
+    v = _as_array("base_velocity", base_velocity, (3,))
+    U, s, _ = np.linalg.svd(J[:, :_N_ARM_COLS], full_matrices=True)
+    N = U[:, _rank(s, rtol):].T.copy()
+    return N, N @ (J[:, _N_ARM_COLS:] @ v)
+
+
+def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGREEMENT_RTOL
+                        ) -> np.ndarray:
+    """The twist closest to ``xtilde`` that every agent's arm can produce this cycle.
+
+    ``constraints`` holds each agent's ``(N_i, c_i)`` of :func:`arm_motion_constraint`. The
+    result is ``xtilde + N^# (c - N xtilde)`` over the stacked rows (the least-squares,
+    minimum-change correction; rank tolerance ``rtol`` relative to the largest singular value
+    of the stack). When every base does what its TPIK 1 asked, ``xtilde`` already satisfies
+    every constraint (the Appendix property) and is returned unchanged up to rounding.
+    Agents that track it with TPIK 2 then command the same tool twist (eq. 7) even while their
+    bases lag, instead of each arm's best effort differing from the others'.
+    """
+    x = _as_array("xtilde", xtilde, (6,))
+    if not isinstance(constraints, Sequence) or len(constraints) < 1:
+        raise ValueError("constraints: expected a non-empty sequence of (N_i, c_i)")
+    rows, rhs = [], []
+    for i, item in enumerate(constraints):
+        try:
+            N_i, c_i = item
+        except (TypeError, ValueError):
+            raise ValueError(f"constraints[{i}]: expected a pair (N_i, c_i)") from None
+        N_i = _as_array(f"constraints[{i}][0]", N_i, (None, 6))
+        c_i = _as_array(f"constraints[{i}][1]", c_i, (N_i.shape[0],))
+        rows.append(N_i)
+        rhs.append(c_i)
+    N = np.vstack(rows)
+    r = np.concatenate(rhs) - N @ x
+    return x + moore_penrose(N, rtol=rtol) @ r
 
 
 def tool_velocity_mismatch(tool_twists) -> float:

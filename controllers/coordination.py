@@ -138,18 +138,27 @@ class CoordinatedTPIK:
         ``v`` (base frame). Returns the internal ``ydot`` array (copy it to keep it)."""
         return self.solve_prepared(_check_v(base_velocity))
 
-    def solve_prepared(self, v: np.ndarray) -> np.ndarray:
-        """:meth:`solve` for a ``v`` known to be a finite float64 (3,) vector (no check)."""
+    def solve_prepared(self, v: np.ndarray, reference_rate1: np.ndarray | None = None
+                       ) -> np.ndarray:
+        """:meth:`solve` for a ``v`` known to be a finite float64 (3,) vector (no check).
+
+        ``reference_rate1``: the hierarchy's reference rates for TPIK 1 only (finite, of the
+        hierarchy's row count); TPIK 2 then uses the hierarchy's own. The cooperative policy's
+        arm agreement drives the base (TPIK 1) with the cooperative velocity and the arm
+        (TPIK 2) with the twist every arm can produce this cycle."""
         h = self.hierarchy
         self.activation[3:] = h.activation
         self.jacobian[3:] = h.jacobian
-        self.reference_rate[3:] = h.reference_rate
+        self.reference_rate[3:] = h.reference_rate if reference_rate1 is None \
+            else reference_rate1
         if self._calls % self.vehicle_period == 0:
             self.activation[:3] = 0.0
             self._solve(self.ydot1)
         self._calls += 1
         self.activation[:3] = 1.0
         self.reference_rate[:3] = v
+        if reference_rate1 is not None:
+            self.reference_rate[3:] = h.reference_rate
         self._solve(self.ydot2)
         self.ydot[:N_ARM] = self.ydot2[:N_ARM]
         self.ydot[N_ARM:] = self.ydot1[N_ARM:]
@@ -333,14 +342,26 @@ class AgentTPIK:
             ydot = self._am_solver.solve(*self.hierarchy.stack)
         return ydot.copy(), self.state.tool_jacobian.copy()
 
-    def coop(self, obs, xtilde) -> np.ndarray:
+    def coop(self, obs, xtilde, xtilde_arm=None) -> np.ndarray:
         """``ydot`` of Algorithm 1 with action Ac tracking ``xtilde`` (6, world twist of the
-        object frame)."""
+        object frame). ``xtilde_arm`` (optional): the twist that TPIK 2 (the arm, against the
+        measured base velocity) tracks instead, TPIK 1 (the base) still tracking ``xtilde``
+        (:func:`controllers.cooperation.agree_on_arm_motion`)."""
         self._observe(obs)
         task = self._constrained
+        h = self.hierarchy
+        reference1 = None
+        if xtilde_arm is not None:
+            task.set_reference(xtilde)
+            task.update(self.state)
+            h.select("Ac")
+            reference1 = h.reference_rate.copy()
+            xtilde = xtilde_arm
         task.set_reference(xtilde)
         task.update(self.state)
-        self.hierarchy.select("Ac")
+        h.select("Ac")
+        if reference1 is not None:
+            return self.coordinator.solve_prepared(self.state.base_velocity, reference1).copy()
         if self.fast:  # the state's base velocity is finite (the observation was checked)
             return self.coordinator.solve_prepared(self.state.base_velocity).copy()
         return self.coordinator.solve(self.state.base_velocity).copy()

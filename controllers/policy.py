@@ -15,12 +15,24 @@ barrier between cycles)::
     for agent in agents: agent.communicate(obs[agent.name], now)   # lines 1-5: solve Am, send
     actions = {a.name: a.act(now) for a in agents}                  # lines 6-13: receive, fuse
 
-Payload of a datagram: ``(xdot_t,i, H_i, c_i, xw_i, cooperating_i)``: the paper's pair, the
-agent's own log-correction of its weight (so that every agent weights agent i with the same
-``mu_i exp(c_i)``, eq. 19, without a central coordinator), its internal-wrench request
-``xw_i`` of eq. 20 (every agent needs all of them to project onto ``Span(H C^# C)``), and
+Payload of a datagram: ``(xdot_t,i, H_i, c_i, xw_i, cooperating_i, full_i, arm_i)``: the
+paper's pair, the agent's own log-correction of its weight (so that every agent weights agent i
+with the same ``mu_i exp(c_i)``, eq. 19, without a central coordinator), its internal-wrench
+request ``xw_i`` of eq. 20 (every agent needs all of them to project onto ``Span(H C^# C)``),
 whether it still cooperates (a stop propagates: an agent that hears a peer has stopped stops
-too, so a one-sided radio failure does not leave one robot pulling the object alone).
+too, so a one-sided radio failure does not leave one robot pulling the object alone), whether
+``H_i = I`` (skips the projection), and, with the arm agreement (``arm_agreement``, on by
+default), the constraint ``(N_i, c_i)`` that the tool twists of its arm satisfy against its
+base's measured velocity (``None`` without it).
+
+Arm agreement (Algorithm 1 across agents): Algorithm 1 solves each arm against its base's
+*measured* velocity, and a 5-joint arm spans only a 5-D subspace of twists, so while the bases
+lag their set-points (start-up, steps of the reference, fast changes of the cooperative
+velocity) each arm's best effort at ``xtilde`` differs from the others' and the agents command
+different tool twists (eq. 7 broken). With the agreement every agent drives its base (TPIK 1)
+with ``xtilde`` as in the paper and its arm (TPIK 2) with the twist closest to ``xtilde`` that
+every arm can produce now (:func:`controllers.cooperation.agree_on_arm_motion`); once the bases
+track, the two coincide.
 
 Safe stop: before an agent has heard from every other agent, and for good once any of them has
 been silent for longer than the channel's time-out (section 4) or announced its stop,
@@ -44,6 +56,8 @@ from controllers.cooperation import (
     CooperativeStep,
     _clearly_full_rank,
     _is_identity,
+    agree_on_arm_motion,
+    arm_motion_constraint,
     cooperative_step,
     motion_space,
     tool_velocity_mismatch,
@@ -95,6 +109,12 @@ DEFAULT_THETA2: float | None = 1e-3
 DEFAULT_HOLD_GAIN = 0.0
 #: Largest |q_ref - q| [rad] kept by the hold (anti wind-up when the arm cannot follow).
 HOLD_BAND = 0.05
+#: Arm agreement (``CooperativeAgent(arm_agreement=...)``): Algorithm 1 across agents. On by
+#: default: measured (2 agents, seed 0, largest tool-velocity mismatch), obstacle 0.224 -> 0.040
+#: m/s, teleop 0.112 -> 0.053, with the same success, time, clearance and internal force; what
+#: is left is TPIK 2's regularization (the agreed twist is exactly feasible for every arm).
+#: False runs Algorithm 2 exactly as the paper states it.
+DEFAULT_ARM_AGREEMENT = True
 
 POLICIES = ("tpik", "paper", "equal", "leader-<agent>", "noncoop", "centralized")
 
@@ -140,6 +160,17 @@ class CooperativeAgent:
             it) and the control period used to integrate the reference.
         fast: motion space by the compiled full-rank certificate before any SVD (default);
             False: the SVD every cycle (the reference; the same result).
+        arm_agreement: Algorithm 1 across agents (default on, ``DEFAULT_ARM_AGREEMENT``):
+            each agent also sends the linear constraint ``(N_i, c_i)`` that its arm's tool
+            twists satisfy against its base's measured velocity
+            (:func:`controllers.cooperation.arm_motion_constraint`); every agent then drives
+            its base (TPIK 1) with the feasible cooperative velocity ``xtilde`` and its arm
+            (TPIK 2) with the twist closest to it that every arm can produce now
+            (:func:`controllers.cooperation.agree_on_arm_motion`). Identical to the paper's
+            policy while the bases track their set-points; while they lag, the agents' tool
+            twists still agree (eq. 7) instead of each arm's best effort differing. Needs
+            ``obs_index`` (the base velocity) and a ``coop`` solver that takes the arm's
+            twist as a third argument (``AgentTPIK.coop`` does).
     """
 
     def __init__(
@@ -158,6 +189,7 @@ class CooperativeAgent:
         hold_gain: float = 0.0,
         dt: float = 0.01,
         fast: bool = True,
+        arm_agreement: bool = False,
     ) -> None:
         if name not in channel.agents:
             raise ValueError(f"name: {name!r} is not one of the channel's agents "
@@ -201,6 +233,10 @@ class CooperativeAgent:
         self.dt = float(dt)
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt: must be > 0, got {dt}")
+        self.arm_agreement = bool(arm_agreement)
+        if self.arm_agreement and self.obs_index is None:
+            raise ValueError("arm_agreement needs obs_index (the base velocity in the "
+                             "observation)")
         self.reset()
 
     def reset(self) -> None:
@@ -214,6 +250,8 @@ class CooperativeAgent:
         self.ydot_noncoop = np.zeros(8)
         self.tool_jacobian = np.zeros((6, 8))
         self.xw = np.zeros(6)
+        self.xtilde_arm: np.ndarray | None = None
+        self._arm: tuple[np.ndarray, np.ndarray] | None = None
         self.command = np.zeros(8)
         self.kinematic_command = self.command
         self._q_ref: np.ndarray | None = None
@@ -249,8 +287,11 @@ class CooperativeAgent:
             if n > 1e-9:  # a grasp at the object centre has no squeeze direction
                 self.xw[:3] = self.squeeze * d / n
         self._own = (xdot, H, full)
+        if self.arm_agreement:
+            self._arm = arm_motion_constraint(J, obs[self.obs_index["base_vel"]])
         self.channel.send(self.name, now,
-                          (xdot, H, self.correction, self.xw, not self.stopped, full))
+                          (xdot, H, self.correction, self.xw, not self.stopped, full,
+                           self._arm))
 
     # ------------------------------------------------------------------------- phase 2
     def act(self, now: float) -> np.ndarray:
@@ -278,14 +319,17 @@ class CooperativeAgent:
         X = np.empty((n, 6))
         Xw = np.empty((n, 6))
         Hs: list[np.ndarray] = []
+        arms: list = []
         c = np.zeros(n)
         all_full = True
         for i, a in enumerate(self.agents):
             if a == self.name:
                 X[i], H, full = self._own
                 c[i], Xw[i] = self.correction, self.xw
+                arms.append(self._arm)
             else:
-                X[i], H, c[i], Xw[i], _, full = packets[a].payload
+                X[i], H, c[i], Xw[i], _, full, arm = packets[a].payload
+                arms.append(arm)
             Hs.append(H)
             all_full = all_full and full
         xbar = self._obs[self._xdot_ref_slice]
@@ -299,7 +343,16 @@ class CooperativeAgent:
         self.info = {"cooperating": True, "stopped": False, "timed_out": [],
                      "peer_stopped": [], "waiting_for": [], "xdot_noncoop": X}
         self._own = None
-        ydot = np.asarray(self.coop(self._obs, step.references[self.index]), dtype=np.float64)
+        ref = step.references[self.index]
+        if self.arm_agreement and all(arm is not None for arm in arms):
+            # the same correction in every agent (same data, same order): eq. 7 holds for the
+            # twists the arms command against their bases' measured velocities
+            self.xtilde_arm = agree_on_arm_motion(step.xtilde, arms)
+            ydot = self.coop(self._obs, ref, ref + (self.xtilde_arm - step.xtilde))
+        else:
+            self.xtilde_arm = None
+            ydot = self.coop(self._obs, ref)
+        ydot = np.asarray(ydot, dtype=np.float64)
         self.command = self._hold(ydot)
         return self.command.copy()
 
@@ -433,6 +486,7 @@ class ScriptedPolicy:
                  seed: int | None = None, squeeze: float = 0.0,
                  hold_gain: float = DEFAULT_HOLD_GAIN, theta: float = DEFAULT_THETA,
                  theta2: float | None = DEFAULT_THETA2, fast: bool = True,
+                 arm_agreement: bool | None = None,
                  **controller_kwargs):
         from controllers.coordination import AgentTPIK
 
@@ -467,7 +521,9 @@ class ScriptedPolicy:
             CooperativeAgent(a, self.channel, tpik=t, weighting=self.weighting if coop
                              else "paper", mu0=self.mu0, leader=leader,
                              squeeze=squeeze if coop else 0.0, obs_index=self.obs_index,
-                             hold_gain=hold_gain, dt=self.dt, fast=self.fast)
+                             hold_gain=hold_gain, dt=self.dt, fast=self.fast,
+                             arm_agreement=(DEFAULT_ARM_AGREEMENT if arm_agreement is None
+                                            else arm_agreement) and coop)
             for a, t in zip(self.agents, self.tpiks, strict=True)]
         self._central = None
         if self.weighting == "centralized":

@@ -16,6 +16,19 @@ the singular values of ``M = J^T A J + ...`` (squares of the task's own), and th
 linear singular values of ~0.1 m/rad, so with ``theta = 1e-2`` TPIK 2 (base velocity fixed by
 the top level) damps the tool-position level and the coordinated output does not reproduce
 TPIK 1 even when the base tracks its command perfectly (``controllers/coordination.py``).
+
+``eta = 0`` by default instead of the authors' 10 (MATLAB) or 1 (C++). Algorithm 1 rests on the
+Appendix property: TPIK 2, given the base velocity TPIK 1 asked for, returns TPIK 1's arm part.
+With the control-direction term (eta > 0) that fails as soon as a task is partly active (a
+joint in its limit band, the obstacle band): the arm parts differ by 0.29 rad/s (eta = 10) or
+0.19 rad/s (eta = 1) in the state of ``tests/test_coordination.py``, by 2e-15 with eta = 0. The
+coordinated output then mixes two different solutions, and one of 12 seeded targets stalled
+0.11 rad from its attitude with a base that tracked perfectly. Measured on the 50 seeded
+targets of the README (``coop-env evaluate --scenario reach --episodes 50 --seed 0``):
+eta = 10: 49/50 reached, mean final errors 6.0 mm / 0.012 rad, smallest joint margin 0.083 rad;
+eta = 0: 50/50, 6.0 mm / 0.007 rad, 0.035 rad; no collision and manipulability above its
+threshold with both. (The cooperative policy keeps eta = 10: there the term is what holds the
+manipulability task against the tool-velocity level, ``controllers/policy.py``.)
 """
 
 from __future__ import annotations
@@ -82,7 +95,7 @@ class ReachTPIKPolicy:
         vehicle_period: multi-rate option of Algorithm 1 (TPIK 1 every this many calls).
         task_params: per-task constructor overrides (see ``controllers.action.youbot_tasks``);
             the preferred pose defaults to :data:`REACH_PREFERRED_POSE_PARAMS`.
-        lam, theta, eta: solver regularization (defaults 1e-4, 1e-4, 10; see module docstring).
+        lam, theta, eta: solver regularization (defaults 1e-4, 1e-4, 0; see module docstring).
         velocity_limits: solver velocity budget (default :data:`VELOCITY_LIMITS`; None: none).
 
     Attributes after a call: ``state`` (:class:`controllers.YouBotState`), ``hierarchy``
@@ -92,7 +105,7 @@ class ReachTPIKPolicy:
     def __init__(self, max_obstacles: int = 1, obs_index: Mapping[str, slice] | None = None, *,
                  coordination: bool = True, vehicle_period: int = 1,
                  task_params: Mapping[str, Mapping] | None = None, lam: float = 1e-4,
-                 theta: float = 1e-4, eta: float = 10.0, velocity_limits=VELOCITY_LIMITS):
+                 theta: float = 1e-4, eta: float = 0.0, velocity_limits=VELOCITY_LIMITS):
         if int(max_obstacles) != max_obstacles or max_obstacles < 1:
             raise ValueError(f"max_obstacles must be a positive integer, got {max_obstacles!r}")
         self.max_obstacles = int(max_obstacles)

@@ -366,3 +366,92 @@ def test_real_youbot_candle_pose_is_defective():
     # the result is reachable by b: J_b ydot = xt has an exact solution
     y = np.linalg.lstsq(J_b, xt, rcond=None)[0]
     np.testing.assert_allclose(J_b @ y, xt, atol=1e-10)
+
+
+# ---------------------------------------------------------------------------------------------
+# arm agreement (Algorithm 1 across agents)
+# ---------------------------------------------------------------------------------------------
+def test_arm_motion_constraint_describes_exactly_what_the_arm_can_add():
+    g = rng(11)
+    for _ in range(20):
+        J = jacobian(g)
+        v = g.standard_normal(3)
+        N, c = coop.arm_motion_constraint(J, v)
+        assert N.shape == (1, 6)  # a 5-column arm of full rank leaves one direction out
+        np.testing.assert_allclose(N @ N.T, np.eye(1), atol=1e-12)
+        np.testing.assert_allclose(N @ J[:, :5], 0.0, atol=1e-12)
+        # every twist the arm can produce on top of the base's satisfies it ...
+        x = J[:, 5:] @ v + J[:, :5] @ g.standard_normal(5)
+        np.testing.assert_allclose(N @ x, c, atol=1e-10)
+        # ... and one with a component outside the arm's range does not
+        assert abs(N @ (x + N[0]) - c[0]) > 0.5
+
+
+def test_arm_motion_constraint_grows_at_an_arm_singularity():
+    g = rng(12)
+    J = jacobian(g)
+    J[:, 4] = J[:, 3]  # two arm columns equal: rank 4
+    N, c = coop.arm_motion_constraint(J, np.zeros(3))
+    assert N.shape == (2, 6)
+    np.testing.assert_allclose(c, 0.0)
+    np.testing.assert_allclose(N @ J[:, :5], 0.0, atol=1e-10)
+
+
+@pytest.mark.parametrize("n_agents", [2, 3])
+def test_agree_on_arm_motion_is_the_nearest_feasible_twist(n_agents):
+    g = rng(13 + n_agents)
+    for _ in range(20):
+        Js = [jacobian(g) for _ in range(n_agents)]
+        vs = [g.standard_normal(3) for _ in range(n_agents)]
+        cons = [coop.arm_motion_constraint(J, v) for J, v in zip(Js, vs, strict=True)]
+        xt = g.standard_normal(6)
+        x = coop.agree_on_arm_motion(xt, cons)
+        # every arm can produce it exactly against its base's velocity: the least-squares
+        # arm rates reproduce it
+        for J, v in zip(Js, vs, strict=True):
+            qdot = np.linalg.lstsq(J[:, :5], x - J[:, 5:] @ v, rcond=None)[0]
+            np.testing.assert_allclose(J[:, :5] @ qdot + J[:, 5:] @ v, x, atol=1e-9)
+        # the smallest change: it lies along the constraint normals (independent reference:
+        # the affine projection by numpy's lstsq)
+        N = np.vstack([n for n, _ in cons])
+        c = np.concatenate([c for _, c in cons])
+        ref = xt + np.linalg.lstsq(N, c - N @ xt, rcond=None)[0]
+        np.testing.assert_allclose(x, ref, atol=1e-10)
+
+
+def test_agree_on_arm_motion_keeps_a_twist_every_arm_already_produces():
+    """When every base does what TPIK 1 asked, the cooperative velocity is feasible for every
+    arm and passes unchanged (the policy is then the paper's)."""
+    g = rng(20)
+    xt = g.standard_normal(6)
+    cons = []
+    for _ in range(2):
+        J = jacobian(g)
+        ydot = np.linalg.pinv(J) @ xt  # a command that realises xt with base and arm
+        cons.append(coop.arm_motion_constraint(J, ydot[5:]))
+    np.testing.assert_allclose(coop.agree_on_arm_motion(xt, cons), xt, atol=1e-12)
+
+
+def test_agree_on_arm_motion_bounded_when_constraints_nearly_coincide():
+    n1 = np.array([[1.0, 0, 0, 0, 0, 0]])
+    n2 = np.array([[np.cos(1e-4), np.sin(1e-4), 0, 0, 0, 0]])
+    # contradictory right-hand sides for nearly parallel normals: least squares, not 1e4 m/s
+    x = coop.agree_on_arm_motion(np.zeros(6), [(n1, np.array([0.1])), (n2, np.array([-0.1]))])
+    assert np.linalg.norm(x) < 0.2
+
+
+def test_arm_agreement_inputs_are_checked():
+    J = jacobian(rng(21))
+    with pytest.raises(ValueError, match="tool_jacobian"):
+        coop.arm_motion_constraint(J[:, :7], np.zeros(3))
+    with pytest.raises(ValueError, match="base_velocity"):
+        coop.arm_motion_constraint(J, [0.0, np.nan, 0.0])
+    N, c = coop.arm_motion_constraint(J, np.zeros(3))
+    with pytest.raises(ValueError, match="xtilde"):
+        coop.agree_on_arm_motion(np.zeros(5), [(N, c)])
+    with pytest.raises(ValueError, match="constraints"):
+        coop.agree_on_arm_motion(np.zeros(6), [])
+    with pytest.raises(ValueError, match=r"constraints\[1\]"):
+        coop.agree_on_arm_motion(np.zeros(6), [(N, c), (N, np.zeros(3))])
+    with pytest.raises(ValueError, match=r"constraints\[0\]"):
+        coop.agree_on_arm_motion(np.zeros(6), [N])

@@ -199,3 +199,33 @@ def test_agent_tpik_from_the_observation():
     np.testing.assert_allclose(y, coordinated_tpik(hc.solver_levels(), obs[13:16]), atol=1e-10)
     with pytest.raises(ValueError, match="obstacle rows"):
         agent.noncoop(np.zeros(39 + 8))
+
+
+def test_appendix_premise_with_partly_active_tasks_needs_eta_zero():
+    """Algorithm 1's premise: TPIK 2, given the base velocity TPIK 1 commanded, returns TPIK 1's
+    arm part. With a joint inside its limit band and the obstacle inside its band (fractional
+    activations) the control-direction term breaks it (eta = 10 and 1, the authors' values);
+    with eta = 0 it holds to rounding, regularization (lam, theta) and saturation included.
+    This is why the reach policy uses eta = 0 (controllers/reach.py)."""
+    from controllers.reach import VELOCITY_LIMITS
+    from controllers.youbot import JOINT_UPPER
+
+    q = Q0.copy()
+    q[1] = JOINT_UPPER[1] - 0.12
+    h = make_action_am(1)
+    st = YouBotState(YouBotKinematics(), max_obstacles=1)
+    st.update(q, ETA0, base_velocity=np.zeros(3),
+              obstacles=np.array([[ETA0[0] + 0.85, ETA0[1] + 0.1, 0.2]]))
+    h.tasks["tool_position"].set_target(st.tool_position + np.array([0.4, 0.3, -0.1]))
+    h.tasks["tool_attitude"].set_target(_rotz(0.5) @ st.tool_rotation)
+    h.update(st)
+    frac = h.activation[(h.activation > 0) & (h.activation < 1)]
+    assert frac.size >= 2  # joint limit and obstacle partly active
+    gap = {}
+    for eta in (10.0, 1.0, 0.0):
+        kw = {"lam": 1e-4, "theta": 1e-4, "eta": eta, "velocity_limits": VELOCITY_LIMITS}
+        y1 = solve_tpik(h.solver_levels(), **kw)
+        _, _, y2 = coordinated_tpik(h.solver_levels(), y1[5:], return_parts=True, **kw)
+        gap[eta] = np.abs(y2[:5] - y1[:5]).max()
+    assert gap[10.0] > 0.1 and gap[1.0] > 0.1
+    assert gap[0.0] < 1e-12

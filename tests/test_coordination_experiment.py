@@ -33,3 +33,15 @@ def test_table_and_cli(capsys):
     text = capsys.readouterr().out
     assert "| lagging (tau = 0.5 s) | mean position error [m] |" in text
     assert ce.main(["--episodes", "1", "--lag", "0", "--noise", "0"]) == 2
+
+
+def test_coordination_lowers_final_position_and_attitude_error_with_a_lagging_base():
+    """The whole tool pose: with a base that lags (tau = 0.5 s) the coordinated output ends
+    closer to the target in position and in attitude, target by target (the README's 20-target
+    table gives the CIs)."""
+    res = ce.run_condition(4, 0, base_time_constant=0.5, base_noise=0.0, horizon=15.0,
+                           progress=False)
+    for metric in ("final_position_error", "final_attitude_error"):
+        c = np.array([r[metric] for r in res["coordinated"]])
+        p = np.array([r[metric] for r in res["plain"]])
+        assert np.all(c < p), metric

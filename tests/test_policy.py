@@ -329,3 +329,43 @@ def test_joint_hold_counters_the_servo_sag():
     assert sink[2.0] < 0.7 * sink[0.0]
     with pytest.raises(ValueError, match="hold_gain"):
         ScriptedPolicy(env, "tpik", hold_gain=-1.0)
+
+
+def test_arm_agreement_makes_the_commanded_tool_twists_agree_while_bases_lag():
+    """Start-up of the obstacle scenario: the reference steps to 0.25 m/s while both bases
+    rest. Each arm is solved against its base's measured velocity (Algorithm 1); without the
+    agreement each arm's best effort differs (a 5-joint arm cannot move its tool sideways
+    without yawing it), with it every agent tracks the same twist, exactly feasible for every
+    arm, and the commanded twists differ only by TPIK 2's regularization."""
+    env = coop_env.parallel_env("obstacle", max_cycles=40)
+    off = run(env, ScriptedPolicy(env, "tpik", arm_agreement=False), 40)
+    base_vel = env.unwrapped.obs_index["base_vel"]
+    p = ScriptedPolicy(env, "tpik")  # arm agreement is the default
+    assert all(ag.arm_agreement for ag in p.cooperative_agents)
+    obs, _ = env.reset(seed=0)
+    p.reset(obs, seed=0)
+    on = []
+    for _ in range(40):
+        act = p.act(obs)
+        d = p.diagnostics
+        xa = [ag.xtilde_arm for ag in p.cooperative_agents]
+        np.testing.assert_array_equal(xa[0], xa[1])  # the same twist in every agent
+        residual = 0.0
+        for ag, t, o in zip(p.cooperative_agents, p.tpiks, obs.values(), strict=True):
+            N, c = coop.arm_motion_constraint(ag.tool_jacobian, o[base_vel])
+            np.testing.assert_allclose(N @ xa[0], c, atol=1e-9)  # feasible for this arm
+            y = np.concatenate([t.coordinator.ydot2[:5], t.state.base_velocity])
+            residual += np.linalg.norm(ag.tool_jacobian @ y - xa[0])  # TPIK 2's shortfall
+        assert d.tool_velocity_mismatch <= residual + 1e-12
+        on.append(d.tool_velocity_mismatch)
+        obs, *_ = env.step(act)
+    mm_off = max(s[1].tool_velocity_mismatch for s in off)
+    assert mm_off > 0.15  # the start-up transient of the paper's Algorithm 2
+    assert max(on) < 0.25 * mm_off
+
+
+def test_arm_agreement_needs_the_base_velocity():
+    ch = Channel(["a", "b"])
+    with pytest.raises(ValueError, match="arm_agreement needs obs_index"):
+        CooperativeAgent("a", ch, noncoop=lambda o: (np.zeros(8), np.eye(6, 8)),
+                         coop=lambda o, x: np.zeros(8), arm_agreement=True)
