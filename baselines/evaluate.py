@@ -391,6 +391,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference-accel", type=float, nargs=2, default=None,
                    metavar=("A_LIN", "A_ANG"),
                    help="limit the reference's acceleration [m/s^2, rad/s^2] (default: off)")
+    p.add_argument("--no-arm-agreement", action="store_true",
+                   help="Algorithm 2 exactly as the paper states it: each arm tracks the "
+                        "cooperative velocity alone (default: the arm agreement)")
     p.add_argument("--json", default=None, help="write episodes + summary here")
     p.add_argument("--trace", default=None, help="write the first episode's trace (.npz)")
     p.add_argument("--plots", default=None, help="draw Fig. 6 / Fig. 8 panels into this folder")
@@ -417,6 +420,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("coop-env evaluate: --n-agents must be >= 2", file=sys.stderr)
         return 2
     policy_kwargs = {"squeeze": args.squeeze} if args.squeeze else {}
+    if args.no_arm_agreement:
+        if args.policy.startswith("residual:"):
+            print("coop-env evaluate: --no-arm-agreement applies to the scripted policies",
+                  file=sys.stderr)
+            return 2
+        policy_kwargs["arm_agreement"] = False
     if args.video:
         import os
 

@@ -38,7 +38,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from controllers._fast import _chol
+from controllers._fast import _chol, _chol_solve
 
 __all__ = [
     "RANK_ATOL",
@@ -566,7 +566,69 @@ ARM_AGREEMENT_RTOL = 0.1
 _N_ARM_COLS = 5
 
 
-def arm_motion_constraint(tool_jacobian, base_velocity, *, rtol: float = RANK_RTOL):
+#: The compiled normal of :func:`arm_motion_constraint` is used when
+#: ``lambda_min(J_a^T J_a) > 1e-8 trace`` (``s_min > 1e-4 s_max``): the projector it is read
+#: from is then accurate to ~1e-8; otherwise the SVD decides (rank and basis).
+_ARM_GRAM_RTOL = 1e-8
+
+
+@njit(cache=True)
+def _arm_normal_kernel(J, v, n_out):
+    """Unit normal of ``range(J[:, :5])`` and ``n . (J[:, 5:] v)`` when the arm columns are
+    clearly of rank 5: column j* of the projector ``P = I - J_a G^-1 J_a^T`` (``G = J_a^T J_a``)
+    with the largest diagonal, normalized (``P = n n^T``). Returns (ok, c)."""
+    G = np.empty((5, 5))
+    tr = 0.0
+    for i in range(5):
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(6):
+                acc += J[k, i] * J[k, j]
+            G[i, j] = acc
+            G[j, i] = acc
+        tr += G[i, i]
+    if not tr > 1e-20:
+        return False, 0.0
+    L = np.empty((5, 5))
+    if not _chol(G, 5, _ARM_GRAM_RTOL * tr, L):
+        return False, 0.0
+    _chol(G, 5, 0.0, L)
+    # diag of P: 1 - a_j^T G^-1 a_j (a_j: row j of J_a), by forward substitution
+    best, jstar = -1.0, 0
+    w = np.empty(5)
+    for j in range(6):
+        for i in range(5):
+            t = J[j, i]
+            for q in range(i):
+                t -= L[i, q] * w[q]
+            w[i] = t / L[i, i]
+        d = 1.0
+        for i in range(5):
+            d -= w[i] * w[i]
+        if d > best:
+            best, jstar = d, j
+    z = np.empty((5, 1))
+    for i in range(5):
+        z[i, 0] = J[jstar, i]
+    _chol_solve(L, 5, z, 1)
+    norm = 0.0
+    for k in range(6):
+        acc = 1.0 if k == jstar else 0.0
+        for i in range(5):
+            acc -= J[k, i] * z[i, 0]
+        n_out[k] = acc
+        norm += acc * acc
+    norm = np.sqrt(norm)
+    c = 0.0
+    for k in range(6):
+        n_out[k] /= norm
+        b = J[k, 5] * v[0] + J[k, 6] * v[1] + J[k, 7] * v[2]
+        c += n_out[k] * b
+    return True, c
+
+
+def arm_motion_constraint(tool_jacobian, base_velocity, *, rtol: float = RANK_RTOL,
+                          fast: bool = True):
     """The tool twists this agent's arm can produce this cycle, as linear equations.
 
     Algorithm 1 solves the arm part (TPIK 2) against the *measured* base velocity ``v``: the
@@ -578,16 +640,112 @@ def arm_motion_constraint(tool_jacobian, base_velocity, *, rtol: float = RANK_RT
 
     Returns:
         ``(N, c)``: ``N`` (k, 6) with orthonormal rows, ``c = N J_b v`` (k,), ``k >= 1``.
+        The rows are determined up to sign (and, for k > 1, rotation within the complement).
+
+    ``fast`` (default): a compiled normal from the arm's Gram matrix when the arm is clearly
+    of rank 5 (``_ARM_GRAM_RTOL``), else (and with ``fast=False``) the SVD.
     """
     J = _as_array("tool_jacobian", tool_jacobian, (6, 8))
     v = _as_array("base_velocity", base_velocity, (3,))
+    if fast and rtol <= _FULL_RANK_MAX_RTOL:
+        n = np.empty(6)
+        ok, c = _arm_normal_kernel(J, v, n)
+        if ok:
+            return n.reshape(1, 6), np.array([c])
     U, s, _ = np.linalg.svd(J[:, :_N_ARM_COLS], full_matrices=True)
     N = U[:, _rank(s, rtol):].T.copy()
     return N, N @ (J[:, _N_ARM_COLS:] @ v)
 
 
-def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGREEMENT_RTOL
-                        ) -> np.ndarray:
+#: The Cholesky path of :func:`agree_on_arm_motion` is exact only where the pseudo-inverse
+#: truncates nothing, which it certifies for ``rtol`` up to this value.
+_AGREE_MAX_RTOL = 0.5
+
+
+@njit(cache=True)
+def _agree_kernel(x, N, c, rtol, out):
+    """``out = x + N^T (N N^T)^-1 (c - N x)`` when ``lambda_min(N N^T) > rtol^2 trace`` (then
+    no singular value of N is below ``rtol s_max`` and this is the pseudo-inverse solution).
+    Returns False (out untouched) otherwise."""
+    m = N.shape[0]
+    G = np.empty((m, m))
+    tr = 0.0
+    for i in range(m):
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(6):
+                acc += N[i, k] * N[j, k]
+            G[i, j] = acc
+            G[j, i] = acc
+        tr += G[i, i]
+    L = np.empty((m, m))
+    if not (tr > 0.0 and _chol(G, m, rtol * rtol * tr, L)):
+        return False
+    _chol(G, m, 0.0, L)
+    lam = np.empty((m, 1))
+    for i in range(m):
+        acc = c[i]
+        for k in range(6):
+            acc -= N[i, k] * x[k]
+        lam[i, 0] = acc
+    _chol_solve(L, m, lam, 1)
+    for k in range(6):
+        acc = x[k]
+        for i in range(m):
+            acc += N[i, k] * lam[i, 0]
+        out[k] = acc
+    return True
+
+
+def _arm_constraint_unchecked(J: np.ndarray, v: np.ndarray):
+    """:func:`arm_motion_constraint` for inputs known to be finite float64 (6, 8) and (3,)
+    (the policy's per-cycle path: its Jacobian and observation were checked already)."""
+    n = np.empty(6)
+    ok, c = _arm_normal_kernel(J, v, n)
+    if ok:
+        return n.reshape(1, 6), np.array([c])
+    return arm_motion_constraint(J, v, fast=False)
+
+
+def _agree_unchecked(x: np.ndarray, constraints: Sequence) -> np.ndarray:
+    """:func:`agree_on_arm_motion` for constraints made by :func:`_arm_constraint_unchecked`
+    and a finite float64 ``x`` (the policy's per-cycle path)."""
+    if len(constraints) == 1:
+        N, c = constraints[0]
+    else:
+        N = np.vstack([N_i for N_i, _ in constraints])
+        c = np.concatenate([c_i for _, c_i in constraints])
+    out = np.empty(6)
+    if N.shape[0] <= 6 and _agree_kernel(x, N, c, ARM_AGREEMENT_RTOL, out):
+        return out
+    return agree_on_arm_motion(x, constraints, fast=False)
+
+
+def _agree_single_rows(x: np.ndarray, constraints: Sequence, rtol: float):
+    """The hot path of :func:`agree_on_arm_motion` (valid finite float64 inputs of the
+    shapes it checks); None when it does not apply or cannot certify the result."""
+    try:
+        rows = [N_i for N_i, _ in constraints]
+        rhs = [c_i for _, c_i in constraints]
+    except (TypeError, ValueError):
+        return None
+    for N_i, c_i in zip(rows, rhs, strict=True):
+        if not (type(N_i) is np.ndarray and N_i.dtype == np.float64 and N_i.ndim == 2
+                and N_i.shape[1] == 6 and type(c_i) is np.ndarray and c_i.dtype == np.float64
+                and c_i.shape == (N_i.shape[0],) and np.isfinite(N_i).all()
+                and np.isfinite(c_i).all()):
+            return None
+    N = np.vstack(rows)
+    if N.shape[0] > 6:
+        return None
+    out = np.empty(6)
+    if _agree_kernel(x, N, np.concatenate(rhs), float(rtol), out):
+        return out
+    return None
+
+
+def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGREEMENT_RTOL,
+                        fast: bool = True) -> np.ndarray:
     """The twist closest to ``xtilde`` that every agent's arm can produce this cycle.
 
     ``constraints`` holds each agent's ``(N_i, c_i)`` of :func:`arm_motion_constraint`. The
@@ -597,8 +755,16 @@ def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGRE
     every constraint (the Appendix property) and is returned unchanged up to rounding.
     Agents that track it with TPIK 2 then command the same tool twist (eq. 7) even while their
     bases lag, instead of each arm's best effort differing from the others'.
+
+    ``fast`` (default): a compiled Cholesky solve of the normal equations when it certifies
+    that the pseudo-inverse truncates nothing; the SVD otherwise (and with ``fast=False``).
     """
     x = _as_array("xtilde", xtilde, (6,))
+    if fast and isinstance(constraints, Sequence) and len(constraints) >= 1 and \
+            rtol <= _AGREE_MAX_RTOL:
+        out = _agree_single_rows(x, constraints, rtol)
+        if out is not None:
+            return out
     if not isinstance(constraints, Sequence) or len(constraints) < 1:
         raise ValueError("constraints: expected a non-empty sequence of (N_i, c_i)")
     rows, rhs = [], []

@@ -54,10 +54,10 @@ from controllers.channel import Channel
 from controllers.cooperation import (
     _EYE6,
     CooperativeStep,
+    _agree_unchecked,
+    _arm_constraint_unchecked,
     _clearly_full_rank,
     _is_identity,
-    agree_on_arm_motion,
-    arm_motion_constraint,
     cooperative_step,
     motion_space,
     tool_velocity_mismatch,
@@ -288,7 +288,8 @@ class CooperativeAgent:
                 self.xw[:3] = self.squeeze * d / n
         self._own = (xdot, H, full)
         if self.arm_agreement:
-            self._arm = arm_motion_constraint(J, obs[self.obs_index["base_vel"]])
+            # J comes from the kinematics of a checked observation: finite float64 (6, 8)
+            self._arm = _arm_constraint_unchecked(J, obs[self.obs_index["base_vel"]])
         self.channel.send(self.name, now,
                           (xdot, H, self.correction, self.xw, not self.stopped, full,
                            self._arm))
@@ -347,7 +348,7 @@ class CooperativeAgent:
         if self.arm_agreement and all(arm is not None for arm in arms):
             # the same correction in every agent (same data, same order): eq. 7 holds for the
             # twists the arms command against their bases' measured velocities
-            self.xtilde_arm = agree_on_arm_motion(step.xtilde, arms)
+            self.xtilde_arm = _agree_unchecked(step.xtilde, arms)
             ydot = self.coop(self._obs, ref, ref + (self.xtilde_arm - step.xtilde))
         else:
             self.xtilde_arm = None

@@ -455,3 +455,22 @@ def test_arm_agreement_inputs_are_checked():
         coop.agree_on_arm_motion(np.zeros(6), [(N, c), (N, np.zeros(3))])
     with pytest.raises(ValueError, match=r"constraints\[0\]"):
         coop.agree_on_arm_motion(np.zeros(6), [N])
+
+
+def test_arm_agreement_compiled_paths_equal_the_svd():
+    g = rng(30)
+    for _ in range(50):
+        Js = [jacobian(g) for _ in range(2)]
+        vs = [g.standard_normal(3) for _ in range(2)]
+        cons, ref = [], []
+        for J, v in zip(Js, vs, strict=True):
+            N, c = coop.arm_motion_constraint(J, v)
+            Nr, cr = coop.arm_motion_constraint(J, v, fast=False)
+            sign = np.sign(N[0] @ Nr[0])  # a normal is defined up to its sign
+            np.testing.assert_allclose(N, sign * Nr, atol=1e-9)
+            np.testing.assert_allclose(c, sign * cr, atol=1e-9)
+            cons.append((N, c))
+            ref.append((Nr, cr))
+        xt = g.standard_normal(6)
+        np.testing.assert_allclose(coop.agree_on_arm_motion(xt, cons),
+                                   coop.agree_on_arm_motion(xt, ref, fast=False), atol=1e-9)

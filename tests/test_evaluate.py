@@ -124,3 +124,16 @@ def test_three_agents_and_lossy_channel_through_evaluate():
     assert tr["mu"].shape == (60, 3) and tr["xdot_noncoop"].shape == (60, 3, 6)
     assert set(res["episodes"][0]["leader_share"]) == {"youbot_a", "youbot_b", "youbot_c"}
     assert not res["episodes"][0]["cooperation_stopped"]
+
+
+def test_cli_no_arm_agreement_runs_the_paper_as_stated(tmp_path):
+    """The start-up transient (reference step, resting bases): the paper's Algorithm 2 lets the
+    arms' commanded twists differ; the default arm agreement keeps them together."""
+    mm = {}
+    for flag in ([], ["--no-arm-agreement"]):
+        js = tmp_path / f"out{len(flag)}.json"
+        assert ev.main(["--scenario", "obstacle", "--max-cycles", "20", "--json", str(js),
+                        "--no-progress", *flag]) == 0
+        mm[bool(flag)] = json.loads(js.read_text())["episodes"][0]["tool_velocity_mismatch_max"]
+    assert mm[True] > 0.15 and mm[False] < 0.25 * mm[True]
+    assert ev.main(["--policy", "residual:x.zip", "--no-arm-agreement", "--no-progress"]) == 2
