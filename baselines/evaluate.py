@@ -31,7 +31,8 @@ and ``cycles``. The summary holds means and rates.
 ``act_manipulability``, ``act_obstacle``, ``act_joint_limits``, ``internal_force``,
 ``clearance``, ``manipulability``, ``cooperating`` (each T,N), ``tool_twist_cmd`` (T,N,6),
 ``object_pos`` (T,3), ``base_pose`` (T,N,3), ``grasp_wrench`` (T,N,6),
-``tool_velocity_mismatch`` (T), plus ``obstacles`` (K,3), ``goal`` (3), ``agents`` (N).
+``tool_velocity_mismatch`` (T), ``xdot_arm`` (T,6: the twist the arms tracked, the arm
+agreement's, else ``xdot_coop``), plus ``obstacles`` (K,3), ``goal`` (3), ``agents`` (N).
 Twists ``[vx vy vz wx wy wz]``, world frame; agent order ``possible_agents``.
 """
 
@@ -57,7 +58,7 @@ POLICY_CHOICES = ("tpik", "equal", "leader-youbot_a", "leader-youbot_b", "noncoo
 _TRACE_KEYS = ("t", "xdot_ref", "xdot_noncoop", "xdot_coop", "mu", "error_norm",
                "act_manipulability", "act_obstacle", "act_joint_limits", "internal_force",
                "clearance", "object_pos", "manipulability", "cooperating", "tool_twist_cmd",
-               "base_pose", "grasp_wrench", "tool_velocity_mismatch")
+               "base_pose", "grasp_wrench", "tool_velocity_mismatch", "xdot_arm")
 
 
 def make_policy(spec: str, env, **kw):
@@ -219,6 +220,8 @@ def run_episode(env, policy, *, seed: int, record_trace: bool = False, video=Non
                 rows["grasp_wrench"].append(np.stack(
                     [np.asarray(infos[a]["grasp_wrench"], dtype=np.float64) for a in agents]))
                 rows["tool_velocity_mismatch"].append(mm)
+                xa = getattr(d, "xdot_arm", None)
+                rows["xdot_arm"].append((d.xdot_coop if xa is None else xa).copy())
     finally:
         if bar is not None:
             bar.close()

@@ -160,7 +160,8 @@ class CooperativeAgent:
             it) and the control period used to integrate the reference.
         fast: motion space by the compiled full-rank certificate before any SVD (default);
             False: the SVD every cycle (the reference; the same result).
-        arm_agreement: Algorithm 1 across agents (default on, ``DEFAULT_ARM_AGREEMENT``):
+        arm_agreement: Algorithm 1 across agents (off for a bare agent; ``ScriptedPolicy``
+            turns it on, ``DEFAULT_ARM_AGREEMENT``):
             each agent also sends the linear constraint ``(N_i, c_i)`` that its arm's tool
             twists satisfy against its base's measured velocity
             (:func:`controllers.cooperation.arm_motion_constraint`); every agent then drives
@@ -313,6 +314,7 @@ class CooperativeAgent:
                          "timed_out": lost, "peer_stopped": peer_stopped,
                          "waiting_for": missing}
             self._own = None
+            self.xtilde_arm = None
             self.command = np.zeros(8)
             self.kinematic_command = self.command
             return self.command.copy()
@@ -424,6 +426,8 @@ class CycleDiagnostics:
     tool_twist_sent: np.ndarray | None = None  # (N,6) J_t,i ydot_i with the base set-point v1
     xhat: np.ndarray | None = None  # (6,)   fused twist (eq. 17)
     tool_velocity_mismatch: float = 0.0  # largest ||J_t,i ydot_i - J_t,j ydot_j|| this cycle
+    xdot_arm: np.ndarray | None = None  # (6,) the twist the arms tracked (TPIK 2): the arm
+    #                                     agreement's, else xdot_coop
 
     @classmethod
     def empty(cls, n: int) -> CycleDiagnostics:
@@ -607,6 +611,10 @@ class ScriptedPolicy:
         else:
             cmds = [ag.act(now) for ag in agents]
         self._diagnose(obs, [ag.kinematic_command for ag in agents], now)
+        d = self.diagnostics
+        xa = next((ag.xtilde_arm for ag in agents if ag.xtilde_arm is not None
+                   and ag.info.get("cooperating")), None)
+        d.xdot_arm = d.xdot_coop.copy() if xa is None else xa.copy()
         self._time = now + self.dt
         return {a: c for a, c in zip(self.agents, cmds, strict=True)}
 

@@ -36,7 +36,7 @@ def test_cli_writes_json_and_trace(tmp_path):
     shapes = {"t": (T,), "xdot_ref": (T, 6), "xdot_noncoop": (T, N, 6), "xdot_coop": (T, 6),
               "mu": (T, N), "error_norm": (T, N), "act_manipulability": (T, N),
               "act_obstacle": (T, N), "act_joint_limits": (T, N), "internal_force": (T, N),
-              "clearance": (T, N), "object_pos": (T, 3)}
+              "clearance": (T, N), "object_pos": (T, 3), "xdot_arm": (T, 6)}
     for k, shape in shapes.items():
         assert t[k].shape == shape, k
         assert np.all(np.isfinite(t[k])), k

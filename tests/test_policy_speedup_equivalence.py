@@ -26,7 +26,7 @@ from controllers.youbot import (
 DIAGNOSTICS = ("xdot_ref", "xdot_noncoop", "xdot_coop", "mu", "error_norm",
                "act_manipulability", "act_obstacle", "act_joint_limits", "manipulability",
                "joint_limit_margin", "tool_twist_cmd", "cooperating", "tool_twist_sent", "xhat",
-               "tool_velocity_mismatch")
+               "tool_velocity_mismatch", "xdot_arm")
 
 
 def run_both(scenario, policy, cycles, *, n_agents=2, seed=0, env_kw=None, correction=False,
