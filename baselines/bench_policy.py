@@ -58,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="report best and range")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-pin", action="store_true", help="do not pin to one core")
+    parser.add_argument("--no-arm-agreement", action="store_true",
+                        help="the paper's Algorithm 2 as stated (default: the arm agreement)")
     args = parser.parse_args(argv)
     if args.n_agents < 2:
         parser.error("--n-agents must be >= 2")
@@ -72,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     # long episodes: the obstacle episode reaches its goal in ~20-40 s and is then reset
     env = coop_env.parallel_env(args.scenario, n_agents=args.n_agents, max_cycles=100_000)
     obs, _ = env.reset(seed=args.seed)
-    policy = ScriptedPolicy(env, args.policy, seed=args.seed)
+    policy = ScriptedPolicy(env, args.policy, seed=args.seed,
+                            arm_agreement=not args.no_arm_agreement)
     policy.reset(obs, seed=args.seed)
     _, _, _, obs = run_cycles(env, policy, args.warmup, obs, seed=args.seed)
     startup = time.perf_counter() - t_start

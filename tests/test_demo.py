@@ -70,9 +70,11 @@ def test_demo_rejects_bad_arguments(tmp_path):
 def test_bench_policy_prints_figures(capsys):
     from baselines.bench import main
 
-    assert main(["policy", "--cycles", "20", "--warmup", "5", "--repeats", "2", "--no-pin"]) == 0
-    text = capsys.readouterr().out
-    assert "cycles/s" in text and "real-time factor" in text and "policy.act" in text
+    for extra in ([], ["--no-arm-agreement"]):
+        assert main(["policy", "--cycles", "20", "--warmup", "5", "--repeats", "2", "--no-pin",
+                     *extra]) == 0
+        text = capsys.readouterr().out
+        assert "cycles/s" in text and "real-time factor" in text and "policy.act" in text
 
 
 def test_paper_checks_measure_who_the_cooperative_velocity_follows():
