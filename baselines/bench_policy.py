@@ -91,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     t_pol, t_env = pol_share[best]
     n = args.cycles
     print(f"scenario={args.scenario} policy={args.policy} n_agents={args.n_agents} "
+          f"arm_agreement={'off' if args.no_arm_agreement else 'on'} "
           f"control {hz:g} Hz, {args.repeats} x {n} timed cycles after {args.warmup} warm-up "
           f"(startup + JIT + warm-up {startup:.1f} s), single thread, {pin}")
     print(f"full cycle (policy.act + env.step): {rates[best]:8.0f} cycles/s best, "
