@@ -352,11 +352,20 @@ class AgentTPIK:
         h = self.hierarchy
         reference1 = None
         if xtilde_arm is not None:
-            task.set_reference(xtilde)
+            if self.fast:  # the policy's own finite (6,) twists: no re-validation
+                task.twist[:] = xtilde
+            else:
+                task.set_reference(xtilde)
             task.update(self.state)
             h.select("Ac")
             reference1 = h.reference_rate.copy()
             xtilde = xtilde_arm
+            if self.fast:
+                task.twist[:] = xtilde
+                task.update(self.state)
+                h.select("Ac")
+                return self.coordinator.solve_prepared(self.state.base_velocity,
+                                                       reference1).copy()
         task.set_reference(xtilde)
         task.update(self.state)
         h.select("Ac")
