@@ -174,20 +174,28 @@ _FULL_RANK_MAX_RTOL = 1e-8
 
 
 @njit(cache=True)
-def _clearly_full_rank_kernel(J, tau_rel):
-    """True when ``G - tau I`` (``G = J J^T``, 6x6, ``tau = tau_rel trace(G)``) has a Cholesky
-    factorization with positive pivots, i.e. ``lambda_min(J J^T) > tau``."""
-    m = J.shape[0]
-    n = J.shape[1]
-    G = np.empty((m, m))
+def _gram(A, G):
+    """``G = A A^T`` (both triangles) for the m x n ``A``; returns ``trace(G)``."""
+    m, n = A.shape
     tr = 0.0
     for i in range(m):
         for j in range(i + 1):
             acc = 0.0
             for k in range(n):
-                acc += J[i, k] * J[j, k]
+                acc += A[i, k] * A[j, k]
             G[i, j] = acc
+            G[j, i] = acc
         tr += G[i, i]
+    return tr
+
+
+@njit(cache=True)
+def _clearly_full_rank_kernel(J, tau_rel):
+    """True when ``G - tau I`` (``G = J J^T``, 6x6, ``tau = tau_rel trace(G)``) has a Cholesky
+    factorization with positive pivots, i.e. ``lambda_min(J J^T) > tau``."""
+    m = J.shape[0]
+    G = np.empty((m, m))
+    tr = _gram(J, G)
     # s_max >= sqrt(trace / m) must clear RANK_ATOL by far
     if not tr > 1e-20:
         return False
@@ -578,15 +586,7 @@ def _arm_normal_kernel(J, v, n_out):
     clearly of rank 5: column j* of the projector ``P = I - J_a G^-1 J_a^T`` (``G = J_a^T J_a``)
     with the largest diagonal, normalized (``P = n n^T``). Returns (ok, c)."""
     G = np.empty((5, 5))
-    tr = 0.0
-    for i in range(5):
-        for j in range(i + 1):
-            acc = 0.0
-            for k in range(6):
-                acc += J[k, i] * J[k, j]
-            G[i, j] = acc
-            G[j, i] = acc
-        tr += G[i, i]
+    tr = _gram(J[:, :5].T, G)
     if not tr > 1e-20:
         return False, 0.0
     L = np.empty((5, 5))
@@ -669,15 +669,7 @@ def _agree_kernel(x, N, c, rtol, out):
     Returns False (out untouched) otherwise."""
     m = N.shape[0]
     G = np.empty((m, m))
-    tr = 0.0
-    for i in range(m):
-        for j in range(i + 1):
-            acc = 0.0
-            for k in range(6):
-                acc += N[i, k] * N[j, k]
-            G[i, j] = acc
-            G[j, i] = acc
-        tr += G[i, i]
+    tr = _gram(N, G)
     L = np.empty((m, m))
     if not (tr > 0.0 and _chol(G, m, rtol * rtol * tr, L)):
         return False
