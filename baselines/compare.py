@@ -389,6 +389,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="first held-out index k (scenario seeds 2k+1)")
     p.add_argument("--policies", default="tpik,tuned-mu0",
                    help="comma-separated policy specs (first = baseline)")
+    p.add_argument("--names", default=None,
+                   help="comma-separated display names for the table and plots, one per "
+                        "policy (default: the specs themselves)")
     p.add_argument("--baseline", default=None, help="baseline policy (default: the first)")
     p.add_argument("--out", default="out/compare", help="output directory")
     p.add_argument("--tune-grid", type=float, nargs="+", default=list(DEFAULT_GRID),
@@ -417,6 +420,11 @@ def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
         baseline = args.baseline or specs[0]
         if baseline not in specs:
             raise ValueError(f"baseline: {baseline!r} is not one of {specs}")
+        names = specs if args.names is None else [n.strip() for n in args.names.split(",")]
+        if len(names) != len(specs) or len(set(names)) != len(names) or not all(names):
+            raise ValueError(f"names: need {len(specs)} distinct non-empty names (one per "
+                             f"policy), got {names}")
+        display = dict(zip(specs, names, strict=True))
         if args.tune_episodes < 1:
             raise ValueError(f"tune-episodes: must be >= 1, got {args.tune_episodes}")
         seeds = res.heldout_seeds(args.episodes, args.seed)
@@ -457,19 +465,19 @@ def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
     episodes = run_policies(make_env, specs, seeds, imperfections=imperfections,
                             policy_kwargs=policy_kwargs, runner=runner, factory=spec_factory)
     wall = time.perf_counter() - t0
-    results = {s: per_metric(episodes[s]) for s in specs}
+    results = {display[s]: per_metric(episodes[s]) for s in specs}
     try:
-        table, summary = comparison(results, baseline, n_resamples=args.n_resamples)
+        table, summary = comparison(results, display[baseline], n_resamples=args.n_resamples)
     except ValueError as exc:
         print(f"coop-env compare: {exc}", file=sys.stderr)
         return 2
-    summary.update(seeds=seeds, episodes=args.episodes, policies=specs,
+    summary.update(seeds=seeds, episodes=args.episodes, policies=specs, names=names,
                    tuned_mu0=tuned["mu0"] if tuned else None, wall_s=wall,
                    command="coop-env compare " + " ".join(argv or []))
     header = (f"Paired comparison on {len(seeds)} held-out {args.scenario} scenarios "
               f"(seeds 2k+1, k = {args.seed}..{args.seed + len(seeds) - 1}; randomize="
               f"{args.randomize}, imperfect={args.imperfect}); differences are policy - "
-              f"{baseline}, 95% paired bootstrap CIs"
+              f"{display[baseline]}, 95% paired bootstrap CIs"
               + (f"; tuned-mu0: mu0 = {tuned['mu0']}" if tuned else "") + ".\n\n")
     (out / "table.md").write_text(header + table + "\n")
     (out / "episodes.json").write_text(json.dumps(episodes, indent=1, default=_json_default)
@@ -477,7 +485,7 @@ def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default)
                                       + "\n")
     if args.plots:
-        plot_comparison(results, baseline, list(summary["metrics"]), out)
+        plot_comparison(results, display[baseline], list(summary["metrics"]), out)
     print(header + table)
     print(f"wrote {out / 'table.md'}, episodes.json, summary.json"
           + (", plots" if args.plots else "") + f" ({wall:.1f} s)")

@@ -647,7 +647,14 @@ def arm_motion_constraint(tool_jacobian, base_velocity, *, rtol: float = RANK_RT
     """
     J = _as_array("tool_jacobian", tool_jacobian, (6, 8))
     v = _as_array("base_velocity", base_velocity, (3,))
-    if fast and rtol <= _FULL_RANK_MAX_RTOL:
+    return _arm_constraint_unchecked(J, v, rtol, fast and rtol <= _FULL_RANK_MAX_RTOL)
+
+
+def _arm_constraint_unchecked(J: np.ndarray, v: np.ndarray, rtol: float = RANK_RTOL,
+                              fast: bool = True):
+    """:func:`arm_motion_constraint` for inputs known to be finite float64 (6, 8) and (3,)
+    (the policy's per-cycle path: its Jacobian comes from a checked observation)."""
+    if fast:
         n = np.empty(6)
         ok, c = _arm_normal_kernel(J, v, n)
         if ok:
@@ -655,11 +662,6 @@ def arm_motion_constraint(tool_jacobian, base_velocity, *, rtol: float = RANK_RT
     U, s, _ = np.linalg.svd(J[:, :_N_ARM_COLS], full_matrices=True)
     N = U[:, _rank(s, rtol):].T.copy()
     return N, N @ (J[:, _N_ARM_COLS:] @ v)
-
-
-#: The Cholesky path of :func:`agree_on_arm_motion` is exact only where the pseudo-inverse
-#: truncates nothing, which it certifies for ``rtol`` up to this value.
-_AGREE_MAX_RTOL = 0.5
 
 
 @njit(cache=True)
@@ -689,51 +691,20 @@ def _agree_kernel(x, N, c, rtol, out):
     return True
 
 
-def _arm_constraint_unchecked(J: np.ndarray, v: np.ndarray):
-    """:func:`arm_motion_constraint` for inputs known to be finite float64 (6, 8) and (3,)
-    (the policy's per-cycle path: its Jacobian and observation were checked already)."""
-    n = np.empty(6)
-    ok, c = _arm_normal_kernel(J, v, n)
-    if ok:
-        return n.reshape(1, 6), np.array([c])
-    return arm_motion_constraint(J, v, fast=False)
-
-
-def _agree_unchecked(x: np.ndarray, constraints: Sequence) -> np.ndarray:
-    """:func:`agree_on_arm_motion` for constraints made by :func:`_arm_constraint_unchecked`
-    and a finite float64 ``x`` (the policy's per-cycle path)."""
+def _agree_unchecked(x: np.ndarray, constraints: Sequence, rtol: float = ARM_AGREEMENT_RTOL,
+                     fast: bool = True) -> np.ndarray:
+    """:func:`agree_on_arm_motion` for a finite float64 ``x`` and valid constraints (the
+    policy's per-cycle path)."""
     if len(constraints) == 1:
         N, c = constraints[0]
     else:
         N = np.vstack([N_i for N_i, _ in constraints])
         c = np.concatenate([c_i for _, c_i in constraints])
-    out = np.empty(6)
-    if N.shape[0] <= 6 and _agree_kernel(x, N, c, ARM_AGREEMENT_RTOL, out):
-        return out
-    return agree_on_arm_motion(x, constraints, fast=False)
-
-
-def _agree_single_rows(x: np.ndarray, constraints: Sequence, rtol: float):
-    """The hot path of :func:`agree_on_arm_motion` (valid finite float64 inputs of the
-    shapes it checks); None when it does not apply or cannot certify the result."""
-    try:
-        rows = [N_i for N_i, _ in constraints]
-        rhs = [c_i for _, c_i in constraints]
-    except (TypeError, ValueError):
-        return None
-    for N_i, c_i in zip(rows, rhs, strict=True):
-        if not (type(N_i) is np.ndarray and N_i.dtype == np.float64 and N_i.ndim == 2
-                and N_i.shape[1] == 6 and type(c_i) is np.ndarray and c_i.dtype == np.float64
-                and c_i.shape == (N_i.shape[0],) and np.isfinite(N_i).all()
-                and np.isfinite(c_i).all()):
-            return None
-    N = np.vstack(rows)
-    if N.shape[0] > 6:
-        return None
-    out = np.empty(6)
-    if _agree_kernel(x, N, np.concatenate(rhs), float(rtol), out):
-        return out
-    return None
+    if fast and N.shape[0] <= 6:
+        out = np.empty(6)
+        if _agree_kernel(x, N, c, float(rtol), out):
+            return out
+    return x + moore_penrose(N, rtol=rtol) @ (c - N @ x)
 
 
 def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGREEMENT_RTOL,
@@ -752,26 +723,17 @@ def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGRE
     that the pseudo-inverse truncates nothing; the SVD otherwise (and with ``fast=False``).
     """
     x = _as_array("xtilde", xtilde, (6,))
-    if fast and isinstance(constraints, Sequence) and len(constraints) >= 1 and \
-            rtol <= _AGREE_MAX_RTOL:
-        out = _agree_single_rows(x, constraints, rtol)
-        if out is not None:
-            return out
     if not isinstance(constraints, Sequence) or len(constraints) < 1:
         raise ValueError("constraints: expected a non-empty sequence of (N_i, c_i)")
-    rows, rhs = [], []
+    checked = []
     for i, item in enumerate(constraints):
         try:
             N_i, c_i = item
         except (TypeError, ValueError):
             raise ValueError(f"constraints[{i}]: expected a pair (N_i, c_i)") from None
         N_i = _as_array(f"constraints[{i}][0]", N_i, (None, 6))
-        c_i = _as_array(f"constraints[{i}][1]", c_i, (N_i.shape[0],))
-        rows.append(N_i)
-        rhs.append(c_i)
-    N = np.vstack(rows)
-    r = np.concatenate(rhs) - N @ x
-    return x + moore_penrose(N, rtol=rtol) @ r
+        checked.append((N_i, _as_array(f"constraints[{i}][1]", c_i, (N_i.shape[0],))))
+    return _agree_unchecked(x, checked, rtol, fast)
 
 
 def tool_velocity_mismatch(tool_twists) -> float:

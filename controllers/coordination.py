@@ -351,26 +351,16 @@ class AgentTPIK:
         task = self._constrained
         h = self.hierarchy
         reference1 = None
-        if xtilde_arm is not None:
-            if self.fast:  # the policy's own finite (6,) twists: no re-validation
-                task.twist[:] = xtilde
-            else:
-                task.set_reference(xtilde)
+        if xtilde_arm is not None:  # TPIK 1's stack first, then TPIK 2's (the arm's twist)
+            task.set_reference(xtilde)
             task.update(self.state)
             h.select("Ac")
             reference1 = h.reference_rate.copy()
             xtilde = xtilde_arm
-            if self.fast:
-                task.twist[:] = xtilde
-                task.update(self.state)
-                h.select("Ac")
-                return self.coordinator.solve_prepared(self.state.base_velocity,
-                                                       reference1).copy()
         task.set_reference(xtilde)
         task.update(self.state)
         h.select("Ac")
-        if reference1 is not None:
+        if self.fast or reference1 is not None:
+            # the state's base velocity is finite (the observation was checked)
             return self.coordinator.solve_prepared(self.state.base_velocity, reference1).copy()
-        if self.fast:  # the state's base velocity is finite (the observation was checked)
-            return self.coordinator.solve_prepared(self.state.base_velocity).copy()
         return self.coordinator.solve(self.state.base_velocity).copy()

@@ -124,11 +124,27 @@ def test_compare_command_writes_table_summary_and_plots(tmp_path):
     (["--policies", "tpik"], "at least two"),
     (["--policies", "tpik,better", "--baseline", "equal"], "baseline"),
     (["--policies", "tpik,better", "--episodes", "0"], "n, start"),
+    (["--policies", "tpik,better", "--names", "rule"], "names"),
+    (["--policies", "tpik,better", "--names", "a,a"], "names"),
 ])
 def test_compare_rejects_bad_arguments(tmp_path, argv, msg, capsys):
     assert cmp.main([*argv, "--out", str(tmp_path)], runner=fake_runner,
                     factory=fake_factory) == 2
     assert msg in capsys.readouterr().err
+
+
+def test_compare_names_label_the_table_and_plots(tmp_path):
+    out = tmp_path / "cmp"
+    assert cmp.main(["--episodes", "10", "--policies", "tpik,better", "--names",
+                     "rule,learned", "--out", str(out), "--n-resamples", "500", "--no-plots"],
+                    runner=fake_runner, factory=fake_factory) == 0
+    table = (out / "table.md").read_text()
+    assert "| learned | 10 |" in table and "| better | 10 |" not in table
+    assert "policy - rule" in table
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["names"] == ["rule", "learned"]
+    assert summary["metrics"]["mean_internal_force"]["difference"]["learned"]["mean"] == \
+        pytest.approx(-1.0)
 
 
 def test_real_path_residual_zero_equals_tpik_and_tuned_mu0_runs(tmp_path):
