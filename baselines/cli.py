@@ -12,12 +12,16 @@ import sys
 
 #: subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("baselines.demo", "the paper's obstacle experiment: summary, Fig. 8, video"),
-    "evaluate": ("baselines.evaluate", "evaluate a policy over seeded episodes (JSON, plots)"),
-    "policies": ("baselines.policy_table", "the six scripted policies in one markdown table"),
+    "demo": ("baselines.experiments.demo",
+             "the paper's obstacle experiment: summary, Fig. 8, video"),
+    "evaluate": ("baselines.experiments.evaluate",
+                 "evaluate a policy over seeded episodes (JSON, plots)"),
+    "policies": ("baselines.experiments.policy_table",
+                 "the six scripted policies in one markdown table"),
     "bench": ("baselines.bench", "benchmarks: env | tpik | policy"),
-    "train": ("baselines.train", "train the residual mu-correction with stable-baselines3"),
-    "compare": ("baselines.compare", "paired comparison of policies on held-out seeds"),
+    "train": ("baselines.rl.train", "train the residual mu-correction with stable-baselines3"),
+    "compare": ("baselines.experiments.compare",
+                "paired comparison of policies on held-out seeds"),
 }
 
 

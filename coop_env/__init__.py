@@ -7,7 +7,7 @@
 - Gymnasium: ``coop_env/CoopTransportCentral-Teleop-v0``,
   ``coop_env/CoopTransportCentral-Obstacle-v0`` (centralized single-agent view),
   ``coop_env/MuResidual-Teleop-v0``, ``coop_env/MuResidual-Obstacle-v0`` (residual learning
-  of the mu weights, :mod:`baselines.residual`).
+  of the mu weights, :mod:`baselines.rl.residual`).
 """
 
 from __future__ import annotations
@@ -63,9 +63,9 @@ for _name in ("Teleop", "Obstacle"):
     if _gid not in gymnasium.registry:
         gymnasium.register(_gid, entry_point="coop_env.central:CentralTransportEnv",
                            kwargs={"scenario": _name.lower()})
-    _rid = f"coop_env/MuResidual-{_name}-v0"  # residual mu learning (baselines.residual)
+    _rid = f"coop_env/MuResidual-{_name}-v0"  # residual mu learning (baselines.rl.residual)
     if _rid not in gymnasium.registry:
-        gymnasium.register(_rid, entry_point="baselines.residual:MuResidualEnv",
+        gymnasium.register(_rid, entry_point="baselines.rl.residual:MuResidualEnv",
                            kwargs={"scenario": _name.lower()})
 del _name, _pid, _gid, _rid
 if "coop_env/YouBotReach-v0" not in gymnasium.registry:

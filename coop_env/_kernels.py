@@ -14,6 +14,10 @@ import math
 import numpy as np
 from numba import njit
 
+#: The order of the observation fields whose offsets :func:`observe` takes.
+OBS_FIELDS = ("q", "qdot", "base_pose", "base_vel", "object_pos", "object_quat", "grasp_pos",
+              "grasp_quat", "xdot_ref", "goal", "obstacles")
+
 
 @njit(cache=True)
 def apply_actions(act, low, high, noise, qpos, qpos_yaw, ctrl, act_base, act_arm, cmd):
@@ -81,8 +85,9 @@ def measure(qvel, xmat, efc_j, efc_force, nv, obj_body, obj_dof, wrench, twist):
 
 @njit(cache=True)
 def observe(qpos, qvel, xpos, xquat, qpos_arm, dof_arm, qpos_base, dof_base, obj_body,
-            obst, grasp_pos, grasp_quat, xdot_ref, goal, box_half, obs, clearance):
-    """Fill the (N, 39 + 4K) observations (layout of ``observation_index``) and clearances."""
+            obst, grasp_pos, grasp_quat, xdot_ref, goal, box_half, off, obs, clearance):
+    """Fill the (N, 39 + 4K) observations and clearances. ``off`` holds the start offsets of
+    the layout's fields in :data:`OBS_FIELDS` order (``coop_env.layout.transport_layout``)."""
     n = obs.shape[0]
     m = obst.shape[0]
     key = np.empty(m)
@@ -90,24 +95,24 @@ def observe(qpos, qvel, xpos, xquat, qpos_arm, dof_arm, qpos_base, dof_base, obj
     for i in range(n):
         o = obs[i]
         for k in range(5):
-            o[k] = qpos[qpos_arm[i, k]]
-            o[5 + k] = qvel[dof_arm[i, k]]
+            o[off[0] + k] = qpos[qpos_arm[i, k]]
+            o[off[1] + k] = qvel[dof_arm[i, k]]
         x, y, psi = qpos[qpos_base[i, 0]], qpos[qpos_base[i, 1]], qpos[qpos_base[i, 2]]
-        o[10], o[11], o[12] = x, y, psi
+        o[off[2]], o[off[2] + 1], o[off[2] + 2] = x, y, psi
         c, s = math.cos(psi), math.sin(psi)
         vx, vy = qvel[dof_base[i, 0]], qvel[dof_base[i, 1]]
-        o[13] = c * vx + s * vy
-        o[14] = -s * vx + c * vy
-        o[15] = qvel[dof_base[i, 2]]
+        o[off[3]] = c * vx + s * vy
+        o[off[3] + 1] = -s * vx + c * vy
+        o[off[3] + 2] = qvel[dof_base[i, 2]]
         for k in range(3):
-            o[16 + k] = xpos[obj_body, k]
-            o[23 + k] = grasp_pos[i, k]
-            o[36 + k] = goal[k]
+            o[off[4] + k] = xpos[obj_body, k]
+            o[off[6] + k] = grasp_pos[i, k]
+            o[off[9] + k] = goal[k]
         for k in range(4):
-            o[19 + k] = xquat[obj_body, k]
-            o[26 + k] = grasp_quat[i, k]
+            o[off[5] + k] = xquat[obj_body, k]
+            o[off[7] + k] = grasp_quat[i, k]
         for k in range(6):
-            o[30 + k] = xdot_ref[k]
+            o[off[8] + k] = xdot_ref[k]
         best = 100.0
         for j in range(m):
             dx, dy = obst[j, 0] - x, obst[j, 1] - y
@@ -127,24 +132,43 @@ def observe(qpos, qvel, xpos, xquat, qpos_arm, dof_arm, qpos_base, dof_base, obj
                 b -= 1
         for r in range(m):
             j = order[r]
-            o[39 + 4 * r] = obst[j, 0] - x
-            o[40 + 4 * r] = obst[j, 1] - y
-            o[41 + 4 * r] = obst[j, 2]
-            o[42 + 4 * r] = 1.0
+            o[off[10] + 4 * r] = obst[j, 0] - x
+            o[off[10] + 4 * r + 1] = obst[j, 1] - y
+            o[off[10] + 4 * r + 2] = obst[j, 2]
+            o[off[10] + 4 * r + 3] = 1.0
 
 
 @njit(cache=True)
-def load_summary(wrench, twist, xdot_ref):
-    """(max force norm, max torque norm, sum of force norms, ||twist - xdot_ref||)."""
-    fmax, tmax, fsum = 0.0, 0.0, 0.0
+def grasp_forces(wrench, out):
+    """The two force metrics of every grasp (``coop_env.metrics``) into ``out`` (2, N): row 0
+    the grasp force ``||f_i||``, row 1 the internal force ``||f_i - mean_j f_j||``."""
+    n = wrench.shape[0]
+    m0, m1, m2 = 0.0, 0.0, 0.0
+    for i in range(n):
+        m0 += wrench[i, 0]
+        m1 += wrench[i, 1]
+        m2 += wrench[i, 2]
+    m0, m1, m2 = m0 / n, m1 / n, m2 / n
+    for i in range(n):
+        f0, f1, f2 = wrench[i, 0], wrench[i, 1], wrench[i, 2]
+        out[0, i] = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+        d0, d1, d2 = f0 - m0, f1 - m1, f2 - m2
+        out[1, i] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+
+@njit(cache=True)
+def load_summary(wrench, twist, xdot_ref, forces):
+    """Fill ``forces`` (:func:`grasp_forces`) and return (largest grasp force, largest grasp
+    torque, sum of the internal forces, ||twist - xdot_ref||)."""
+    grasp_forces(wrench, forces)
+    fmax, tmax, fint = 0.0, 0.0, 0.0
     for i in range(wrench.shape[0]):
-        f = math.sqrt(wrench[i, 0] ** 2 + wrench[i, 1] ** 2 + wrench[i, 2] ** 2)
         t = math.sqrt(wrench[i, 3] ** 2 + wrench[i, 4] ** 2 + wrench[i, 5] ** 2)
-        fmax, tmax, fsum = max(fmax, f), max(tmax, t), fsum + f
+        fmax, tmax, fint = max(fmax, forces[0, i]), max(tmax, t), fint + forces[1, i]
     e = 0.0
     for k in range(6):
         e += (twist[k] - xdot_ref[k]) ** 2
-    return fmax, tmax, fsum, math.sqrt(e)
+    return fmax, tmax, fint, math.sqrt(e)
 
 
 @njit(cache=True)
@@ -183,7 +207,8 @@ def position_loop(goal, z0, tilt0, gain, v_max, w_max, pos, mat, out):
 
 @njit(cache=True)
 def after_step(qpos, qvel, xpos, xquat, xmat, efc_j, efc_force, nv, obj_body, obj_dof, index,
-               obst, grasp, goal, box_half, ref_old, ref_new, wrench, twist, obs, clearance):
+               obst, grasp, goal, box_half, off, ref_old, ref_new, wrench, twist, forces, obs,
+               clearance):
     """Everything a control cycle computes after ``mj_step``, in one compiled call.
 
     One numba dispatch costs about as much as the arithmetic it runs, so :func:`measure`,
@@ -193,16 +218,16 @@ def after_step(qpos, qvel, xpos, xquat, xmat, efc_j, efc_force, nv, obj_body, ob
     Each array argument adds ~0.1 us of dispatch, so the per-agent address arrays come packed
     as ``index`` (N, 16) = [qpos_arm | dof_arm | qpos_base | dof_base] and the grasp transform
     as ``grasp`` (N, 7) = [grasp_pos | grasp_quat].
-    Returns ``(f_max, t_max, f_sum, track, ex, ey, yaw_err)``; the caller takes the goal
+    Returns ``(f_max, t_max, f_internal_sum, track, ex, ey, yaw_err)``; the caller takes the goal
     distance with Python's ``math.hypot``, whose correctly rounded result differs in the last
     bit from the C library's ``hypot`` that numba calls.
     """
     measure(qvel, xmat, efc_j, efc_force, nv, obj_body, obj_dof, wrench, twist)
-    fmax, tmax, fsum, track = load_summary(wrench, twist, ref_old)
+    fmax, tmax, fint, track = load_summary(wrench, twist, ref_old, forces)
     ex, ey = goal[0] - xpos[obj_body, 0], goal[1] - xpos[obj_body, 1]
     r = xmat[obj_body]
     yaw_err = (goal[2] - math.atan2(r[3], r[0]) + math.pi) % (2 * math.pi) - math.pi
     observe(qpos, qvel, xpos, xquat, index[:, 0:5], index[:, 5:10], index[:, 10:13],
             index[:, 13:16], obj_body, obst, grasp[:, 0:3], grasp[:, 3:7], ref_new, goal,
-            box_half, obs, clearance)
-    return fmax, tmax, fsum, track, ex, ey, yaw_err
+            box_half, off, obs, clearance)
+    return fmax, tmax, fint, track, ex, ey, yaw_err

@@ -19,10 +19,10 @@ from gymnasium.utils import seeding
 from coop_env import _kernels as kn
 from coop_env import robot as rb
 from coop_env import scene as scn
+from coop_env.layout import reach_layout
 
 AGENT = "youbot"
 PREFIX = AGENT + "/"
-OBS_FIXED = 23
 TARGET_MIN_MANIPULABILITY = 0.006
 """Targets are drawn from arm configurations whose manipulability (product of the singular
 values of the 6x5 arm Jacobian of the ``tool`` site) is at least this, twice the controllers'
@@ -30,15 +30,6 @@ default threshold (0.003): such a target can be reached with the threshold respe
 TARGET_JOINT_MARGIN = 0.35
 """Target configurations keep this distance [rad] from every joint limit (beyond the
 controllers' 0.25 rad joint-limit band)."""
-
-
-def observation_index(max_obstacles: int) -> dict[str, slice]:
-    """Name -> slice of the observation (see :class:`YouBotReachEnv`)."""
-    return {
-        "q": slice(0, 5), "qdot": slice(5, 10), "base_pose": slice(10, 13),
-        "base_vel": slice(13, 16), "target_pos": slice(16, 19), "target_quat": slice(19, 23),
-        "obstacles": slice(23, 23 + 4 * max_obstacles),
-    }
 
 
 def _wrap(a: float) -> float:
@@ -79,8 +70,9 @@ class YouBotReachEnv(gymnasium.Env):
     ``base_noise`` > 0 adds seeded Gaussian noise (std, base frame) to the base command every
     cycle. Out-of-bound values are clipped; NaN/inf or a wrong shape raise ``ValueError``.
 
-    **Observation**: ``Box(23 + 4 K)``, float64, K = ``max_obstacles`` (default 1); the layout is
-    ``env.unwrapped.obs_index``:
+    **Observation**: ``Box(23 + 4 K)``, float64, K = ``max_obstacles``; the layout
+    (:func:`coop_env.layout.reach_layout`) is ``env.unwrapped.obs_layout``, and
+    ``env.unwrapped.obs_index`` maps each name to its slice. For the default K = 1:
 
     | index | name | meaning | unit |
     |---|---|---|---|
@@ -88,9 +80,9 @@ class YouBotReachEnv(gymnasium.Env):
     | 5:10 | qdot | arm joint velocities | rad/s |
     | 10:13 | base_pose | base pose [x, y, psi], world | m, rad |
     | 13:16 | base_vel | measured base velocity [vx, vy, wz], base frame | m/s, rad/s |
-    | 16:19 | target_pos | target position of the ``tool`` site, world | m |
-    | 19:23 | target_quat | target orientation of the ``tool`` frame, world (w, x, y, z) | - |
-    | 23:23+4K | obstacles | K rows (dx, dy, radius, valid), see below | m |
+    | 16:19 | target_pos | target position of the tool site, world | m |
+    | 19:23 | target_quat | target orientation of the tool frame, world (w, x, y, z) | - |
+    | 23:27 | obstacles | 1 x (dx, dy, radius, valid), nearest first; unused rows 0 | m |
 
     ``obstacles``: obstacle centre minus base position (world axes), radius, 1.0, nearest
     surface first; unused rows are all zero (the transport environment's format).
@@ -194,8 +186,9 @@ class YouBotReachEnv(gymnasium.Env):
         self._target_mocap = int(m.body_mocapid[m.body("target").id])
         self._arm_dofs = self._dof_arm.copy()
 
-        self.obs_index = observation_index(self.K)
-        self.obs_dim = OBS_FIXED + 4 * self.K
+        self.obs_layout = reach_layout(self.K)
+        self.obs_index = dict(self.obs_layout.slices)
+        self.obs_dim = self.obs_layout.size
         self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.obs_dim,),
                                                       np.float64)
         self.action_space = gymnasium.spaces.Box(rb.ACTION_LOW.copy(), rb.ACTION_HIGH.copy(),
@@ -421,19 +414,17 @@ class YouBotReachEnv(gymnasium.Env):
         return best
 
     def _observe(self) -> np.ndarray:
-        d, o = self.data, self._obs
-        o[0:5] = d.qpos[self._qpos_arm]
-        o[5:10] = d.qvel[self._dof_arm]
+        d, o, ix = self.data, self._obs, self.obs_index
+        o[ix["q"]] = d.qpos[self._qpos_arm]
+        o[ix["qdot"]] = d.qvel[self._dof_arm]
         x, y, psi = d.qpos[self._qpos_base]
-        o[10:13] = x, y, psi
+        o[ix["base_pose"]] = x, y, psi
         c, s = math.cos(psi), math.sin(psi)
         vx, vy = d.qvel[self._dof_base[0]], d.qvel[self._dof_base[1]]
-        o[13] = c * vx + s * vy
-        o[14] = -s * vx + c * vy
-        o[15] = d.qvel[self._dof_base[2]]
-        o[16:19] = self._target_pos
-        o[19:23] = self._target_quat
-        rows = o[OBS_FIXED:].reshape(self.K, 4)
+        o[ix["base_vel"]] = c * vx + s * vy, -s * vx + c * vy, d.qvel[self._dof_base[2]]
+        o[ix["target_pos"]] = self._target_pos
+        o[ix["target_quat"]] = self._target_quat
+        rows = o[ix["obstacles"]].reshape(self.K, 4)
         rows[:] = 0.0
         if len(self._obst):
             rel = self._obst[:, :2] - np.array([x, y])

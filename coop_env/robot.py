@@ -1,4 +1,4 @@
-"""The KUKA YouBot mobile manipulator, built with ``mujoco.MjSpec`` from ``YOUBOT.md``.
+"""The KUKA YouBot mobile manipulator, built with ``mujoco.MjSpec`` from :mod:`youbot_description`.
 
 Names and frames follow ``docs/architecture.md``: bodies ``base``, ``arm_base``, ``link1``..
 ``link5``, ``finger_l``, ``finger_r``, wheels ``wheel_fl``/``wheel_fr``/``wheel_rr``/``wheel_rl``;
@@ -24,47 +24,42 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+import youbot_description as yd
+
 # ---------------------------------------------------------------------------------------------
-# Numbers from YOUBOT.md
+# The robot's numbers come from youbot_description (written once there; docs/youbot.md)
 # ---------------------------------------------------------------------------------------------
-BASE_HEIGHT = 0.084
+BASE_HEIGHT = yd.BASE_HEIGHT
 """Height of the base frame above the floor [m]."""
-BASE_BOX_HALF = np.array([0.285, 0.180, 0.050])
-"""Half sizes of the base collision box (URDF 0.570 x 0.360 x 0.100 m) [m]."""
-BASE_MASS = 20.0
-WHEEL_MASS = 0.4
-WHEEL_RADIUS = 0.05
-WHEEL_POS = {
-    "wheel_fl": (0.228, 0.158, -0.034),
-    "wheel_fr": (0.228, -0.158, -0.034),
-    "wheel_rr": (-0.228, -0.158, -0.034),
-    "wheel_rl": (-0.228, 0.158, -0.034),
-}
-ARM_BASE_POS = (0.143, 0.0, 0.046)
-ARM_BASE_MASS = 0.845
+BASE_BOX_HALF = np.array(yd.BASE_BOX_HALF)
+"""Half sizes of the base collision box [m]."""
+BASE_MASS = yd.BASE_MASS
+WHEEL_MASS = yd.WHEEL_MASS
+WHEEL_RADIUS = yd.WHEEL_RADIUS
+WHEEL_POS = dict(yd.WHEEL_POSITIONS)
+ARM_BASE_POS = yd.ARM_BASE_POSITION
+ARM_BASE_MASS = yd.ARM_BASE_MASS
+_AXES = {"y": (0, 1, 0), "z": (0, 0, 1)}
 #: (body, position in parent, joint axis, range, mass)
 ARM_LINKS: tuple[tuple[str, tuple[float, float, float], tuple[int, int, int],
-                       tuple[float, float], float], ...] = (
-    ("link1", (0.024, 0.0, 0.096), (0, 0, 1), (-2.9496, 2.9496), 2.412),
-    ("link2", (0.033, 0.0, 0.019), (0, 1, 0), (-1.1345, 1.5708), 1.155),
-    ("link3", (0.0, 0.0, 0.155), (0, 1, 0), (-2.6354, 2.5482), 0.934),
-    ("link4", (0.0, 0.0, 0.135), (0, 1, 0), (-1.7890, 1.7890), 0.877),
-    ("link5", (-0.002, 0.0, 0.130), (0, 0, 1), (-2.9234, 2.9234), 0.251),
-)
+                       tuple[float, float], float], ...] = tuple(
+    (link.name, link.position, _AXES[link.axis], (link.lower, link.upper), link.mass)
+    for link in yd.ARM_LINKS)
 #: geometric length of each link along its z axis, to the next joint (for geoms/inertia)
-_LINK_LENGTH = (0.019, 0.155, 0.135, 0.130, 0.0875)
-TOOL_POS = (0.0, 0.0, 0.0875)
-FINGER_POS = (0.004, 0.008, 0.046)
-FINGER_RANGE = (0.0, 0.0115)
-FINGER_MASS = 0.02
+_LINK_LENGTH = tuple(link.length for link in yd.ARM_LINKS)
+TOOL_POS = yd.TOOL_POSITION
+FINGER_POS = yd.FINGER_POSITION
+FINGER_RANGE = yd.FINGER_RANGE
+FINGER_MASS = yd.FINGER_MASS
 
 ARM_JOINT_LIMITS = np.array([link[3] for link in ARM_LINKS])
 """(5, 2) arm joint position ranges [rad]."""
-ARM_VEL_LIMIT = np.pi / 2
+ARM_VEL_LIMIT = yd.ARM_VELOCITY_LIMIT
 """Joint speed limit of every arm joint [rad/s]."""
-ARM_EFFORT = np.array([9.5, 9.5, 6.0, 2.0, 1.0])
+ARM_EFFORT = np.array(yd.ARM_EFFORT)
 """Arm joint effort limits [N m]."""
-BASE_VEL_LIMIT = np.array([0.8, 0.8, 2.0])
+BASE_VEL_LIMIT = np.array([yd.BASE_LINEAR_SPEED_LIMIT, yd.BASE_LINEAR_SPEED_LIMIT,
+                           yd.BASE_ANGULAR_SPEED_LIMIT])
 """Base velocity bounds [vx, vy (m/s), wz (rad/s)] in the base frame."""
 ACTION_LOW = np.concatenate([-np.full(5, ARM_VEL_LIMIT), -BASE_VEL_LIMIT])
 ACTION_HIGH = -ACTION_LOW
@@ -81,7 +76,7 @@ ROBOT_CONAFFINITY = 0
 
 @dataclass(frozen=True)
 class RobotParams:
-    """Actuation parameters of one YouBot (see ``YOUBOT.md``, "Choices").
+    """Actuation parameters of one YouBot (choices no source gives: ``docs/youbot.md``).
 
     Attributes:
         arm_kv: gain of the arm joint velocity servos [N m s/rad].
@@ -130,7 +125,7 @@ def build_youbot_spec(params: RobotParams | None = None) -> mujoco.MjSpec:
     params = params or RobotParams()
     spec = mujoco.MjSpec()
     spec.compiler.degree = False
-    # Inertia is given explicitly per body from YOUBOT.md masses (geoms add none).
+    # Inertia is given explicitly per body from youbot_description masses (geoms add none).
     spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
 
     orange = [1.0, 0.55, 0.1, 1.0]

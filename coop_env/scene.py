@@ -95,11 +95,13 @@ def wrap_angle(a):
 
 def tool_reach(q: np.ndarray) -> float:
     """Horizontal distance from the base centre to the tool point for a planar arm pose
-    (q1 = 0), from the link geometry of YOUBOT.md."""
-    x = rb.ARM_BASE_POS[0] + rb.ARM_LINKS[0][1][0] + rb.ARM_LINKS[1][1][0]
+    (q1 = 0), from the link geometry of youbot_description."""
+    links = rb.ARM_LINKS
+    x = rb.ARM_BASE_POS[0] + links[0][1][0] + links[1][1][0]
     theta = np.cumsum(q[1:4])
-    x += 0.155 * np.sin(theta[0]) + 0.135 * np.sin(theta[1]) + (0.130 + 0.0875) * np.sin(theta[2])
-    x += rb.ARM_LINKS[4][1][0] * np.cos(theta[2])
+    x += links[2][1][2] * np.sin(theta[0]) + links[3][1][2] * np.sin(theta[1]) \
+        + (links[4][1][2] + rb.TOOL_POS[2]) * np.sin(theta[2])
+    x += links[4][1][0] * np.cos(theta[2])
     return float(x)
 
 

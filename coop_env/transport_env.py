@@ -16,19 +16,9 @@ from coop_env import _kernels as kn
 from coop_env import robot as rb
 from coop_env import scenarios as sc
 from coop_env import scene as scn
+from coop_env.layout import transport_layout
 
-OBS_FIXED = 39
 SCENARIOS = ("teleop", "obstacle")
-
-
-def observation_index(max_obstacles: int) -> dict[str, slice]:
-    """Name -> slice of one agent's observation (``docs/architecture.md``)."""
-    return {
-        "q": slice(0, 5), "qdot": slice(5, 10), "base_pose": slice(10, 13),
-        "base_vel": slice(13, 16), "object_pos": slice(16, 19), "object_quat": slice(19, 23),
-        "grasp_pos": slice(23, 26), "grasp_quat": slice(26, 30), "xdot_ref": slice(30, 36),
-        "goal": slice(36, 39), "obstacles": slice(39, 39 + 4 * max_obstacles),
-    }
 
 
 class CoopTransportEnv(ParallelEnv):
@@ -80,8 +70,9 @@ class CoopTransportEnv(ParallelEnv):
     constant ``base_time_constant``; ``base_noise`` > 0 adds seeded Gaussian noise (std, in the
     base frame, m/s and rad/s) to the base command each control cycle (a sloppy base).
 
-    **Observation** of each agent: ``Box(39 + 4 K)``, float64, K = ``max_obstacles`` (default 4);
-    the same layout is ``env.unwrapped.obs_index`` (name -> slice):
+    **Observation** of each agent: ``Box(39 + 4 K)``, float64, K = ``max_obstacles``; the layout
+    (:func:`coop_env.layout.transport_layout`) is ``env.unwrapped.obs_layout``, and
+    ``env.unwrapped.obs_index`` maps each name to its slice. For the default K = 4:
 
     | index | name | meaning | unit |
     |---|---|---|---|
@@ -95,10 +86,10 @@ class CoopTransportEnv(ParallelEnv):
     | 26:30 | grasp_quat | object orientation relative to the tool frame (w, x, y, z) | - |
     | 30:36 | xdot_ref | desired object twist [v, w], world, of the object origin | m/s, rad/s |
     | 36:39 | goal | object goal [x, y, yaw] (teleop: the object's start pose) | m, rad |
-    | 39:39+4K | obstacles | K rows (dx, dy, radius, valid), see below | m |
+    | 39:55 | obstacles | 4 x (dx, dy, radius, valid), nearest first; unused rows 0 | m |
 
-    ``obstacles``: obstacle centre minus base position (world axes), radius, 1.0; sorted
-    nearest surface first; unused rows are all zero.
+    ``obstacles``: per row the obstacle centre minus the base position (world axes), the
+    radius and 1.0, sorted nearest surface first.
 
     ``grasp_pos``/``grasp_quat`` are the nominal grasp transform of the episode (the weld's
     definition), which the agent knows; the weld is stiff, so the measured one differs by < 1 mm.
@@ -112,8 +103,9 @@ class CoopTransportEnv(ParallelEnv):
     (3, the servo set-points applied), ``reward_terms`` (dict).
 
     **Reward** (team, the same for every agent), per control cycle:
-    ``tracking = -|| object_twist - xdot_ref ||``; ``internal = -0.1 sum_i ||f_i|| / F_max``
-    (internal load on the grasps); ``progress = 10 (d_prev - d)`` (object distance to the goal
+    ``tracking = -|| object_twist - xdot_ref ||``; ``internal_force = -0.1 sum_i
+    ||f_i - mean_j f_j|| / F_max`` (the internal force of ``coop_env.metrics``: what squeezes or
+    stretches the object); ``progress = 10 (d_prev - d)`` (object distance to the goal
     in the plane, obstacle scenario only); ``collision = -10`` when any robot touches an
     obstacle; ``overload = -10`` when a grasp is overloaded; ``goal = +10`` when the goal is
     reached.
@@ -226,8 +218,10 @@ class CoopTransportEnv(ParallelEnv):
             self.reference = sc.AccelerationLimited(self.reference, float(a_lin), float(a_ang),
                                                     1.0 / control_hz)
 
-        self.obs_index = observation_index(self.K)
-        self.obs_dim = OBS_FIXED + 4 * self.K
+        self.obs_layout = transport_layout(self.K)
+        self.obs_index = dict(self.obs_layout.slices)
+        self.obs_dim = self.obs_layout.size
+        self._obs_offsets = self.obs_layout.offsets(kn.OBS_FIELDS)
         obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.obs_dim,), np.float64)
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {
@@ -258,6 +252,7 @@ class CoopTransportEnv(ParallelEnv):
         self._index = np.ascontiguousarray(np.concatenate(  # packed for kn.after_step
             [h.qpos_arm, h.dof_arm, h.qpos_base, h.dof_base], axis=1), dtype=np.int64)
         self._wrench = np.zeros((self.n, 6))
+        self._forces = np.zeros((2, self.n))  # grasp force, internal force (coop_env.metrics)
         self._base_cmd = np.zeros((self.n, 3))
         self._twist = np.zeros(6)
         self._clear = np.full(self.n, 100.0)
@@ -430,11 +425,11 @@ class CoopTransportEnv(ParallelEnv):
         # error and observations: each extra numba dispatch costs ~0.5-1 us
         ref_old = self._xdot_ref
         self._xdot_ref = self._reference_now()
-        f_max, t_max, f_sum, track, ex, ey, yaw_err = kn.after_step(
+        f_max, t_max, f_int, track, ex, ey, yaw_err = kn.after_step(
             self._qpos, self._qvel, self._xpos, self._xquat, self._xmat, d.efc_J, d.efc_force,
             self._nv, h.object_body, h.object_dof, self._index, self._obst, self._grasp,
-            self._goal, rb.BASE_BOX_HALF, ref_old, self._xdot_ref, self._wrench, self._twist,
-            self._obs, self._clear)
+            self._goal, rb.BASE_BOX_HALF, self._obs_offsets, ref_old, self._xdot_ref,
+            self._wrench, self._twist, self._forces, self._obs, self._clear)
         dist = math.hypot(ex, ey)  # Python's, as before (see kn.after_step)
         collision = self._collisions()
         overload = f_max > self._f_limit or t_max > self._t_limit
@@ -443,7 +438,7 @@ class CoopTransportEnv(ParallelEnv):
                    and abs(yaw_err) < self._goal_tol_yaw)
         terms = {
             "tracking": -track,
-            "internal": -0.1 * f_sum / self._f_limit,
+            "internal_force": -0.1 * f_int / self._f_limit,
             "progress": 10.0 * (self._prev_dist - dist) if self._is_obstacle else 0.0,
             "collision": -10.0 if any_collision else 0.0,
             "overload": -10.0 if overload else 0.0,
@@ -481,6 +476,7 @@ class CoopTransportEnv(ParallelEnv):
         d, h = self.data, self.scene
         kn.measure(self._qvel, self._xmat, d.efc_J, d.efc_force, self.model.nv,
                    h.object_body, h.object_dof, self._wrench, self._twist)
+        kn.grasp_forces(self._wrench, self._forces)
 
     def _collisions(self) -> np.ndarray:
         """Per agent: does any of its geoms touch an obstacle (only such pairs can collide)."""
@@ -498,8 +494,8 @@ class CoopTransportEnv(ParallelEnv):
         h = self.scene
         kn.observe(self._qpos, self._qvel, self._xpos, self._xquat, h.qpos_arm, h.dof_arm,
                    h.qpos_base, h.dof_base, h.object_body, self._obst, self._grasp_pos,
-                   self._grasp_quat, self._xdot_ref, self._goal, rb.BASE_BOX_HALF, self._obs,
-                   self._clear)
+                   self._grasp_quat, self._xdot_ref, self._goal, rb.BASE_BOX_HALF,
+                   self._obs_offsets, self._obs, self._clear)
         return self._copy_obs()
 
     def _copy_obs(self) -> dict[str, np.ndarray]:
@@ -514,12 +510,24 @@ class CoopTransportEnv(ParallelEnv):
         clear = self._clear.tolist()
         hit = collision.tolist()  # Python bools, as bool(collision[i]) but in one call
         twist = self._twist.copy()
+        grasp_force, internal_force = self._forces.tolist()
         return {
-            a: {"grasp_wrench": wrench[i], "clearance": clear[i],
+            a: {"grasp_wrench": wrench[i], "grasp_force": grasp_force[i],
+                "internal_force": internal_force[i], "clearance": clear[i],
                 "collision": hit[i], "time": t, "object_twist": twist,
                 "goal_error": goal_error, "base_cmd_world": cmd[i], "reward_terms": terms}
             for i, a in enumerate(self.agents)
         }
+
+    @property
+    def obstacles(self) -> np.ndarray:
+        """World obstacle rows ``[x, y, radius]`` (k, 3) of the episode."""
+        return self._obst.copy()
+
+    @property
+    def goal(self) -> np.ndarray:
+        """The object's goal ``[x, y, yaw]`` of the episode (teleop: its start pose)."""
+        return self._goal.copy()
 
     def state(self) -> np.ndarray:
         d = self.data

@@ -2,30 +2,28 @@
 
 from __future__ import annotations
 
+import copy
+import pickle
+from functools import partial
+
 import numpy as np
 import pytest
 
-from controllers.action import (
+from controllers.tpik import Action, Level, TaskHierarchy, solve_tpik
+from controllers.tpik.activations import dec_bell_scalar, inc_bell_scalar
+from controllers.youbot import YouBotKinematics, YouBotState
+from controllers.youbot.actions import (
     AC_LEVELS,
     AM_LEVELS,
     MANIPULABILITY_LAM,
     MANIPULABILITY_THETA,
-    Action,
-    Level,
-    TaskHierarchy,
     make_action_ac,
     make_action_am,
     make_youbot_hierarchy,
 )
-from controllers.solver import solve_tpik
-from controllers.tasks import (
-    JointLimitsTask,
-    PreferredPoseTask,
-    ToolPositionTask,
-    dec_bell_scalar,
-    inc_bell_scalar,
-)
-from controllers.youbot import YouBotKinematics, YouBotState
+from controllers.youbot.tasks import JointLimitsTask, PreferredPoseTask, ToolPositionTask
+
+reference = partial(solve_tpik, backend="reference")
 
 Q0 = np.array([0.2, 0.8, -1.3, 1.1, 0.1])
 ETA0 = np.array([0.3, -0.2, 0.4])
@@ -49,45 +47,67 @@ def _set_targets(h, st):
 def test_am_factory_has_the_paper_levels_and_stacks_the_tasks():
     h = make_action_am(max_obstacles=1)
     assert [lv.name for lv in h.levels] == list(AM_LEVELS)
-    assert h.level_sizes == (5, 1, 1, 3, 3, 5)
     st = _state()
     _set_targets(h, st)
     h.update(st)
-    a, J, xbar = h.stack
-    expected = [h.tasks[n] for n in AM_LEVELS]
-    np.testing.assert_array_equal(a, np.concatenate([t.activation for t in expected]))
-    np.testing.assert_array_equal(J, np.vstack([t.jacobian for t in expected]))
-    np.testing.assert_array_equal(xbar, np.concatenate([t.reference_rate for t in expected]))
-    levels = h.solver_levels()
+    s = h.stack("Am")
+    assert s.level_sizes == (5, 1, 1, 3, 3, 5)
+    expected = [h.tasks[n].update(st) for n in AM_LEVELS]  # fresh rows of every task
+    np.testing.assert_array_equal(s.activation, np.concatenate([r.activation for r in expected]))
+    np.testing.assert_array_equal(s.jacobian, np.vstack([r.jacobian for r in expected]))
+    np.testing.assert_array_equal(s.reference_rate,
+                                  np.concatenate([r.reference_rate for r in expected]))
+    levels = s.levels(include_inactive=True)
     assert len(levels) == 6
     assert levels[2][3:] == (MANIPULABILITY_LAM, MANIPULABILITY_THETA)
     assert all(len(lv) == 3 for k, lv in enumerate(levels) if k != 2)
-    np.testing.assert_array_equal(h.jacobian[h.level_rows("tool_position")], st.tool_jacobian[:3])
+    np.testing.assert_array_equal(s.jacobian[s.level_rows("tool_position")],
+                                  st.tool_jacobian[:3])
 
 
-def test_fast_solver_matches_reference_on_the_hierarchy():
-    pytest.importorskip("controllers._fast")
-    for h in (make_action_am(1), make_youbot_hierarchy(1)):
+def test_compiled_solver_matches_reference_on_the_hierarchy():
+    for h, action in ((make_action_am(1), "Am"), (make_youbot_hierarchy(1), None)):
         st = _state()
         _set_targets(h, st)
         h.update(st)
-        y_ref = solve_tpik(h.solver_levels())
-        y_fast = h.make_solver().solve(*h.stack)
+        s = h.stack(action)
+        y_ref = reference(s.levels())
+        y_fast = h.make_solver(action).solve(*s.arrays)
         np.testing.assert_allclose(y_fast, y_ref, atol=1e-10)
 
 
-def test_select_reproduces_a_dedicated_hierarchy():
+def test_an_action_stack_reproduces_a_dedicated_hierarchy():
     unified = make_youbot_hierarchy(1)
     st = _state()
     for name, dedicated in (("Am", make_action_am(1)), ("Ac", make_action_ac(1))):
         _set_targets(unified, st)
         _set_targets(dedicated, st)
         unified.update(st)
-        unified.select(name)
         dedicated.update(st)
-        np.testing.assert_allclose(solve_tpik(unified.solver_levels()),
-                                   solve_tpik(dedicated.solver_levels()), atol=1e-12)
+        np.testing.assert_allclose(reference(unified.stack(name).levels()),
+                                   reference(dedicated.stack(name).levels()), atol=1e-12)
     assert unified.actions["Ac"].levels == AC_LEVELS
+
+
+def test_stacks_reserve_top_rows_and_survive_copies():
+    h = make_action_ac(1)
+    st = _state()
+    _set_targets(h, st)
+    h.update(st)
+    plain, topped = h.stack("Ac"), h.stack("Ac", top=3)
+    assert topped.full_activation.shape[0] == plain.activation.shape[0] + 3
+    np.testing.assert_array_equal(topped.jacobian, plain.jacobian)
+    for clone in (copy.deepcopy(h), pickle.loads(pickle.dumps(h))):
+        clone.update(st)
+        c = clone.stack("Ac", top=3)
+        np.testing.assert_array_equal(c.jacobian, plain.jacobian)
+        # a copy's views belong to the copy: updating it leaves the original alone
+        clone.tasks["constrained_tool_velocity"].set_reference(np.full(6, 9.0))
+        clone.update(st)
+        assert clone.stack("Ac").reference_rate[0] == 9.0
+        assert h.stack("Ac").reference_rate[0] != 9.0
+        np.testing.assert_array_equal(clone.rows("constrained_tool_velocity").reference_rate,
+                                      9.0)
 
 
 def test_transition_factors_follow_section_2_7():
@@ -107,11 +127,12 @@ def test_transition_factors_follow_section_2_7():
                 assert f[k] == pytest.approx(dec_bell_scalar(e, 0.0, 2.0))
             else:
                 assert f[k] == 0.0
-    # after the transition the old levels are gone from the solver's list
+    # after the transition only the new action's levels are left in the unified stack
     st = _state(time=12.5)
     _set_targets(h, st)
     h.update(st)
-    assert len(h.solver_levels()) == len(AC_LEVELS)
+    assert [n for n, f in zip(h.level_index, h.transition_factor, strict=True) if f > 0] == \
+        list(AC_LEVELS)
 
 
 def test_transition_is_continuous_in_the_output():
@@ -119,12 +140,12 @@ def test_transition_is_continuous_in_the_output():
     st = _state()
     _set_targets(h, st)
     h.update(st, time=0.99)
-    y_before = solve_tpik(h.solver_levels())
+    y_before = reference(h.stack().levels())
     h.set_action("Ac", time=1.0)
     ys = []
     for t in np.linspace(1.0, 2.2, 121):
         h.update(st, time=t)
-        ys.append(solve_tpik(h.solver_levels()))
+        ys.append(reference(h.stack().levels()))
     ys = np.array(ys)
     # at t0 the output is still the old action's; then it moves without jumps to the new one
     np.testing.assert_allclose(ys[0], y_before, atol=1e-9)
@@ -132,7 +153,7 @@ def test_transition_is_continuous_in_the_output():
     h2 = make_action_ac(1)
     _set_targets(h2, st)
     h2.update(st)
-    np.testing.assert_allclose(ys[-1], solve_tpik(h2.solver_levels()), atol=1e-12)
+    np.testing.assert_allclose(ys[-1], reference(h2.stack("Ac").levels()), atol=1e-12)
 
 
 def test_shared_task_at_two_priorities_is_updated_once_and_stacked_twice():
@@ -141,9 +162,9 @@ def test_shared_task_at_two_priorities_is_updated_once_and_stacked_twice():
     calls = []
     orig = tp.update
 
-    def counting_update(state):
+    def counting_update(state, out=None):
         calls.append(1)
-        orig(state)
+        return orig(state, out)
 
     tp.update = counting_update
     h = TaskHierarchy(
@@ -153,17 +174,17 @@ def test_shared_task_at_two_priorities_is_updated_once_and_stacked_twice():
     tp.set_target(st.tool_position + 0.1)
     h.update(st)
     assert len(calls) == 1
-    np.testing.assert_array_equal(h.jacobian[h.level_rows("D1")], st.tool_jacobian[:3])
-    np.testing.assert_array_equal(h.jacobian[h.level_rows("D2")], st.tool_jacobian[:3])
-    np.testing.assert_array_equal(h.activation[h.level_rows("D1")], 0.0)  # not in A1
-    np.testing.assert_array_equal(h.activation[h.level_rows("D2")], 1.0)
-    # the same tasks in a second hierarchy: copied task by task, same stacks
+    s = h.stack()
+    np.testing.assert_array_equal(s.jacobian[s.level_rows("D1")], st.tool_jacobian[:3])
+    np.testing.assert_array_equal(s.jacobian[s.level_rows("D2")], st.tool_jacobian[:3])
+    np.testing.assert_array_equal(s.activation[s.level_rows("D1")], 0.0)  # not in A1
+    np.testing.assert_array_equal(s.activation[s.level_rows("D2")], 1.0)
+    # the same tasks in a second hierarchy: each hierarchy has its own rows
     h2 = TaskHierarchy([Level("A", jl), Level("D1", tp), Level("BC", pp), Level("D2", tp)],
                        [Action("A1", ["A", "BC", "D2"])])
-    assert not h2._fast_gather
     h2.update(st)
-    np.testing.assert_array_equal(h2.activation, h.activation)
-    np.testing.assert_array_equal(h2.jacobian, h.jacobian)
+    np.testing.assert_array_equal(h2.stack().activation, s.activation)
+    np.testing.assert_array_equal(h2.stack().jacobian, s.jacobian)
 
 
 def test_bad_hierarchies_are_refused():
@@ -182,5 +203,7 @@ def test_bad_hierarchies_are_refused():
     h = TaskHierarchy(levels, [Action("x", ["a", "b"])])
     with pytest.raises(ValueError, match="unknown action"):
         h.set_action("y", time=0.0)
+    with pytest.raises(ValueError, match="unknown action"):
+        h.stack("y")
     with pytest.raises(ValueError, match="unknown task names"):
         make_youbot_hierarchy(task_params={"nope": {}})

@@ -1,4 +1,4 @@
-"""Activation functions (paper eq. 2 and eq. 4, TPIK.md section 2)."""
+"""Activation functions (paper eq. 2 and eq. 4, docs/tpik.md section 2)."""
 
 from __future__ import annotations
 

@@ -1,173 +1,126 @@
-"""Tests of controllers.channel: the agents' latest-only datagram channel (paper, section 4)."""
+"""controllers.cooperation.Channel: the simulated network between agents (paper section 4).
+
+The channel is transport only (loss, delay, jitter, per directed link); what a receiver keeps
+(the latest datagram per sender, time-outs) is the agent's and is tested in test_policy.py."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from controllers.channel import Channel
+from controllers.cooperation import Channel, Datagram
+from controllers.cooperation._core import IDENTITY6
 
 AGENTS = ["youbot_a", "youbot_b"]
 DT = 0.01  # the paper's 100 Hz
 
 
+def dg(sender: str, seq: int, value: float = 0.0) -> Datagram:
+    return Datagram(sender, seq, seq, seq * DT, np.full(6, value), IDENTITY6)
+
+
 def run_cycles(ch: Channel, n: int, receiver="youbot_b", sender="youbot_a", start=0):
-    """Send a counter from sender every cycle; record what the receiver holds each cycle."""
+    """Send a counter from sender every cycle; return, per cycle, the seqs that arrived."""
     seen = []
     for k in range(start, start + n):
-        now = k * DT
-        ch.send(sender, now, k)
-        got = ch.receive(receiver, now)
-        seen.append(got[sender].payload if sender in got else None)
+        ch.send(dg(sender, k + 1, float(k)), k * DT)
+        seen.append([d.seq - 1 for d in ch.receive(receiver, k * DT)])
     return seen
 
 
-def test_ideal_channel_delivers_immediately_to_all_others():
+def test_ideal_channel_delivers_at_once_to_every_other_agent():
     ch = Channel(["a", "b", "c"])
-    payload = (np.arange(6.0), np.eye(6))
-    assert ch.send("a", 0.5, payload) == 1
+    d = Datagram("a", 1, 1, 0.5, np.arange(6.0), IDENTITY6)
+    ch.send(d, 0.5)
     for r in ("b", "c"):
         got = ch.receive(r, 0.5)
-        assert set(got) == {"a"}
-        p = got["a"]
-        assert (p.sender, p.seq, p.sent_time, p.arrival_time) == ("a", 1, 0.5, 0.5)
-        np.testing.assert_array_equal(p.payload[0], payload[0])
-        np.testing.assert_array_equal(p.payload[1], payload[1])
-    assert ch.receive("a", 0.5) == {}  # nobody listens to themselves
+        assert got == [d]
+        assert ch.receive(r, 0.5) == []  # delivered once
+    assert ch.receive("a", 0.5) == []  # nobody listens to themselves
     assert ch.ideal
-
-
-def test_payload_is_copied_at_send():
-    ch = Channel(AGENTS, delay=0.02)
-    buf = np.zeros(6)
-    ch.send("youbot_a", 0.0, (buf,))
-    buf[:] = 7.0  # the sender reuses its buffer
-    p = ch.receive("youbot_b", 0.02)["youbot_a"]
-    np.testing.assert_array_equal(p.payload[0], np.zeros(6))
-    with pytest.raises(ValueError):
-        p.payload[0][0] = 1.0  # read-only
+    assert ch.stats("a", "b").sent == 1 and ch.stats("a", "b").delivered == 1
 
 
 def test_delay_delivers_after_the_delay():
     ch = Channel(AGENTS, delay=0.035)  # continuous arrival times
     seen = run_cycles(ch, 10)
-    # the packet sent at cycle k arrives at k*DT + 0.035: seen at cycle k + 4
-    assert seen[:4] == [None] * 4
-    assert seen[4:] == list(range(6))
+    # the datagram sent at cycle k arrives at k*DT + 0.035: seen at cycle k + 4
+    assert seen[:4] == [[]] * 4
+    assert seen[4:] == [[k] for k in range(6)]
 
 
 def test_delay_quantised_to_cycles():
     ch = Channel(AGENTS, delay=0.015, cycle=DT)  # rounded up to 2 cycles
     seen = run_cycles(ch, 6)
-    assert seen == [None, None, 0, 1, 2, 3]
-    assert ch.receive("youbot_b", 5 * DT)["youbot_a"].arrival_time == pytest.approx(5 * DT)
+    assert seen == [[], [], [0], [1], [2], [3]]
+    assert not ch.ideal
 
 
 def test_loss_rate_statistically_right():
-    p = 0.3
-    ch = Channel(["a", "b", "c"], loss=p, seed=123)
-    n = 5000
+    ch = Channel(AGENTS, loss=0.3, seed=1)
+    n = 4000
     for k in range(n):
-        ch.send("a", k * DT, k)
-    for r in ("b", "c"):
-        s = ch.stats("a", r)
-        assert s.sent == n
-        # 5 standard deviations of a binomial: fails by chance with probability ~1e-6
-        assert abs(s.lost / n - p) < 5 * np.sqrt(p * (1 - p) / n)
-    # the links draw independently
-    assert ch.stats("a", "b").lost != ch.stats("a", "c").lost
+        ch.send(dg("youbot_a", k + 1), k * DT)
+        ch.receive("youbot_b", k * DT)
+    st = ch.stats("youbot_a", "youbot_b")
+    assert st.sent == n and st.lost + st.delivered == n
+    # binomial: mean 0.3 n, std sqrt(n 0.3 0.7) ~ 29
+    assert abs(st.lost - 0.3 * n) < 4 * np.sqrt(n * 0.21)
 
 
-def test_jitter_never_reorders_what_the_receiver_sees():
-    ch = Channel(AGENTS, delay=0.01, jitter=0.05, seed=7)
-    seqs = []
+def test_jitter_reorders_and_the_receiver_sees_arrival_order():
+    ch = Channel(AGENTS, delay=0.01, jitter=0.05, seed=3)
+    arrived = []
     for k in range(400):
-        now = k * DT
-        ch.send("youbot_a", now, k)
-        got = ch.receive("youbot_b", now)
-        if "youbot_a" in got:
-            seqs.append(got["youbot_a"].seq)
-    assert seqs == sorted(seqs)
-    s = ch.stats("youbot_a", "youbot_b")
-    assert s.stale_dropped > 0  # jitter of 5 cycles does reorder packets in flight...
-    assert s.delivered + s.stale_dropped + s.lost <= s.sent  # ... rest still in flight
-    assert s.delivered > 0
+        ch.send(dg("youbot_a", k + 1), k * DT)
+        arrived += [d.seq for d in ch.receive("youbot_b", k * DT)]
+    for k in range(400, 420):  # drain what is in flight
+        arrived += [d.seq for d in ch.receive("youbot_b", k * DT)]
+    assert sorted(arrived) == list(range(1, 401))  # nothing lost, nothing duplicated
+    assert arrived != sorted(arrived)  # jitter reordered some
 
 
-def test_receiver_keeps_latest_when_nothing_new_arrives():
-    ch = Channel(AGENTS, timeout=0.05)
-    ch.send("youbot_a", 0.0, "hello")
-    assert ch.receive("youbot_b", 0.0)["youbot_a"].payload == "hello"
-    assert ch.receive("youbot_b", 0.03)["youbot_a"].payload == "hello"
-    assert ch.silence("youbot_b", "youbot_a", 0.03) == pytest.approx(0.03)
-    assert ch.age("youbot_b", "youbot_a", 0.03) == pytest.approx(0.03)
-    assert not ch.is_timed_out("youbot_b", "youbot_a", 0.05)
-    assert ch.is_timed_out("youbot_b", "youbot_a", 0.0601)
+def test_per_link_loss_cuts_one_sender_and_reset_restores_it():
+    ch = Channel(["a", "b", "c"])
+    ch.set_loss(1.0, sender="b")
+    ch.send(dg("b", 1), 0.0)
+    ch.send(dg("a", 1), 0.0)
+    assert [d.sender for d in ch.receive("c", 0.0)] == ["a"]
+    assert ch.stats("b", "c").lost == 1
+    ch.reset()
+    ch.send(dg("b", 2), 0.0)
+    assert [d.sender for d in ch.receive("c", 0.0)] == ["b"]
 
 
-def test_timeout_flag_with_total_loss():
-    timeout = 0.1
-    ch = Channel(AGENTS, loss=1.0, timeout=timeout, seed=0)
-    flags = []
-    for k in range(30):
-        now = k * DT
-        for a in AGENTS:
-            ch.send(a, now, k)
-        assert ch.receive("youbot_a", now) == {}
-        flags.append(ch.any_timed_out("youbot_a", now))
-    # silence counted from reset (t = 0): time-out strictly after 0.1 s, i.e. from cycle 11
-    assert flags == [False] * 11 + [True] * 19
-    assert ch.timed_out_senders("youbot_a", 0.2) == ["youbot_b"]
+def test_determinism_under_the_same_seed_and_independence_from_the_parameters():
+    def arrivals(**kw):
+        ch = Channel(AGENTS, cycle=DT, seed=11, **kw)
+        return [tuple(d.seq for d in ch.receive("youbot_b", k * DT))
+                for k in range(300) if ch.send(dg("youbot_a", k + 1), k * DT) is None]
+
+    assert arrivals(loss=0.2, jitter=0.03) == arrivals(loss=0.2, jitter=0.03)
+    # the loss draws do not depend on the jitter: the same datagrams are lost
+    lost_a = {s for s in range(1, 301)} - {s for t in arrivals(loss=0.2) for s in t}
+    got_j = {s for t in arrivals(loss=0.2, jitter=0.03) for s in t}
+    assert lost_a.isdisjoint(got_j) and lost_a
 
 
-def test_cut_link_times_out_then_recovers():
-    ch = Channel(AGENTS, timeout=0.05)
-    run_cycles(ch, 10)
-    assert not ch.is_timed_out("youbot_b", "youbot_a", 9 * DT)
-    ch.set_loss(1.0, sender="youbot_a")
-    run_cycles(ch, 10, start=10)
-    assert ch.is_timed_out("youbot_b", "youbot_a", 19 * DT)
-    assert ch.silence("youbot_b", "youbot_a", 19 * DT) == pytest.approx(0.1)
-    # the other direction is untouched
-    ch.send("youbot_b", 19 * DT, 0)
-    ch.receive("youbot_a", 19 * DT)
-    assert not ch.is_timed_out("youbot_a", "youbot_b", 19 * DT)
-    ch.set_loss(0.0)
-    run_cycles(ch, 1, start=20)
-    assert not ch.is_timed_out("youbot_b", "youbot_a", 20 * DT)
+def test_serialized_channel_carries_the_byte_layout_exactly():
+    ch_obj = Channel(AGENTS, seed=2)
+    ch_bytes = Channel(AGENTS, seed=2, serialize=True)
+    d = Datagram("youbot_a", 5, 9, 0.05, np.array([0.1, -0.2, 0.3, 0.0, 0.01, 1.0]),
+                 np.diag([1.0, 1, 1, 1, 1, 0]), 0.7, np.full(6, 0.01), False,
+                 (np.array([[0.0, 0, 0, 0, 0, 1]]), np.array([0.25])))
+    ch_obj.send(d, 0.0)
+    ch_bytes.send(d, 0.0)
+    (a,), (b,) = ch_obj.receive("youbot_b", 0.0), ch_bytes.receive("youbot_b", 0.0)
+    assert a is d and b is not d
+    assert b.to_bytes() == d.to_bytes()
 
 
-def lossy_trace(ch: Channel) -> list:
-    return run_cycles(ch, 300)
-
-
-def test_determinism_under_same_seed_and_reset():
-    kw = dict(loss=0.2, delay=0.01, jitter=0.03)
-    t1 = lossy_trace(Channel(AGENTS, seed=42, **kw))
-    t2 = lossy_trace(Channel(AGENTS, seed=42, **kw))
-    t3 = lossy_trace(Channel(AGENTS, seed=43, **kw))
-    assert t1 == t2
-    assert t1 != t3
-    ch = Channel(AGENTS, seed=1, **kw)
-    lossy_trace(ch)
-    ch.reset(42)
-    assert lossy_trace(ch) == t1
-    assert ch.stats("youbot_a", "youbot_b").sent == 300  # reset cleared the counters
-
-
-@pytest.mark.parametrize(
-    ("kwargs", "name"),
-    [
-        ({"loss": -0.1}, "loss"),
-        ({"loss": 1.5}, "loss"),
-        ({"loss": float("nan")}, "loss"),
-        ({"delay": -0.01}, "delay"),
-        ({"jitter": -1.0}, "jitter"),
-        ({"delay": float("inf")}, "delay"),
-        ({"timeout": 0.0}, "timeout"),
-        ({"cycle": 0.0}, "cycle"),
-    ],
-)
+@pytest.mark.parametrize("kwargs,name", [
+    ({"loss": 1.5}, "loss"), ({"loss": float("nan")}, "loss"), ({"delay": -0.1}, "delay"),
+    ({"jitter": float("inf")}, "jitter"), ({"cycle": 0.0}, "cycle")])
 def test_invalid_parameters_raise(kwargs, name):
     with pytest.raises(ValueError, match=name):
         Channel(AGENTS, **kwargs)
@@ -176,14 +129,16 @@ def test_invalid_parameters_raise(kwargs, name):
 def test_invalid_usage_raises():
     with pytest.raises(ValueError, match="agents"):
         Channel(["a"])
-    with pytest.raises(ValueError, match="agents"):
+    with pytest.raises(ValueError, match="unique"):
         Channel(["a", "a"])
     ch = Channel(AGENTS)
+    with pytest.raises(ValueError, match="Datagram"):
+        ch.send((np.zeros(6), np.eye(6)), 0.0)
     with pytest.raises(ValueError, match="sender"):
-        ch.send("youbot_c", 0.0, None)
-    with pytest.raises(ValueError, match="receiver"):
-        ch.receive("nobody", 0.0)
+        ch.send(dg("zed", 1), 0.0)
     with pytest.raises(ValueError, match="now"):
-        ch.send("youbot_a", float("nan"), None)
-    with pytest.raises(ValueError, match="loss"):
-        ch.set_loss(2.0)
+        ch.send(dg("youbot_a", 1), float("nan"))
+    with pytest.raises(ValueError, match="receiver"):
+        ch.receive("zed", 0.0)
+    with pytest.raises(ValueError, match="receiver"):
+        ch.stats("youbot_a", "youbot_a")

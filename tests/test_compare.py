@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from baselines import compare as cmp
-from baselines import residual as res
+from baselines.experiments import compare as cmp
+from baselines.rl import residual as res
 
 
 def _env():
@@ -148,7 +148,7 @@ def test_compare_names_label_the_table_and_plots(tmp_path):
 
 
 def test_real_path_residual_zero_equals_tpik_and_tuned_mu0_runs(tmp_path):
-    """The real evaluation (baselines.evaluate.run_episode) behind the command: short
+    """The real evaluation (baselines.experiments.evaluate.run_episode) behind the command: short
     episodes; residual:zero must give exactly tpik's metrics (a zero paired difference)."""
     out = tmp_path / "real"
     rc = cmp.main(["--episodes", "2", "--max-cycles", "120", "--policies",
@@ -163,7 +163,9 @@ def test_real_path_residual_zero_equals_tpik_and_tuned_mu0_runs(tmp_path):
     assert force["mean"] == 0.0 and force["ci"] == [0.0, 0.0]
     tuned = json.loads((out / "tuned_mu0.json").read_text())
     assert tuned["mu0"] in (0.01, 0.1) and tuned["settings"]["seeds"] == [0]
-    from controllers.policy import DEFAULT_MU0
+    from controllers.cooperation import DEFAULT_CONFIG
+
+    DEFAULT_MU0 = DEFAULT_CONFIG.mu0
 
     if tuned["mu0"] == DEFAULT_MU0:  # the tuned rule at the default mu0 is the rule itself
         assert episodes["tuned-mu0"] == episodes["tpik"]

@@ -474,3 +474,50 @@ def test_arm_agreement_compiled_paths_equal_the_svd():
         xt = g.standard_normal(6)
         np.testing.assert_allclose(coop.agree_on_arm_motion(xt, cons),
                                    coop.agree_on_arm_motion(xt, ref, fast=False), atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------
+# the compiled full-rank certificate of eq. 9 (the agent's per-cycle path)
+# ---------------------------------------------------------------------------------------------
+def jacobian_with_singular_values(g, s):
+    U, _ = np.linalg.qr(g.normal(size=(6, 6)))
+    V, _ = np.linalg.qr(g.normal(size=(8, 8)))
+    S = np.zeros((6, 8))
+    S[:, :6] = np.diag(s)
+    return U @ S @ V.T
+
+
+@pytest.mark.parametrize("ratio", [1.0, 1e-2, 1e-5, 1e-7, 1e-8, 1e-9, 1e-10, 1e-13, 0.0])
+def test_full_rank_certificate_never_disagrees_with_the_svd(ratio):
+    from controllers.cooperation import _core
+
+    g = np.random.default_rng(7)
+    for _ in range(30):
+        scale = 10.0 ** g.uniform(-3, 2)
+        s = scale * np.sort(g.uniform(0.5, 2.0, 6))[::-1]
+        s[-1] = ratio * s[0]
+        J = jacobian_with_singular_values(g, s)
+        sv = np.linalg.svd(J, compute_uv=False)
+        svd_full = sv[0] > coop.RANK_ATOL and np.count_nonzero(sv > coop.RANK_RTOL * sv[0]) == 6
+        certified = _core._clearly_full_rank(J, _core.FULL_RANK_GRAM_RTOL)
+        if certified:
+            assert svd_full, f"certificate passed a rank-deficient J (ratio {ratio})"
+        if ratio >= 1e-5:  # comfortably full rank: the SVD must actually be skipped
+            assert certified
+        if ratio <= 1e-7:  # too close to call with margin: left to the SVD
+            assert not certified
+        # either way motion_space answers as the SVD does
+        H = coop.motion_space(J)
+        if svd_full:
+            assert H is _core.IDENTITY6
+        else:
+            assert not np.array_equal(H, np.eye(6))
+            np.testing.assert_allclose(H, J @ np.linalg.pinv(J, rcond=coop.RANK_RTOL),
+                                       atol=1e-8)
+
+
+def test_full_rank_certificate_rejects_zero_and_tiny_jacobians():
+    from controllers.cooperation import _core
+
+    for J in (np.zeros((6, 8)), 1e-13 * np.eye(6, 8)):
+        assert not _core._clearly_full_rank(J, _core.FULL_RANK_GRAM_RTOL)

@@ -1,11 +1,12 @@
-"""The sloppy-base experiment (baselines.coordination_experiment): vehicle-arm coordination
-(Algorithm 1) lowers the tool position error when the base does not track its command."""
+"""The sloppy-base experiment (baselines.experiments.coordination_experiment): vehicle-arm
+coordination (Algorithm 1) lowers the tool position error when the base does not track its
+command."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from baselines import coordination_experiment as ce
+from baselines.experiments import coordination_experiment as ce
 
 
 def test_coordination_lowers_tool_error_with_a_lagging_base():

@@ -13,7 +13,7 @@ EPISODE_KEYS = {"success", "collision", "grasp_broken", "cooperation_stopped", "
 
 @pytest.mark.parametrize("n_agents", [2, 3])
 def test_short_demo_writes_summary_trace_and_figures(n_agents, tmp_path, capsys):
-    from baselines.demo import main
+    from baselines.experiments.demo import main
 
     out = tmp_path / "demo"
     assert main(["--out", str(out), "--max-cycles", "40", "--no-video", "--seed", "3",
@@ -45,8 +45,8 @@ def test_short_demo_writes_summary_trace_and_figures(n_agents, tmp_path, capsys)
 def test_short_demo_with_video(tmp_path):
     import imageio.v2 as imageio
 
-    from baselines.demo import main
-    from baselines.video import VIDEO_HEIGHT, VIDEO_WIDTH
+    from baselines.experiments.demo import main
+    from baselines.experiments.video import VIDEO_HEIGHT, VIDEO_WIDTH
 
     out = tmp_path / "demo"
     assert main(["--out", str(out), "--max-cycles", "12", "--fps", "25", "--no-progress"]) == 0
@@ -59,7 +59,7 @@ def test_short_demo_with_video(tmp_path):
 
 
 def test_demo_rejects_bad_arguments(tmp_path):
-    from baselines.demo import main
+    from baselines.experiments.demo import main
 
     with pytest.raises(SystemExit):
         main(["--out", str(tmp_path), "--n-agents", "1"])
@@ -74,12 +74,16 @@ def test_bench_policy_prints_figures(capsys):
         assert main(["policy", "--cycles", "20", "--warmup", "5", "--repeats", "2", "--no-pin",
                      *extra]) == 0
         text = capsys.readouterr().out
-        assert "cycles/s" in text and "real-time factor" in text and "policy.act" in text
+        assert "raw physics" in text and "real-time factor" in text and "policy.act" in text
+        # the ratio to the same run's raw physics is printed and is a sane number
+        line = next(ln for ln in text.splitlines() if ln.startswith("full cycle"))
+        ratio = float(line.split("=", 1)[1].split("x raw physics")[0])
+        assert 1.0 < ratio < 100.0
 
 
 def test_paper_checks_measure_who_the_cooperative_velocity_follows():
-    from baselines.demo import paper_checks
-    from baselines.plots import _synthetic_trace
+    from baselines.experiments.demo import paper_checks
+    from baselines.experiments.plots import _synthetic_trace
 
     tr = _synthetic_trace(T=200, N=2)  # b deviates in vy; xdot_coop is the eq. 19 fusion
     checks = paper_checks(tr, {"path_deviation_max_m": 0.1})

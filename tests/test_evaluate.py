@@ -1,4 +1,5 @@
-"""Tests of baselines.evaluate: the CLI's JSON and trace, summaries, the policy factory."""
+"""baselines.experiments: the evaluate CLI's JSON and trace, the metrics and their summary,
+the policy factory."""
 
 from __future__ import annotations
 
@@ -7,9 +8,9 @@ import json
 import numpy as np
 import pytest
 
-pytest.importorskip("coop_env")
-
-from baselines import evaluate as ev  # noqa: E402
+from baselines.experiments import episode as ep
+from baselines.experiments import evaluate as ev
+from baselines.experiments.metrics import summarize
 
 
 def test_cli_writes_json_and_trace(tmp_path):
@@ -21,8 +22,9 @@ def test_cli_writes_json_and_trace(tmp_path):
     eps = data["episodes"]
     assert [e["seed"] for e in eps] == [5, 6]
     for key in ("success", "collision", "grasp_broken", "cooperation_stopped", "time_to_goal_s",
-                "min_clearance_m", "min_manipulability", "internal_force_max_N",
-                "internal_force_rms_N", "tool_velocity_mismatch_max", "leader_share"):
+                "min_clearance_m", "min_manipulability", "grasp_force_max_N",
+                "grasp_force_rms_N", "internal_force_max_N", "internal_force_rms_N",
+                "internal_force_mean_N", "tool_velocity_mismatch_max", "leader_share"):
         assert key in eps[0], key
     assert set(eps[0]["min_clearance_m"]) == {"youbot_a", "youbot_b"}
     assert eps[0]["time_to_goal_s"] is None and eps[0]["end_reason"] == "max_cycles"
@@ -36,23 +38,30 @@ def test_cli_writes_json_and_trace(tmp_path):
     shapes = {"t": (T,), "xdot_ref": (T, 6), "xdot_noncoop": (T, N, 6), "xdot_coop": (T, 6),
               "mu": (T, N), "error_norm": (T, N), "act_manipulability": (T, N),
               "act_obstacle": (T, N), "act_joint_limits": (T, N), "internal_force": (T, N),
+              "grasp_force": (T, N),
               "clearance": (T, N), "object_pos": (T, 3), "xdot_arm": (T, 6)}
     for k, shape in shapes.items():
         assert t[k].shape == shape, k
         assert np.all(np.isfinite(t[k])), k
     np.testing.assert_allclose(np.diff(t["t"]), 0.01)
     assert list(t["agents"]) == ["youbot_a", "youbot_b"]
-    # trace and metrics agree
+    # trace and metrics agree, and the internal force is the grasp force less the load share
     assert np.isclose(t["internal_force"].max(), eps[0]["internal_force_max_N"])
+    assert np.isclose(t["grasp_force"].max(), eps[0]["grasp_force_max_N"])
+    F = t["grasp_wrench"][:, :, :3]
+    np.testing.assert_allclose(t["internal_force"],
+                               np.linalg.norm(F - F.mean(axis=1, keepdims=True), axis=2),
+                               atol=1e-12)
+    np.testing.assert_allclose(t["grasp_force"], np.linalg.norm(F, axis=2), atol=1e-12)
     assert np.isclose(t["clearance"][:, 1].min(), eps[0]["min_clearance_m"]["youbot_b"])
 
 
 def test_run_episode_is_deterministic_and_seeded():
-    env = ev.make_env("obstacle", max_cycles=30, randomize=True)
-    pol = ev.make_policy("tpik", env, channel_loss=0.3)
-    m1, t1 = ev.run_episode(env, pol, seed=3, record_trace=True)
-    m2, t2 = ev.run_episode(env, pol, seed=3, record_trace=True)
-    m3, _ = ev.run_episode(env, pol, seed=4)
+    env = ep.make_env("obstacle", max_cycles=30, randomize=True)
+    pol = ep.make_policy("tpik", env, channel_loss=0.3)
+    m1, t1 = ep.run_episode(env, pol, seed=3, record_trace=True)
+    m2, t2 = ep.run_episode(env, pol, seed=3, record_trace=True)
+    m3, _ = ep.run_episode(env, pol, seed=4)
     assert m1 == m2
     np.testing.assert_array_equal(t1["xdot_coop"], t2["xdot_coop"])
     assert m3["internal_force_max_N"] != m1["internal_force_max_N"]
@@ -61,31 +70,32 @@ def test_run_episode_is_deterministic_and_seeded():
 def test_summarize_rates_and_means():
     base = {"success": True, "collision": False, "grasp_broken": False,
             "cooperation_stopped": False, "time_to_goal_s": 10.0, "duration_s": 10.0,
-            "internal_force_max_N": 4.0, "internal_force_rms_N": 3.0,
-            "squeeze_force_max_N": 1.0, "squeeze_force_rms_N": 0.5,
+            "grasp_force_max_N": 4.0, "grasp_force_rms_N": 3.0,
+            "internal_force_max_N": 1.0, "internal_force_rms_N": 0.5,
+            "internal_force_mean_N": 0.4,
             "tool_velocity_mismatch_max": 0.1, "tool_velocity_mismatch_mean": 0.01,
             "path_deviation_max_m": 0.1, "min_clearance_m": {"a": 0.2},
             "min_manipulability": {"a": 0.004}, "leader_share": {"a": 1.0},
             "max_act_manipulability": {"a": 0.5}, "max_act_obstacle": {"a": 0.5}}
     other = dict(base, success=False, time_to_goal_s=None, internal_force_max_N=8.0,
                  min_clearance_m={"a": 0.1})
-    s = ev.summarize([base, other])
+    s = summarize([base, other])
     assert s["success_rate"] == 0.5 and s["collision_rate"] == 0.0
     assert s["time_to_goal_s"] == 10.0  # over the episodes that reached the goal
-    assert s["internal_force_max_N"] == 6.0
+    assert s["internal_force_max_N"] == 4.5
     assert np.isclose(s["min_clearance_m"]["a"], 0.15) and s["worst_clearance_m"] == 0.1
     with pytest.raises(ValueError, match="no episodes"):
-        ev.summarize([])
+        summarize([])
 
 
 def test_bad_input_errors():
-    env = ev.make_env("obstacle", max_cycles=5)
+    env = ep.make_env("obstacle", max_cycles=5)
     with pytest.raises(ValueError, match="unknown policy"):
-        ev.make_policy("greedy", env)
+        ep.make_policy("greedy", env)
     with pytest.raises(ValueError, match="PATH"):
-        ev.make_policy("residual:", env)
+        ep.make_policy("residual:", env)
     with pytest.raises(ValueError, match="scenario"):
-        ev.make_env("reach")
+        ep.make_env("reach")
     with pytest.raises(ValueError, match="episodes"):
         ev.evaluate("obstacle", "tpik", 0, 0)
     assert ev.main(["--scenario", "obstacle", "--episodes", "0"]) == 2
@@ -95,11 +105,11 @@ def test_bad_input_errors():
 
 def test_cli_dispatch_and_reach_delegation(monkeypatch):
     """``coop-env evaluate`` reaches this module; ``--scenario reach`` goes to
-    baselines.evaluate_reach.main with the other arguments."""
+    baselines.experiments.evaluate_reach.main with the other arguments."""
     from baselines import cli
 
     seen = {}
-    import baselines.evaluate_reach as er
+    import baselines.experiments.evaluate_reach as er
 
     monkeypatch.setattr(er, "main", lambda argv: seen.setdefault("argv", argv) and 0)
     assert cli.main(["evaluate", "--scenario", "reach", "--episodes", "3"]) == 0
@@ -107,13 +117,13 @@ def test_cli_dispatch_and_reach_delegation(monkeypatch):
 
 
 def test_residual_spec_is_delegated(monkeypatch):
-    import baselines.residual as res
+    import baselines.rl.residual as res
 
-    env = ev.make_env("obstacle", max_cycles=5)
+    env = ep.make_env("obstacle", max_cycles=5)
     calls = {}
     monkeypatch.setattr(res, "make_residual_policy",
                         lambda path, e, **kw: calls.update(path=path, env=e, kw=kw) or "P")
-    assert ev.make_policy("residual:run/model.zip", env, mu0=0.2) == "P"
+    assert ep.make_policy("residual:run/model.zip", env, mu0=0.2) == "P"
     assert calls == {"path": "run/model.zip", "env": env, "kw": {"mu0": 0.2}}
 
 

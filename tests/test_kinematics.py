@@ -1,20 +1,20 @@
 """YouBot kinematic model (controllers.youbot) against MuJoCo's kinematics of the coop_env model,
-the numpy reference, finite differences, and the numbers of YOUBOT.md."""
+the numpy reference, finite differences, and the check values of docs/youbot.md."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from controllers.youbot import (
-    JOINT_LOWER,
-    JOINT_UPPER,
+from controllers.youbot.kinematics import (
     YouBotKinematics,
     YouBotState,
     manipulability_reference,
     obstacles_from_observation,
+    quat_to_rotation,
     tool_pose_jacobian_reference,
 )
+from controllers.youbot.params import JOINT_LOWER, JOINT_UPPER
 
 mujoco = pytest.importorskip("mujoco")
 
@@ -219,3 +219,31 @@ def test_obstacles_from_observation_rows():
     np.testing.assert_allclose(world, [[1.5, 1.0, 0.2], [1.0, 2.0, -1.0]])
     with pytest.raises(ValueError, match="obstacle rows"):
         obstacles_from_observation(np.zeros((2, 3)), np.zeros(3))
+
+
+def test_quat_to_rotation_is_mujocos_and_refuses_zero():
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        qv = rng.normal(size=4)
+        R = np.empty(9)
+        mujoco.mju_quat2Mat(R, qv / np.linalg.norm(qv))
+        np.testing.assert_allclose(quat_to_rotation(3.0 * qv), R.reshape(3, 3), atol=1e-14)
+    with pytest.raises(ValueError, match="quaternion"):
+        quat_to_rotation(np.zeros(4))
+    with pytest.raises(ValueError, match="quaternion"):
+        quat_to_rotation([1.0, np.nan, 0.0, 0.0])
+
+
+def test_the_controllers_and_the_simulator_read_the_same_robot_numbers():
+    """youbot_description is written once; the controllers' parameters and the MuJoCo model
+    both come from it (a changed number changes both)."""
+    import youbot_description as yd
+    from controllers.youbot import params
+    from coop_env import robot as rb
+
+    np.testing.assert_array_equal(params.LINK_OFFSETS, [link.position for link in yd.ARM_LINKS])
+    np.testing.assert_array_equal(params.JOINT_LOWER, rb.ARM_JOINT_LIMITS[:, 0])
+    np.testing.assert_array_equal(params.JOINT_UPPER, rb.ARM_JOINT_LIMITS[:, 1])
+    np.testing.assert_array_equal(params.TOOL_SITE_OFFSET, rb.TOOL_POS)
+    assert params.BASE_HEIGHT == rb.BASE_HEIGHT
+    np.testing.assert_array_equal(params.VELOCITY_LIMITS, rb.ACTION_HIGH)

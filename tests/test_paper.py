@@ -1,9 +1,10 @@
 """The paper's two experiments (section 4, Figs. 6 and 8), reproduced on the default scenarios.
 
-Each claim of the paper is asserted on a seeded episode of ``baselines.evaluate.run_episode``
-(the numbers that ``coop-env evaluate`` reports). Episodes are shortened where the claim
-allows: the teleop phase that drives youbot_b toward its singularity is the first 4.5 s of
-the default profile; the obstacle episodes run to the goal (~29 s simulated, ~3 s wall).
+Each claim of the paper is asserted on a seeded episode of
+``baselines.experiments.episode.run_episode`` (the numbers that ``coop-env evaluate`` reports).
+Episodes are shortened where the claim allows: the teleop phase that drives youbot_b toward its
+singularity is the first 4.5 s of the default profile; the obstacle episodes run to the goal (~29 s
+simulated, ~3 s wall).
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ import pytest
 
 pytest.importorskip("coop_env")
 
-from baselines.evaluate import evaluate, make_env, make_policy, run_episode  # noqa: E402
+from baselines.experiments.episode import make_env, make_policy, run_episode  # noqa: E402
+from baselines.experiments.evaluate import evaluate  # noqa: E402
 from coop_env.scenarios import DEFAULT_TELEOP_PROFILE  # noqa: E402
 
 A, B = 0, 1  # youbot_a, youbot_b in possible_agents order
@@ -80,13 +82,13 @@ def test_teleop_tpik_agrees_and_loads_grasps_less_than_noncoop(teleop, teleop_no
     mn, trn = teleop_noncoop
     mm = tr["tool_velocity_mismatch"]
     # zero up to the regularization: the tilt is the arm's alone, and TPIK 2 of Algorithm 1
-    # damps the arm-only tool level with theta = 1e-2 (controllers.policy.DEFAULT_THETA)
+    # damps the arm-only tool level (docs/cooperation.md)
     assert np.median(mm) < 0.5 * np.median(trn["tool_velocity_mismatch"])
     assert np.median(mm) < 0.02
     # the internal part proper (each grasp force less its share of the load) and the grasp
     # force itself (load included: ~3 N per grasp carry the bar)
-    assert m["squeeze_force_max_N"] < 0.4 * mn["squeeze_force_max_N"]
-    assert m["internal_force_max_N"] < mn["internal_force_max_N"]
+    assert m["internal_force_max_N"] < 0.4 * mn["internal_force_max_N"]
+    assert m["grasp_force_max_N"] < mn["grasp_force_max_N"]
     assert not (m["grasp_broken"] or m["collision"] or m["cooperation_stopped"])
 
 
@@ -123,8 +125,8 @@ def test_obstacle_ensemble_deviates_from_the_obstacle_free_path(obstacle):
 def test_obstacle_noncoop_loads_grasps_more_than_tpik(obstacle):
     m, _ = obstacle
     mn, trn = episode("obstacle", "noncoop", cycles=1500)
-    assert m["squeeze_force_max_N"] < 0.4 * mn["squeeze_force_max_N"]
-    assert m["internal_force_max_N"] < 0.5 * mn["internal_force_max_N"]
+    assert m["internal_force_max_N"] < 0.4 * mn["internal_force_max_N"]
+    assert m["grasp_force_max_N"] < 0.5 * mn["grasp_force_max_N"]
     assert mn["tool_velocity_mismatch_mean"] > 3 * m["tool_velocity_mismatch_mean"]
 
 
@@ -135,7 +137,7 @@ def test_three_agents_cooperate(scenario):
     assert not (m["collision"] or m["grasp_broken"] or m["cooperation_stopped"])
     assert np.median(tr["tool_velocity_mismatch"]) < 0.02
     mn, _ = episode(scenario, "noncoop", cycles=300, env_kw={"n_agents": 3})
-    assert m["squeeze_force_max_N"] < mn["squeeze_force_max_N"]
+    assert m["internal_force_max_N"] < mn["internal_force_max_N"]
 
 
 def test_lossy_channel_obstacle_and_timeout_stop_in_evaluate():
@@ -145,7 +147,7 @@ def test_lossy_channel_obstacle_and_timeout_stop_in_evaluate():
                    max_cycles=400, progress=False)
     ep = res["episodes"][0]
     assert not ep["cooperation_stopped"] and not ep["collision"]
-    assert ep["internal_force_max_N"] < 30.0
+    assert ep["grasp_force_max_N"] < 30.0
     res = evaluate("obstacle", "tpik", 1, 0, channel_loss=1.0, channel_timeout=0.1,
                    max_cycles=60, progress=False, record_trace=True)
     ep, tr = res["episodes"][0], res["trace"]

@@ -1,9 +1,9 @@
-"""Paper Fig. 6 / Fig. 8 panels from a trace (baselines.plots)."""
+"""Paper Fig. 6 / Fig. 8 panels from a trace (baselines.experiments.plots)."""
 
 import numpy as np
 import pytest
 
-from baselines.plots import REQUIRED_KEYS, _synthetic_trace, check_trace, plot_trace
+from baselines.experiments.plots import REQUIRED_KEYS, _synthetic_trace, check_trace, plot_trace
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -67,7 +67,7 @@ def test_teleop_three_agents_one_panel_per_agent(tmp_path):
 
 
 def test_saved_npz_round_trip(tmp_path):
-    from baselines.plots import plot_trace_file
+    from baselines.experiments.plots import plot_trace_file
 
     trace = _synthetic_trace(T=60, N=2)
     np.savez(tmp_path / "trace.npz", **trace)

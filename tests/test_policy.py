@@ -1,5 +1,6 @@
-"""Tests of controllers.policy: the decentralized agent with injected linear solvers, and the
-ScriptedPolicy on the coop_env environment (channel, time-out stop, eq. 20, references)."""
+"""The decentralized agent (controllers.cooperation.CooperativeAgent) with an injected linear
+kinematic layer, and the scripted policies on the coop_env environment (channel, time-out stop,
+eq. 20, the reference policies, the arm agreement)."""
 
 from __future__ import annotations
 
@@ -7,146 +8,227 @@ import numpy as np
 import pytest
 
 from controllers import cooperation as coop
-from controllers.channel import Channel
-from controllers.policy import CooperativeAgent
+from controllers.cooperation import (
+    Channel,
+    ControllerConfig,
+    CooperativeAgent,
+    Datagram,
+    ObservationParser,
+)
+from controllers.cooperation._core import IDENTITY6
+from coop_env.layout import transport_layout
 
 DT = 0.01
+LAYOUT = transport_layout(0)
+IX = LAYOUT.slices
 
 
-def make_team(names, channel, biases, jacobians, **kw):
-    """Agents whose Am solution tracks xdot_ref + bias_i exactly and whose Ac tracks xtilde."""
-    agents = []
-    for name, b, J in zip(names, biases, jacobians, strict=True):
-        Jp = np.linalg.pinv(J)
+class LinearTPIK:
+    """A stand-in kinematic layer: its Am solution tracks xdot_ref + bias exactly (J ydot =
+    xdot_ref + bias) and its Ac solution tracks the given twist."""
 
-        def noncoop(obs, Jp=Jp, J=J, b=b):
-            return Jp @ (obs[30:36] + b), J
+    class _State:
+        mu = 0.01
 
-        def coop_solve(obs, xtilde, Jp=Jp):
-            return Jp @ xtilde
+    def __init__(self, J, bias):
+        self.J, self.bias, self.Jp = J, bias, np.linalg.pinv(J)
+        self.state = self._State()
+        self.tool_jacobian = J
 
-        agents.append(CooperativeAgent(name, channel, noncoop, coop_solve, **kw))
-    return agents
+    def reset(self):
+        pass
+
+    def observe(self, view):
+        self.view = view
+
+    def solve_am(self):
+        return self.Jp @ (self.view.xdot_ref + self.bias)
+
+    def solve_ac(self, xtilde, xtilde_arm=None):
+        return self.Jp @ xtilde
+
+    def activations(self):
+        return 0.0, 0.0, 0.0
+
+    def joint_limit_margin(self):
+        return 1.0
 
 
-def cycle(agents, obs, now):
+def make_team(names, Js, biases, **kw):
+    config = ControllerConfig(mu0=kw.pop("mu0", 0.1), arm_agreement=False,
+                              timeout=kw.pop("timeout", 0.2))
+    return [CooperativeAgent(name, names, LinearTPIK(J, b), IX, config=config, **kw)
+            for name, J, b in zip(names, Js, biases, strict=True)]
+
+
+def cycle(agents, channel, obs, now):
     for a in agents:
-        a.communicate(obs, now)
-    return [a.act(now) for a in agents]
+        channel.send(a.send(obs, now), now)
+    return [a.act(obs, channel.receive(a.name, now), now) for a in agents]
 
 
 def setup(n=2, channel_kw=None, **kw):
-    kw.setdefault("mu0", 0.1)
     g = np.random.default_rng(0)
     names = [f"youbot_{c}" for c in "abcd"[:n]]
     ch = Channel(names, **(channel_kw or {}))
     Js = [g.standard_normal((6, 8)) for _ in range(n)]
     biases = [0.05 * g.standard_normal(6) for _ in range(n)]
-    obs = np.zeros(39)
-    obs[30:36] = [0.1, 0.0, 0.0, 0.0, 0.0, 0.05]
-    return make_team(names, ch, biases, Js, **kw), Js, biases, obs
+    obs = np.zeros(LAYOUT.size)
+    obs[IX["object_quat"]] = obs[IX["grasp_quat"]] = [1.0, 0.0, 0.0, 0.0]
+    obs[IX["xdot_ref"]] = [0.1, 0.0, 0.0, 0.0, 0.0, 0.05]
+    return make_team(names, Js, biases, **kw), ch, Js, biases, obs
 
 
 @pytest.mark.parametrize("n", [2, 3])
 def test_ideal_channel_agents_command_the_same_tool_twist(n):
-    agents, Js, biases, obs = setup(n)
-    ydots = cycle(agents, obs, 0.0)
+    agents, ch, Js, biases, obs = setup(n)
+    ydots = cycle(agents, ch, obs, 0.0)
     twists = np.stack([J @ y for J, y in zip(Js, ydots, strict=True)])
     assert coop.tool_velocity_mismatch(twists) < 1e-12
-    X = obs[30:36] + np.stack(biases)
-    expected = coop.fuse(coop.mu_weights(obs[30:36], X, 0.1), X)
+    xref = obs[IX["xdot_ref"]]
+    X = xref + np.stack(biases)
+    expected = coop.fuse(coop.mu_weights(xref, X, 0.1), X)
     np.testing.assert_allclose(twists[0], expected, atol=1e-12)
-    assert all(a.info["cooperating"] for a in agents)
+    assert all(a.record.cooperating for a in agents)
 
 
 @pytest.mark.parametrize("weighting,leader", [("paper", None), ("equal", None),
                                               ("leader", "youbot_b")])
-def test_full_rank_fast_path_equals_cooperative_step(weighting, leader):
-    """With every H_i = I and no eq. 20 request the agent skips the projection; its result
-    must be cooperative_step's, bit for bit (with and without a correction)."""
-    agents, Js, biases, obs = setup(3, weighting=weighting, leader=leader)
+def test_the_agents_step_is_the_checked_cooperative_step(weighting, leader):
+    """With every H_i = I and no eq. 20 request the agent skips the projection; its result is
+    cooperative_step's (with and without a correction)."""
+    agents, ch, Js, biases, obs = setup(3, weighting=weighting, leader=leader)
     agents[2].set_correction(0.7)
-    cycle(agents, obs, 0.0)
-    X = agents[0].info["xdot_noncoop"]  # J_i ydot_i as the agents computed them
-    np.testing.assert_allclose(X, obs[30:36] + np.stack(biases), atol=1e-12)
-    ref = coop.cooperative_step(obs[30:36], X, [np.eye(6)] * 3, weighting=weighting, mu0=0.1,
+    cycle(agents, ch, obs, 0.0)
+    X = agents[0].record.xdot_team  # J_i ydot_i as the agents computed them
+    xref = obs[IX["xdot_ref"]]
+    np.testing.assert_allclose(X, xref + np.stack(biases), atol=1e-12)
+    ref = coop.cooperative_step(xref, X, [np.eye(6)] * 3, weighting=weighting, mu0=0.1,
                                 leader=None if leader is None else 1,
                                 correction=[0.0, 0.0, 0.7])
     for a in agents:
-        for got, want in zip(a.step_result, ref, strict=True):
+        for got, want in zip(a.record.step, ref, strict=True):
             np.testing.assert_array_equal(got, want)
 
 
 def test_leader_imposes_its_velocity_and_correction_travels():
-    agents, Js, biases, obs = setup(2, weighting="leader", leader="youbot_b")
-    ydots = cycle(agents, obs, 0.0)
-    np.testing.assert_allclose(Js[0] @ ydots[0], obs[30:36] + biases[1], atol=1e-12)
-    agents, Js, biases, obs = setup(2)
+    agents, ch, Js, biases, obs = setup(2, weighting="leader", leader="youbot_b")
+    ydots = cycle(agents, ch, obs, 0.0)
+    np.testing.assert_allclose(Js[0] @ ydots[0], obs[IX["xdot_ref"]] + biases[1], atol=1e-12)
+    agents, ch, Js, biases, obs = setup(2)
     agents[1].set_correction(5.0)  # only b knows it; a must use it too
-    cycle(agents, obs, 0.0)
-    np.testing.assert_allclose(agents[0].step_result.mu, agents[1].step_result.mu)
-    np.testing.assert_allclose(agents[0].step_result.mu[1] / agents[0].step_result.mu[0],
-                               np.exp(5.0) * (0.1 + np.linalg.norm(biases[1]))
+    cycle(agents, ch, obs, 0.0)
+    mu_a, mu_b = agents[0].record.step.mu, agents[1].record.step.mu
+    np.testing.assert_allclose(mu_a, mu_b)
+    np.testing.assert_allclose(mu_a[1] / mu_a[0], np.exp(5.0) * (0.1 + np.linalg.norm(biases[1]))
                                / (0.1 + np.linalg.norm(biases[0])))
 
 
-def test_waits_for_first_packet_then_cooperates():
-    agents, Js, _, obs = setup(2, channel_kw={"delay": DT, "cycle": DT})
-    first = cycle(agents, obs, 0.0)
+def test_waits_for_first_datagram_then_cooperates():
+    agents, ch, Js, _, obs = setup(2, channel_kw={"delay": DT, "cycle": DT})
+    first = cycle(agents, ch, obs, 0.0)
     assert all(np.array_equal(y, np.zeros(8)) for y in first)
-    assert agents[0].info["waiting_for"] == ["youbot_b"]
-    second = cycle(agents, obs, DT)
-    assert all(a.info["cooperating"] for a in agents)
+    assert agents[0].record.waiting_for == ("youbot_b",)
+    second = cycle(agents, ch, obs, DT)
+    assert all(a.record.cooperating for a in agents)
     assert np.linalg.norm(second[0]) > 0
 
 
 def test_timeout_stops_cooperation_for_good():
-    agents, _, _, obs = setup(2, channel_kw={"timeout": 0.05})
-    ch = agents[0].channel
+    agents, ch, _, _, obs = setup(2, timeout=0.05)
     for k in range(5):
-        cycle(agents, obs, k * DT)
+        cycle(agents, ch, obs, k * DT)
     ch.set_loss(1.0, sender="youbot_b")  # b's radio dies
-    outs = [cycle(agents, obs, k * DT) for k in range(5, 15)]
-    assert agents[0].stopped and not agents[0].info["cooperating"]
-    assert agents[0].info["timed_out"] == ["youbot_b"]
+    outs = [cycle(agents, ch, obs, k * DT) for k in range(5, 15)]
+    assert agents[0].stopped and not agents[0].record.cooperating
+    assert agents[0].record.timed_out == ("youbot_b",)
     np.testing.assert_array_equal(outs[-1][0], np.zeros(8))
     ch.set_loss(0.0)
-    cycle(agents, obs, 15 * DT)
+    cycle(agents, ch, obs, 15 * DT)
     assert agents[0].stopped  # latched: the cooperation process was stopped
-    np.testing.assert_array_equal(cycle(agents, obs, 16 * DT)[0], np.zeros(8))
-
-
-def test_bad_construction_raises():
-    ch = Channel(["a", "b"])
-    with pytest.raises(ValueError, match="name"):
-        CooperativeAgent("c", ch, None, None)
-    with pytest.raises(ValueError, match="leader"):
-        CooperativeAgent("a", ch, None, None, weighting="leader", leader="z")
-    with pytest.raises(ValueError, match="mu0"):
-        CooperativeAgent("a", ch, None, None, mu0=0.0)
-    with pytest.raises(ValueError, match="weighting"):
-        CooperativeAgent("a", ch, None, None, weighting="best")
+    np.testing.assert_array_equal(cycle(agents, ch, obs, 16 * DT)[0], np.zeros(8))
 
 
 def test_stop_propagates_to_the_agent_that_was_cut_off():
     """b's radio dies: a times out and stops; b still hears a, learns a stopped, stops too."""
-    agents, _, _, obs = setup(2, channel_kw={"timeout": 0.05})
-    ch = agents[0].channel
+    agents, ch, _, _, obs = setup(2, timeout=0.05)
     for k in range(3):
-        cycle(agents, obs, k * DT)
+        cycle(agents, ch, obs, k * DT)
     ch.set_loss(1.0, sender="youbot_b")
     for k in range(3, 14):
-        out = cycle(agents, obs, k * DT)
+        out = cycle(agents, ch, obs, k * DT)
     assert agents[0].stopped and agents[1].stopped
-    assert agents[1].info["peer_stopped"] == ["youbot_a"]
+    assert agents[1].record.peer_stopped == ("youbot_a",)
     np.testing.assert_array_equal(out[1], np.zeros(8))
+
+
+def test_the_receiver_keeps_the_newest_datagram_and_counts_what_it_drops():
+    agents, _, _, _, obs = setup(3)
+    a = agents[0]
+    new = Datagram("youbot_b", 5, 5, 0.0, np.ones(6), IDENTITY6)
+    old = Datagram("youbot_b", 4, 4, 0.0, np.zeros(6), IDENTITY6)
+    replay = Datagram("youbot_b", 5, 5, 0.0, np.full(6, 9.0), IDENTITY6)
+    stranger = Datagram("mallory", 1, 1, 0.0, np.zeros(6), IDENTITY6)
+    mine = Datagram("youbot_a", 1, 1, 0.0, np.zeros(6), IDENTITY6)
+    a.receive([new, old, replay, stranger, mine], 0.0)
+    assert a.latest["youbot_b"] is new
+    assert a.dropped == {"foreign": 1, "own": 1, "stale": 2}
+
+
+def test_silence_is_measured_on_the_receivers_clock_from_arrival():
+    """A peer whose datagrams arrive late but regularly never times out; silence counts from
+    the last arrival (or from reset when nothing ever arrived)."""
+    agents, ch, _, _, obs = setup(2, timeout=0.05, channel_kw={"delay": 0.2, "cycle": DT})
+    outs = [cycle(agents, ch, obs, k * DT) for k in range(5)]
+    assert not agents[0].stopped and agents[0].record.waiting_for == ("youbot_b",)
+    for k in range(5, 20):
+        cycle(agents, ch, obs, k * DT)
+    # nothing arrived within 0.05 s of the reset: the agent stopped before the first datagram
+    assert agents[0].stopped and agents[0].record.timed_out == ("youbot_b",)
+    assert all(np.array_equal(y, np.zeros(8)) for y in outs[-1])
+    agents, ch, _, _, obs = setup(2, timeout=0.05, channel_kw={"delay": 0.04, "cycle": DT})
+    for k in range(60):
+        cycle(agents, ch, obs, k * DT)
+    assert not agents[0].stopped and agents[0].record.cooperating
+
+
+def test_act_without_send_solves_phase_one_itself():
+    agents, ch, Js, _, obs = setup(2)
+    for ag in agents:
+        ch.send(ag.send(obs, 0.0), 0.0)
+    ref = [ag.act(obs, ch.receive(ag.name, 0.0), 0.0) for ag in agents]
+    agents2, ch2, _, _, _ = setup(2)
+    sent = [ag.send(obs, 0.0) for ag in agents2]
+    y = agents2[0].act(obs.copy(), sent[1:], 0.0)  # another observation object: re-solved
+    np.testing.assert_allclose(y, ref[0], atol=1e-12)
+
+
+def test_bad_construction_raises():
+    tpik = LinearTPIK(np.eye(6, 8), np.zeros(6))
+    with pytest.raises(ValueError, match="name"):
+        CooperativeAgent("c", ["a", "b"], tpik, IX)
+    with pytest.raises(ValueError, match="leader"):
+        CooperativeAgent("a", ["a", "b"], tpik, IX, weighting="leader", leader="z")
+    with pytest.raises(ValueError, match="mu0"):
+        ControllerConfig(mu0=0.0)
+    with pytest.raises(ValueError, match="weighting"):
+        CooperativeAgent("a", ["a", "b"], tpik, IX, weighting="best")
+    with pytest.raises(ValueError, match="obs_index lacks"):
+        CooperativeAgent("a", ["a", "b"], tpik, {"q": slice(0, 5)})
+    with pytest.raises(ValueError, match="team"):
+        CooperativeAgent("a", ["a"], tpik, IX)
+    agent = CooperativeAgent("a", ["a", "b"], tpik, IX)
+    with pytest.raises(ValueError, match="observation"):
+        agent.send(np.zeros(LAYOUT.size + 1), 0.0)
+    with pytest.raises(ValueError, match="NaN"):
+        agent.send(np.full(LAYOUT.size, np.nan), 0.0)
 
 
 # ---------------------------------------------------------------------------------------------
 # ScriptedPolicy on the environment
 # ---------------------------------------------------------------------------------------------
-coop_env = pytest.importorskip("coop_env")
-from controllers.policy import ScriptedPolicy  # noqa: E402
+import coop_env  # noqa: E402
+from controllers import ScriptedPolicy  # noqa: E402
 
 
 def run(env, policy, cycles, seed=0, on_cycle=None):
@@ -268,12 +350,11 @@ def test_reference_policies_run_three_agents(policy):
 def _compression(infos, obs, agents, idx):
     """Mean compressive force along the grasp lines [N]: each gripper's force on the object
     projected on the unit vector from its grasp point toward the object centre."""
-    from controllers.policy import grasp_point_world
-
+    parser = ObservationParser(idx)
     c = 0.0
     for a in agents:
-        p = grasp_point_world(obs[a], idx)
-        u = obs[a][idx["object_pos"]] - p
+        view = parser.parse(obs[a])
+        u = view.object_pos - view.grasp_point()
         u /= np.linalg.norm(u)
         c += float(np.asarray(infos[a]["grasp_wrench"][:3]) @ u)
     return c / len(agents)
@@ -297,9 +378,10 @@ def test_eq20_squeeze_and_stretch_change_the_measured_internal_force(n_agents):
             obs, _, _, _, infos = env.step(p.act(obs))
             comp.append(_compression(infos, obs, p.agents, idx))
         result[squeeze] = np.mean(comp[30:])
-        if squeeze:
-            xw = [ag.xw for ag in p.cooperative_agents]
-            assert all(np.isclose(np.linalg.norm(x[:3]), abs(squeeze)) for x in xw)
+        if squeeze:  # every agent sends its request (eq. 20 needs all of them)
+            sent = [ag.send(obs[ag.name], 0.0) for ag in p.cooperative_agents]
+            assert all(np.isclose(np.linalg.norm(d.wrench_request[:3]), abs(squeeze))
+                       for d in sent)
     assert result[0.02] > result[0.0] + 2.0
     assert result[-0.02] < result[0.0] - 2.0
 
@@ -324,7 +406,7 @@ def test_joint_hold_counters_the_servo_sag():
         sink[gain] = z[100] - z[-1]  # drop over the last 2 s
         ag = p.cooperative_agents[0]
         if gain:
-            assert not np.allclose(act["youbot_a"], ag.kinematic_command)
+            assert not np.allclose(act["youbot_a"], ag.record.command)
     assert sink[0.0] > 0.004
     assert sink[2.0] < 0.7 * sink[0.0]
     with pytest.raises(ValueError, match="hold_gain"):
@@ -341,21 +423,22 @@ def test_arm_agreement_makes_the_commanded_tool_twists_agree_while_bases_lag():
     off = run(env, ScriptedPolicy(env, "tpik", arm_agreement=False), 40)
     base_vel = env.unwrapped.obs_index["base_vel"]
     p = ScriptedPolicy(env, "tpik")  # arm agreement is the default
-    assert all(ag.arm_agreement for ag in p.cooperative_agents)
+    assert p.config.arm_agreement
     obs, _ = env.reset(seed=0)
     p.reset(obs, seed=0)
     on = []
     for _ in range(40):
         act = p.act(obs)
         d = p.diagnostics
-        xa = [ag.xtilde_arm for ag in p.cooperative_agents]
+        xa = [ag.record.xdot_arm for ag in p.cooperative_agents]
         np.testing.assert_array_equal(xa[0], xa[1])  # the same twist in every agent
         residual = 0.0
         for ag, t, o in zip(p.cooperative_agents, p.tpiks, obs.values(), strict=True):
-            N, c = coop.arm_motion_constraint(ag.tool_jacobian, o[base_vel])
+            J = ag.record.tool_jacobian
+            N, c = coop.arm_motion_constraint(J, o[base_vel])
             np.testing.assert_allclose(N @ xa[0], c, atol=1e-9)  # feasible for this arm
-            y = np.concatenate([t.coordinator.ydot2[:5], t.state.base_velocity])
-            residual += np.linalg.norm(ag.tool_jacobian @ y - xa[0])  # TPIK 2's shortfall
+            y = np.concatenate([t.coordination.ydot2[:5], t.state.base_velocity])
+            residual += np.linalg.norm(J @ y - xa[0])  # TPIK 2's shortfall
         assert d.tool_velocity_mismatch <= residual + 1e-12
         on.append(d.tool_velocity_mismatch)
         obs, *_ = env.step(act)
@@ -364,8 +447,21 @@ def test_arm_agreement_makes_the_commanded_tool_twists_agree_while_bases_lag():
     assert max(on) < 0.25 * mm_off
 
 
-def test_arm_agreement_needs_the_base_velocity():
-    ch = Channel(["a", "b"])
-    with pytest.raises(ValueError, match="arm_agreement needs obs_index"):
-        CooperativeAgent("a", ch, noncoop=lambda o: (np.zeros(8), np.eye(6, 8)),
-                         coop=lambda o, x: np.zeros(8), arm_agreement=True)
+def test_without_the_arm_agreement_no_arm_constraint_travels():
+    env = coop_env.parallel_env("obstacle", max_cycles=10)
+    obs, _ = env.reset(seed=0)
+    for flag in (False, True):
+        p = ScriptedPolicy(env, "tpik", arm_agreement=flag)
+        p.reset(obs, seed=0)
+        sent = [ag.send(obs[ag.name], 0.0) for ag in p.cooperative_agents]
+        assert all((d.arm_constraint is not None) == flag for d in sent)
+
+
+def test_a_serializing_channel_changes_nothing():
+    """Datagrams through their byte layout (what a socket carries) give the same trajectory."""
+    env = coop_env.parallel_env("obstacle", max_cycles=60)
+    a = run(env, ScriptedPolicy(env, "tpik"), 60)
+    b = run(env, ScriptedPolicy(env, "tpik", serialize=True), 60)
+    for (ya, _, _), (yb, _, _) in zip(a, b, strict=True):
+        for k in ya:
+            np.testing.assert_array_equal(ya[k], yb[k])

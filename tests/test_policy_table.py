@@ -2,13 +2,13 @@
 
 import pytest
 
-from baselines import policy_table
+from baselines.experiments import policy_table
 
 
 def _summary(**over):
     s = {"success_rate": 1.0, "collision_rate": 0.0, "time_to_goal_s": 19.1,
          "worst_clearance_m": 0.1836, "worst_manipulability": 0.004455,
-         "internal_force_max_N": 4.22, "squeeze_force_max_N": 2.99, "squeeze_force_rms_N": 1.398,
+         "grasp_force_max_N": 4.22, "internal_force_max_N": 2.99, "internal_force_rms_N": 1.398,
          "tool_velocity_mismatch_max": 0.2243, "tool_velocity_mismatch_mean": 0.00577}
     s.update(over)
     return s

@@ -1,5 +1,5 @@
 """The single-robot reach scenario (coop_env.reach), its scripted TPIK policy
-(controllers.reach) and its evaluation (baselines.evaluate_reach)."""
+(controllers.reach) and its evaluation (baselines.experiments.evaluate_reach)."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 import coop_env  # noqa: F401  (registration)
-from baselines import evaluate_reach
-from controllers.reach import ReachTPIKPolicy
-from controllers.youbot import JOINT_LOWER, JOINT_UPPER, YouBotKinematics, quat_to_rotation
+from baselines.experiments import evaluate_reach
+from controllers.youbot import ReachTPIKPolicy, YouBotKinematics, quat_to_rotation
+from controllers.youbot.params import JOINT_LOWER, JOINT_UPPER
 from coop_env.reach import TARGET_MIN_MANIPULABILITY, YouBotReachEnv
 
 
@@ -101,7 +101,7 @@ def test_bad_arguments_and_actions():
         e.step(np.zeros(7))
     with pytest.raises(ValueError, match="NaN"):
         e.step(np.full(8, np.nan))
-    pol = ReachTPIKPolicy(obs_index=e.obs_index)
+    pol = ReachTPIKPolicy(e.obs_index)
     with pytest.raises(ValueError, match="finite"):
         pol(np.full(27, np.nan))
 

@@ -1,4 +1,4 @@
-"""Residual mu-learning environments and the deployed residual policy (baselines.residual)."""
+"""Residual mu-learning environments and the deployed residual policy (baselines.rl.residual)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import pytest
 import torch as th
 
 import coop_env  # noqa: F401  (registers the ids)
-from baselines import residual as res
-from controllers.policy import ScriptedPolicy
+from baselines.rl import residual as res
+from controllers import ScriptedPolicy
 from coop_env.transport_env import CoopTransportEnv
 
 th.set_num_threads(1)
@@ -253,7 +253,7 @@ def test_deployed_policy_reproduces_the_learning_env_with_a_nonzero_model():
 
 
 def test_train_save_reload_evaluate_and_resume(tmp_path):
-    from baselines import train as train_mod
+    from baselines.rl import train as train_mod
 
     env_kwargs = json.dumps({"max_cycles": 100, "imperfections": None})
     common = ["--env", "coop_env/MuResidual-Obstacle-v0", "--algo", "sac", "--n-envs", "1",
@@ -290,7 +290,7 @@ def test_train_save_reload_evaluate_and_resume(tmp_path):
     feat = np.linspace(-1, 1, 27).astype(np.float32)
     np.testing.assert_array_equal(pol2.model.predict(feat, deterministic=True)[0],
                                   pol.model.predict(feat, deterministic=True)[0])
-    from baselines.evaluate import evaluate
+    from baselines.experiments.evaluate import evaluate
 
     ev = evaluate("obstacle", f"residual:{out / 'model.zip'}", episodes=1, seed=11,
                   randomize=True, max_cycles=100, progress=False)
@@ -305,7 +305,7 @@ def test_train_save_reload_evaluate_and_resume(tmp_path):
 
 
 def test_evaluate_residual_zero_gives_exactly_the_tpik_results():
-    from baselines.evaluate import evaluate
+    from baselines.experiments.evaluate import evaluate
 
     kw = dict(episodes=2, seed=res.heldout_seeds(1, start=7)[0], randomize=True, max_cycles=200,
               progress=False)

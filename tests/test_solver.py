@@ -1,19 +1,30 @@
-"""Regularized pseudo-inverse and TPIK solver (paper eq. 3, TPIK.md sections 3-4).
+"""Regularized pseudo-inverse and TPIK solver (paper eq. 3, docs/tpik.md sections 3-4).
 
-The numpy reference (`solve_tpik`) is checked against independent references (Moore-Penrose,
-closed forms, priority and continuity properties, the Appendix property); the compiled path
-(`TPIKSolver`, `backend="fast"`) is checked against the reference.
+Both backends of ``solve_tpik`` (the numpy reference and the compiled default) are checked
+against independent references (Moore-Penrose, closed forms, priority and continuity
+properties, the Appendix property); the compiled solver is also checked against the numpy
+reference on random hierarchies, with a tolerance.
 """
 
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import numpy as np
 import pytest
 
 from controllers import LevelData, TPIKSolver, regularized_pinv, solve_tpik
-from controllers._fast import _jacobi, _tridiag_qr
+from controllers._linalg import jacobi as _jacobi
+from controllers._linalg import tridiag_qr as _tridiag_qr
+
+reference = partial(solve_tpik, backend="reference")
+
+
+@pytest.fixture(params=["reference", "compiled"])
+def solve(request):
+    """solve_tpik with one backend: the properties below hold for both."""
+    return partial(solve_tpik, backend=request.param)
 
 N = 8
 AM_SIZES = (5, 1, 1, 3, 3, 5)  # action Am: joint limits, obstacle, mu, position, attitude, pose
@@ -100,42 +111,42 @@ def test_regularized_pinv_eta_term_penalizes_used_directions():
 
 
 @pytest.mark.parametrize("eta,damping", CONVENTIONS)
-def test_one_full_rank_task_gives_moore_penrose(eta, damping):
+def test_one_full_rank_task_gives_moore_penrose(eta, damping, solve):
     rng = np.random.default_rng(3)
     for m in (1, 3, 6, 8):
         J = rng.standard_normal((m, N))
         xbar = rng.standard_normal(m)
-        y = solve_tpik([(np.ones(m), J, xbar)], eta=eta, damping_level=damping)
+        y = solve([(np.ones(m), J, xbar)], eta=eta, damping_level=damping)
         np.testing.assert_allclose(y, np.linalg.pinv(J) @ xbar, atol=1e-10)
 
 
-def test_single_fractional_row_closed_form_without_damping():
+def test_single_fractional_row_closed_form_without_damping(solve):
     # Q = I: y = P W xbar with P = a x / |x|^2 and W = x^T P = a, so y = a^2 xbar x / |x|^2
     x = np.array([0.5, -1.0, 2.0, 0.0, 1.0, 0.0, 0.3, 0.0])
     for a in (1.0, 0.7, 0.2):
-        y = solve_tpik([([a], x[None], [1.5])], eta=1.0, damping_level=False)
+        y = solve([([a], x[None], [1.5])], eta=1.0, damping_level=False)
         np.testing.assert_allclose(y, a * a * 1.5 * x / (x @ x), atol=1e-14)
 
 
-def test_conventions_differ_only_with_fractional_activations():
+def test_conventions_differ_only_with_fractional_activations(solve):
     rng = np.random.default_rng(4)
     J1, J2 = rng.standard_normal((2, N)), rng.standard_normal((3, N))
     x1, x2 = rng.standard_normal(2), rng.standard_normal(3)
     binary = [(np.ones(2), J1, x1), (np.ones(3), J2, x2)]
-    y_m = solve_tpik(binary, eta=10.0, damping_level=True)
-    y_c = solve_tpik(binary, eta=1.0, damping_level=False)
+    y_m = solve(binary, eta=10.0, damping_level=True)
+    y_c = solve(binary, eta=1.0, damping_level=False)
     np.testing.assert_allclose(y_m, y_c, atol=1e-10)
     frac = [(np.array([1.0, 0.5]), J1, x1), (np.array([0.3, 1.0, 1.0]), J2, x2)]
-    y_m = solve_tpik(frac, eta=10.0, damping_level=True)
-    y_c = solve_tpik(frac, eta=1.0, damping_level=False)
+    y_m = solve(frac, eta=10.0, damping_level=True)
+    y_c = solve(frac, eta=1.0, damping_level=False)
     assert np.abs(y_m - y_c).max() > 1e-2 * np.abs(y_m).max()
     # each switch on its own changes the result too
-    assert np.abs(solve_tpik(frac, eta=10.0, damping_level=False) - y_m).max() > 1e-3
-    assert np.abs(solve_tpik(frac, eta=1.0, damping_level=True) - y_m).max() > 1e-3
+    assert np.abs(solve(frac, eta=10.0, damping_level=False) - y_m).max() > 1e-3
+    assert np.abs(solve(frac, eta=1.0, damping_level=True) - y_m).max() > 1e-3
 
 
 @pytest.mark.parametrize("eta,damping", CONVENTIONS)
-def test_strict_priority_with_binary_activations(eta, damping):
+def test_strict_priority_with_binary_activations(eta, damping, solve):
     rng = np.random.default_rng(5)
     J1, x1 = rng.standard_normal((3, N)), rng.standard_normal(3)
     J2, x2 = rng.standard_normal((2, N)), rng.standard_normal(2)
@@ -148,43 +159,43 @@ def test_strict_priority_with_binary_activations(eta, damping):
                   10 * rng.standard_normal(m3))]  # fmt: skip
         if trial % 2:
             lower.append((np.ones(4), rng.standard_normal((4, N)), rng.standard_normal(4)))
-        y = solve_tpik([top, second, *lower], eta=eta, damping_level=damping)
+        y = solve([top, second, *lower], eta=eta, damping_level=damping)
         np.testing.assert_allclose(J1 @ y, x1, atol=1e-10)
         np.testing.assert_allclose(J2 @ y, x2, atol=1e-10)
     # an infeasible lower level (conflicting with the top one) still leaves the top one alone
     conflict = (np.ones(3), J1, -x1)
-    y = solve_tpik([top, conflict], eta=eta, damping_level=damping)
+    y = solve([top, conflict], eta=eta, damping_level=damping)
     np.testing.assert_allclose(J1 @ y, x1, atol=1e-10)
 
 
 @pytest.mark.parametrize("eta,damping", CONVENTIONS)
-def test_inactive_level_changes_nothing(eta, damping):
+def test_inactive_level_changes_nothing(eta, damping, solve):
     rng = np.random.default_rng(6)
     lv1 = (np.array([1.0, 0.4]), rng.standard_normal((2, N)), rng.standard_normal(2))
     lv3 = (np.ones(3), rng.standard_normal((3, N)), rng.standard_normal(3))
     off = (np.zeros(4), rng.standard_normal((4, N)), rng.standard_normal(4))
-    y = solve_tpik([lv1, lv3], eta=eta, damping_level=damping)
-    y_off = solve_tpik([lv1, off, lv3], eta=eta, damping_level=damping)
+    y = solve([lv1, lv3], eta=eta, damping_level=damping)
+    y_off = solve([lv1, off, lv3], eta=eta, damping_level=damping)
     np.testing.assert_array_equal(y, y_off)
 
 
 @pytest.mark.parametrize("eta,damping", CONVENTIONS)
-def test_continuity_as_activation_fades(eta, damping):
+def test_continuity_as_activation_fades(eta, damping, solve):
     rng = np.random.default_rng(7)
     J1, x1 = rng.standard_normal((2, N)), rng.standard_normal(2)
     J2, x2 = rng.standard_normal((3, N)), rng.standard_normal(3)
     J3, x3 = rng.standard_normal((5, N)), rng.standard_normal(5)
 
-    def solve(a):
+    def solve_at(a):
         levels = [(np.ones(2), J1, x1), (np.array([1.0, a, 1.0]), J2, x2), (np.ones(5), J3, x3)]
-        return solve_tpik(levels, eta=eta, damping_level=damping)
+        return solve(levels, eta=eta, damping_level=damping)
 
-    without = solve_tpik(
+    without = solve(
         [(np.ones(2), J1, x1), (np.ones(2), J2[[0, 2]], x2[[0, 2]]), (np.ones(5), J3, x3)],
         eta=eta, damping_level=damping,
     )  # fmt: skip
     sweep = np.linspace(1.0, 0.0, 2001)
-    ys = np.array([solve(a) for a in sweep])
+    ys = np.array([solve_at(a) for a in sweep])
     steps = np.linalg.norm(np.diff(ys, axis=0), axis=1)
     scale = np.abs(ys).max()
     # no jumps: every step of 1/2000 in activation moves the solution by a small amount
@@ -192,11 +203,11 @@ def test_continuity_as_activation_fades(eta, damping):
     np.testing.assert_allclose(ys[-1], without, atol=1e-12)
     # and the solution approaches the one without the task as a -> 0+ (at rate O(a) once
     # a |x|^2 is deep inside the damping band)
-    errs = [np.linalg.norm(solve(a) - without) for a in (1e-5, 1e-7, 1e-9)]
+    errs = [np.linalg.norm(solve_at(a) - without) for a in (1e-5, 1e-7, 1e-9)]
     assert errs[0] > errs[1] > errs[2] and errs[2] < 1e-7 * scale
 
 
-def test_appendix_property_exact_for_binary_and_lam_zero():
+def test_appendix_property_exact_for_binary_and_lam_zero(solve):
     """Paper Appendix: moving an equality task to the top, with its achieved velocity as the
     reference, leaves the solution unchanged (exactly: binary activations, lambda = 0)."""
     rng = np.random.default_rng(8)
@@ -207,8 +218,8 @@ def test_appendix_property_exact_for_binary_and_lam_zero():
 
     def moved_diff(a1, lam, eta, damping):
         levels = [(a1, J1, x1), (np.ones(3), J2, x2), (np.array([1.0, 0, 1, 0]), J3, x3)]
-        y = solve_tpik(levels, lam=lam, eta=eta, damping_level=damping)
-        y_top = solve_tpik([(np.ones(3), J2, J2 @ y), *levels], lam=lam, eta=eta,
+        y = solve(levels, lam=lam, eta=eta, damping_level=damping)
+        y_top = solve([(np.ones(3), J2, J2 @ y), *levels], lam=lam, eta=eta,
                            damping_level=damping)  # fmt: skip
         return np.abs(y_top - y).max()
 
@@ -221,7 +232,7 @@ def test_appendix_property_exact_for_binary_and_lam_zero():
 
 
 @pytest.mark.parametrize("eta,damping", CONVENTIONS)
-def test_singular_jacobian_gives_finite_bounded_output(eta, damping):
+def test_singular_jacobian_gives_finite_bounded_output(eta, damping, solve):
     rng = np.random.default_rng(9)
     base = rng.standard_normal((3, N))
     xbar = np.array([1.0, -2.0, 0.5])
@@ -230,7 +241,7 @@ def test_singular_jacobian_gives_finite_bounded_output(eta, damping):
     for eps in (1e-1, 1e-2, 1e-3, 1e-5, 1e-8, 0.0):
         J = base.copy()
         J[2] = J[0] + eps * direction  # rank 2 in the limit
-        y = solve_tpik([(np.ones(3), J, xbar)], eta=eta, damping_level=damping)
+        y = solve([(np.ones(3), J, xbar)], eta=eta, damping_level=damping)
         assert np.all(np.isfinite(y))
         norms.append(np.linalg.norm(y))
         if eps == 1e-8:
@@ -239,13 +250,13 @@ def test_singular_jacobian_gives_finite_bounded_output(eta, damping):
     # ... while the regularized inverse stays bounded
     assert max(norms) < 50 * np.linalg.norm(xbar)
     # all-zero Jacobian and repeated levels
-    y = solve_tpik([(np.ones(2), np.zeros((2, N)), [1.0, 1.0]), (1.0, base, xbar),
+    y = solve([(np.ones(2), np.zeros((2, N)), [1.0, 1.0]), (1.0, base, xbar),
                     (1.0, base, xbar)], eta=eta, damping_level=damping)  # fmt: skip
     assert np.all(np.isfinite(y)) and np.linalg.norm(y) < 1e3
 
 
 @pytest.mark.parametrize("eta,damping", CONVENTIONS)
-def test_saturation_keeps_every_variable_inside_bounds(eta, damping):
+def test_saturation_keeps_every_variable_inside_bounds(eta, damping, solve):
     rng = np.random.default_rng(10)
     for _ in range(40):
         J = rng.standard_normal((sum(AM_SIZES), N))
@@ -253,34 +264,34 @@ def test_saturation_keeps_every_variable_inside_bounds(eta, damping):
         xbar = 20 * rng.standard_normal(sum(AM_SIZES))
         limits = rng.uniform(0.1, 1.5, N)
         levels = _split(a, J, xbar, AM_SIZES, AM_LAMS, AM_THETAS)
-        y = solve_tpik(levels, eta=eta, damping_level=damping, velocity_limits=limits)
+        y = solve(levels, eta=eta, damping_level=damping, velocity_limits=limits)
         assert np.all(np.abs(y) <= limits * (1 + 1e-12))
-        free = solve_tpik(levels, eta=eta, damping_level=damping)
+        free = solve(levels, eta=eta, damping_level=damping)
         assert np.any(np.abs(free) > limits)  # the test case does exercise saturation
 
 
-def test_saturation_is_direction_preserving_and_inactive_when_slow():
+def test_saturation_is_direction_preserving_and_inactive_when_slow(solve):
     rng = np.random.default_rng(11)
     J, xbar = rng.standard_normal((3, N)), rng.standard_normal(3)
     limits = np.full(N, 0.05)
     lv = [(np.ones(3), J, 100 * xbar)]
-    free = solve_tpik(lv, damping_level=False)
-    sat = solve_tpik(lv, damping_level=False, velocity_limits=limits)
+    free = solve(lv, damping_level=False)
+    sat = solve(lv, damping_level=False, velocity_limits=limits)
     np.testing.assert_allclose(sat, free * np.min(limits / np.abs(free)), atol=1e-14)
     slow = [(np.ones(3), J, 1e-4 * xbar), (np.ones(2), rng.standard_normal((2, N)), [1e-4, 0])]
     np.testing.assert_allclose(
-        solve_tpik(slow, velocity_limits=np.ones(N)), solve_tpik(slow), atol=1e-15
+        solve(slow, velocity_limits=np.ones(N)), solve(slow), atol=1e-15
     )
 
 
-def test_level_overrides_and_leveldata():
+def test_level_overrides_and_leveldata(solve):
     rng = np.random.default_rng(12)
     x = rng.standard_normal(N)
     x *= 0.05 / np.linalg.norm(x)  # s = |x|^2 = 2.5e-3: inside the default theta band
     lv = [(np.ones(1), x[None], [1.0])]
-    y_default = solve_tpik(lv, damping_level=False)
-    y_small = solve_tpik([(np.ones(1), x[None], [1.0], 1e-6, 1e-4)], damping_level=False)
-    y_nt = solve_tpik([LevelData(np.ones(1), x[None], np.array([1.0]), 1e-6, 1e-4)],
+    y_default = solve(lv, damping_level=False)
+    y_small = solve([(np.ones(1), x[None], [1.0], 1e-6, 1e-4)], damping_level=False)
+    y_nt = solve([LevelData(np.ones(1), x[None], np.array([1.0]), 1e-6, 1e-4)],
                       damping_level=False)  # fmt: skip
     np.testing.assert_allclose(y_small, np.linalg.pinv(x[None]) @ [1.0], atol=1e-10)
     np.testing.assert_array_equal(y_small, y_nt)
@@ -414,13 +425,13 @@ def _random_case(rng, t):
     return sizes, n, a, J, xbar, limits, eta, damping, lams, thetas
 
 
-def test_fast_path_matches_reference_on_random_hierarchies():
+def test_compiled_solver_matches_reference_on_random_hierarchies():
     rng = np.random.default_rng(14)
     worst = 0.0
     for t in range(240):
         sizes, n, a, J, xbar, limits, eta, damping, lams, thetas = _random_case(rng, t)
         levels = _split(a, J, xbar, sizes, lams, thetas)
-        ref = solve_tpik(levels, eta=eta, damping_level=damping, velocity_limits=limits)
+        ref = reference(levels, eta=eta, damping_level=damping, velocity_limits=limits)
         solver = TPIKSolver(n, sizes, eta=eta, damping_level=damping, velocity_limits=limits,
                             level_lams=lams, level_thetas=thetas)  # fmt: skip
         fast = solver.solve(a, J, xbar)
@@ -432,12 +443,11 @@ def test_fast_path_matches_reference_on_random_hierarchies():
         np.testing.assert_array_equal(solver.solve(a, J, xbar, out=out), fast)
         if t % 10 == 0:
             np.testing.assert_array_equal(
-                solve_tpik(levels, eta=eta, damping_level=damping, velocity_limits=limits,
-                           backend="fast"), fast)  # fmt: skip
+                solve_tpik(levels, eta=eta, damping_level=damping, velocity_limits=limits), fast)
     assert worst < 1e-10
 
 
-def test_fast_path_continuity_sweep_matches_reference():
+def test_compiled_solver_continuity_sweep_matches_reference():
     rng = np.random.default_rng(15)
     R = sum(AM_SIZES)
     J, xbar = rng.standard_normal((R, N)), rng.standard_normal(R)
@@ -447,5 +457,28 @@ def test_fast_path_continuity_sweep_matches_reference():
     for act in np.linspace(0.0, 1.0, 41):
         a[1] = act  # a joint limit entering
         a[6] = 1.0 - act  # the manipulability task leaving
-        ref = solve_tpik(_split(a, J, xbar, AM_SIZES, AM_LAMS, AM_THETAS))
+        ref = reference(_split(a, J, xbar, AM_SIZES, AM_LAMS, AM_THETAS))
         np.testing.assert_allclose(solver.solve(a, J, xbar), ref, atol=1e-10)
+
+
+def test_reference_backend_of_the_solver_class_matches_the_compiled_one():
+    rng = np.random.default_rng(16)
+    for t in range(30):
+        sizes, n, a, J, xbar, limits, eta, damping, lams, thetas = _random_case(rng, t)
+        kw = dict(eta=eta, damping_level=damping, velocity_limits=limits, level_lams=lams,
+                  level_thetas=thetas)
+        ref = TPIKSolver(n, sizes, backend="reference", **kw).solve(a, J, xbar)
+        np.testing.assert_allclose(TPIKSolver(n, sizes, **kw).solve(a, J, xbar), ref,
+                                   atol=1e-10 * (1 + np.abs(ref).max()))
+    with pytest.raises(ValueError, match="backend"):
+        TPIKSolver(N, AM_SIZES, backend="fast")
+
+
+def test_solve_tpik_names_the_level_with_bad_values_on_the_compiled_path():
+    levels = [(np.ones(2), np.ones((2, N)), np.zeros(2)),
+              (np.array([0.5, np.nan]), np.ones((2, N)), np.zeros(2))]
+    with pytest.raises(ValueError, match="level 1"):
+        solve_tpik(levels)
+    # the cached solver is still usable afterwards
+    levels[1] = (np.array([0.5, 0.5]), np.ones((2, N)), np.zeros(2))
+    assert np.isfinite(solve_tpik(levels)).all()

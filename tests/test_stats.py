@@ -1,11 +1,12 @@
-"""Paired comparison statistics (baselines.stats) on constructed cases with known answers."""
+"""Paired comparison statistics (baselines.experiments.stats) on constructed cases with known
+answers."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from baselines import stats
+from baselines.experiments import stats
 
 
 def test_constant_shift_gives_exact_difference_and_collapsed_ci():

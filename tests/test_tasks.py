@@ -1,12 +1,17 @@
 """Control tasks: Jacobians are the true derivatives of the task variables, activations and
-bands are right, reference rates point into the valid region, bad input is refused."""
+bands are right, reference rates point into the valid region, bad input is refused; a task
+fills every entry of the rows it is given."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from controllers.tasks import (
+from controllers.tpik import TaskRows, saturate
+from controllers.tpik.activations import dec_bell_scalar, inc_bell_scalar
+from controllers.youbot import YouBotKinematics, YouBotState
+from controllers.youbot.params import JOINT_LOWER, JOINT_UPPER
+from controllers.youbot.tasks import (
     JointLimitsTask,
     ManipulabilityTask,
     ObstacleAvoidanceTask,
@@ -15,12 +20,8 @@ from controllers.tasks import (
     ToolPositionTask,
     ToolVelocityTask,
     VehicleConstrainedVelocityTask,
-    dec_bell_scalar,
-    inc_bell_scalar,
     orientation_error,
-    saturate,
 )
-from controllers.youbot import JOINT_LOWER, JOINT_UPPER, YouBotKinematics, YouBotState
 
 H = 1e-6
 
@@ -62,17 +63,18 @@ def _fd_check(task, rng, obstacles=None, count=20, atol=1e-7):
     for _ in range(count):
         q, eta = _random_config(rng)
         ydot = rng.normal(size=8)
-        task.update(_state(q, eta, obstacles))
-        J = task.jacobian.copy()
-        task.update(_state(*_moved(q, eta, ydot, H), obstacles))
+        rows = task.update(_state(q, eta, obstacles))
+        J = rows.jacobian.copy()
+        rows = task.update(_state(*_moved(q, eta, ydot, H), obstacles))
         xa = task.x.copy()
-        task.update(_state(*_moved(q, eta, ydot, -H), obstacles))
+        rows = task.update(_state(*_moved(q, eta, ydot, -H), obstacles))
         xb = task.x.copy()
         np.testing.assert_allclose(J @ ydot, (xa - xb) / (2 * H), atol=atol)
 
 
 def test_scalar_bells_match_activation_module():
-    act = pytest.importorskip("controllers.activations")
+    from controllers.tpik import activations as act
+
     for x in np.linspace(-0.5, 1.5, 41):
         assert dec_bell_scalar(x, 0.1, 0.7) == pytest.approx(act.dec_bell(x, 0.1, 0.7), abs=1e-15)
         assert inc_bell_scalar(x, 0.1, 0.7) == pytest.approx(act.inc_bell(x, 0.1, 0.7), abs=1e-15)
@@ -102,12 +104,12 @@ def test_jacobians_are_derivatives_of_task_variables():
         if _state(q, eta).mu < 2e-3:
             continue
         ydot = rng.normal(size=8)
-        task.update(_state(q, eta))
-        J = task.jacobian.copy()
+        rows = task.update(_state(q, eta))
+        J = rows.jacobian.copy()
         assert np.all(J[0, 5:] == 0.0)
-        task.update(_state(*_moved(q, eta, ydot, H)))
+        rows = task.update(_state(*_moved(q, eta, ydot, H)))
         xa = task.x[0]
-        task.update(_state(*_moved(q, eta, ydot, -H)))
+        rows = task.update(_state(*_moved(q, eta, ydot, -H)))
         np.testing.assert_allclose(J @ ydot, [(xa - task.x[0]) / (2 * H)], atol=1e-8)
         checked += 1
     assert checked > 20
@@ -121,12 +123,12 @@ def test_tool_attitude_jacobian_is_the_tool_angular_velocity():
         q, eta = _random_config(rng)
         ydot = rng.normal(size=8)
         st = _state(q, eta, kin=kin)
-        task.update(st)
+        rows = task.update(st)
         R = st.tool_rotation.copy()
         Ra = _state(*_moved(q, eta, ydot, H), kin=kin).tool_rotation
         Rb = _state(*_moved(q, eta, ydot, -H), kin=kin).tool_rotation
         W = (Ra - Rb) / (2 * H) @ R.T
-        np.testing.assert_allclose(task.jacobian @ ydot, [W[2, 1], W[0, 2], W[1, 0]], atol=1e-7)
+        np.testing.assert_allclose(rows.jacobian @ ydot, [W[2, 1], W[0, 2], W[1, 0]], atol=1e-7)
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 0.3, 1.5, 2.5, np.pi - 1e-7, np.pi])
@@ -155,10 +157,10 @@ def test_attitude_reference_rate_reduces_the_error():
     s = S()
     errors = []
     for _ in range(1500):
-        task.update(s)
+        rows = task.update(s)
         errors.append(np.linalg.norm(task.error))
-        assert np.max(np.abs(task.reference_rate)) <= 0.5 + 1e-12
-        s.tool_rotation = _rot(0.01 * task.reference_rate) @ s.tool_rotation
+        assert np.max(np.abs(rows.reference_rate)) <= 0.5 + 1e-12
+        s.tool_rotation = _rot(0.01 * rows.reference_rate) @ s.tool_rotation
     assert np.all(np.diff(errors) < 0) and errors[-1] < 1e-3
 
 
@@ -176,13 +178,13 @@ def test_joint_limit_bands_and_reference_direction():
         (lo - 0.05, np.ones(5), +1),
     ]
     for q, a, sign in cases:
-        task.update(_state(q, np.zeros(3)))
-        np.testing.assert_allclose(task.activation, a, atol=1e-12)
-        assert np.all(np.sign(np.round(task.reference_rate, 12)) == sign)
-        assert np.all((task.activation >= 0) & (task.activation <= 1))
+        rows = task.update(_state(q, np.zeros(3)))
+        np.testing.assert_allclose(rows.activation, a, atol=1e-12)
+        assert np.all(np.sign(np.round(rows.reference_rate, 12)) == sign)
+        assert np.all((rows.activation >= 0) & (rows.activation <= 1))
     # the reference brings q to the inner edge of the band
-    task.update(_state(lo + 0.05, np.zeros(3)))
-    np.testing.assert_allclose(task.reference_rate, np.full(5, 0.15))
+    rows = task.update(_state(lo + 0.05, np.zeros(3)))
+    np.testing.assert_allclose(rows.reference_rate, np.full(5, 0.15))
     with pytest.raises(ValueError, match="overlap"):
         JointLimitsTask(delta=3.0)
 
@@ -198,37 +200,37 @@ def test_obstacle_activation_and_reference_push_the_base_away():
         d = rng.uniform(0.0, 0.5)
         centre = (0.2 + 0.3 + d) * direction
         obs = np.array([[centre[0], centre[1], 0.2], [0.0, 0.0, -1.0]])
-        task.update(_state(np.zeros(5), eta, obstacles=obs))
+        rows = task.update(_state(np.zeros(5), eta, obstacles=obs))
         assert task.x[0] == pytest.approx(d)
-        assert task.activation[1] == 0.0 and task.reference_rate[1] == 0.0
+        assert rows.activation[1] == 0.0 and rows.reference_rate[1] == 0.0
         expected_a = 1.0 if d <= 0.1 else (0.0 if d >= 0.3 else None)
         if expected_a is not None:
-            assert task.activation[0] == pytest.approx(expected_a)
-        assert 0.0 <= task.activation[0] <= 1.0
+            assert rows.activation[0] == pytest.approx(expected_a)
+        assert 0.0 <= rows.activation[0] <= 1.0
         if d < 0.3:
-            assert task.reference_rate[0] > 0
+            assert rows.reference_rate[0] > 0
             # base velocity along J^T xbar moves the base away from the obstacle
-            v = task.jacobian[0] * task.reference_rate[0]
+            v = rows.jacobian[0] * rows.reference_rate[0]
             world = _rotz(eta[2])[:2, :2] @ v[5:7]
             assert world @ direction < 0
         else:
-            assert task.reference_rate[0] == 0.0
+            assert rows.reference_rate[0] == 0.0
     with pytest.raises(ValueError, match="obstacle slots"):
-        task.update(_state(np.zeros(5), np.zeros(3), obstacles=np.zeros((1, 3))))
+        rows = task.update(_state(np.zeros(5), np.zeros(3), obstacles=np.zeros((1, 3))))
 
 
 def test_manipulability_band_and_reference_increase_mu():
     task = ManipulabilityTask(mu_min=0.005, delta=0.005, gain=1.0, max_rate=1.0)
     q = np.array([0.0, 0.3, -0.4, 0.3, 0.0])  # close to the singular candle pose
     st = _state(q, np.zeros(3))
-    task.update(st)
-    assert st.mu < 0.005 and task.activation[0] == 1.0 and task.reference_rate[0] > 0
+    rows = task.update(st)
+    assert st.mu < 0.005 and rows.activation[0] == 1.0 and rows.reference_rate[0] > 0
     # a step along J^T xbar raises mu
-    qdot = task.jacobian[0, :5] * task.reference_rate[0]
+    qdot = rows.jacobian[0, :5] * rows.reference_rate[0]
     mu_after = _state(q + 1e-2 * qdot / np.linalg.norm(qdot), np.zeros(3)).mu
     assert mu_after > st.mu
-    task.update(_state(np.array([0.0, 0.8, -1.4, 1.2, 0.0]), np.zeros(3)))
-    assert task.x[0] > 0.01 and task.activation[0] == 0.0 and task.reference_rate[0] == 0.0
+    rows = task.update(_state(np.array([0.0, 0.8, -1.4, 1.2, 0.0]), np.zeros(3)))
+    assert task.x[0] > 0.01 and rows.activation[0] == 0.0 and rows.reference_rate[0] == 0.0
 
 
 def test_tool_position_and_preferred_pose_references_converge():
@@ -237,16 +239,16 @@ def test_tool_position_and_preferred_pose_references_converge():
     st = _state(q, eta, kin=kin)
     target = st.tool_position + np.array([0.3, -0.4, 0.1])
     task = ToolPositionTask(target=target, gain=1.0, max_rate=0.2)
-    task.update(st)
-    assert np.max(np.abs(task.reference_rate)) == pytest.approx(0.2)
+    rows = task.update(st)
+    assert np.max(np.abs(rows.reference_rate)) == pytest.approx(0.2)
     d = target - st.tool_position
-    np.testing.assert_allclose(task.reference_rate / np.linalg.norm(task.reference_rate),
+    np.testing.assert_allclose(rows.reference_rate / np.linalg.norm(rows.reference_rate),
                                d / np.linalg.norm(d))
-    np.testing.assert_allclose(task.jacobian, st.tool_jacobian[:3])
-    np.testing.assert_allclose(task.activation, 1.0)
+    np.testing.assert_allclose(rows.jacobian, st.tool_jacobian[:3])
+    np.testing.assert_allclose(rows.activation, 1.0)
     pref = PreferredPoseTask(joints=(1, 3), gain=1.0, max_rate=1.0)
-    pref.update(st)
-    np.testing.assert_allclose(pref.reference_rate, pref.preferred[[1, 3]] - q[[1, 3]])
+    rows = pref.update(st)
+    np.testing.assert_allclose(rows.reference_rate, pref.preferred[[1, 3]] - q[[1, 3]])
     with pytest.raises(ValueError, match="target"):
         task.set_target([1.0, np.nan, 0.0])
     with pytest.raises(ValueError, match="joints"):
@@ -257,14 +259,35 @@ def test_non_reactive_tasks():
     kin = YouBotKinematics()
     st = _state(np.zeros(5), np.array([0.0, 0.0, 0.3]), v=[0.1, -0.2, 0.3], kin=kin)
     vcv = VehicleConstrainedVelocityTask()
-    a, J, xbar = vcv.compute(st)
+    a, J, xbar = vcv.update(st)
     np.testing.assert_allclose(J, np.hstack([np.zeros((3, 5)), np.eye(3)]))
     np.testing.assert_allclose(xbar, [0.1, -0.2, 0.3])
     np.testing.assert_allclose(a, 1.0)
     tv = ToolVelocityTask(max_linear=0.1, max_angular=1.0)
     tv.set_reference([0.2, 0.0, -0.1, 0.5, 0.0, 0.0])
-    a, J, xbar = tv.compute(st)
+    a, J, xbar = tv.update(st)
     np.testing.assert_allclose(xbar, [0.1, 0.0, -0.05, 0.5, 0.0, 0.0])
     np.testing.assert_allclose(J, st.tool_jacobian)
     with pytest.raises(ValueError, match="twist"):
         tv.set_reference(np.zeros(5))
+
+
+def test_every_task_overwrites_reused_rows():
+    """A hierarchy hands a task the same rows every cycle (and the rows of a stack may hold
+    anything): the task must write every entry, never rely on what was there."""
+    rng = np.random.default_rng(4)
+    obstacles = np.array([[1.5, 0.5, 0.3], [0.0, 0.0, -1.0]])
+    tasks = [JointLimitsTask(), ObstacleAvoidanceTask(max_obstacles=2), ManipulabilityTask(),
+             ToolPositionTask(target=[0.5, 0.1, 0.4]), ToolAttitudeTask(),
+             ToolVelocityTask(), PreferredPoseTask(joints=(0, 2, 3)),
+             VehicleConstrainedVelocityTask()]
+    for task in tasks:
+        q, eta = _random_config(rng)
+        st = _state(q, eta, obstacles=obstacles, v=[0.1, 0.0, -0.2])
+        fresh = task.update(st)
+        junk = TaskRows(np.full(task.dim, 7.0), np.full((task.dim, 8), -3.0),
+                        np.full(task.dim, 9.0))
+        again = task.update(st, junk)
+        assert again is junk
+        for got, want in zip(again, fresh, strict=True):
+            np.testing.assert_array_equal(got, want, err_msg=task.name)

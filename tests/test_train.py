@@ -1,4 +1,4 @@
-"""Residual SB3 training infrastructure (baselines.train, baselines.sb3_residual) on a toy env.
+"""Residual SB3 training infrastructure (baselines.rl.train, baselines.rl.sb3) on a toy env.
 
 The toy env is a 1-D point that must reach zero; the "scripted policy" is doing nothing and the
 action is the correction, so a zero-correction policy never succeeds and a trained one does.
@@ -14,8 +14,8 @@ import pytest
 import torch as th
 from gymnasium import spaces
 
-from baselines import train as train_mod
-from baselines.sb3_residual import ResidualPPO, ResidualSAC, load_model, make_vec_env
+from baselines.rl import train as train_mod
+from baselines.rl.sb3 import ResidualPPO, ResidualSAC, load_model, make_vec_env
 
 th.set_num_threads(1)
 

@@ -1,11 +1,11 @@
-"""MP4 recording through the env's rgb_array renderer (baselines.video), headless."""
+"""MP4 recording through the env's rgb_array renderer (baselines.experiments.video), headless."""
 
 import numpy as np
 import pytest
 from conftest import needs_gl
 
 import coop_env
-from baselines.video import VideoRecorder
+from baselines.experiments.video import VideoRecorder
 
 
 @needs_gl

@@ -1,0 +1,120 @@
+"""One episode of a policy in the transport environment: the runner every experiment uses.
+
+- :func:`make_env`: the ``coop_env`` ParallelEnv of a scenario with the experiments' defaults.
+- :func:`make_policy`: a policy from its spec (``tpik``, ``equal``, ``leader-<agent>``,
+  ``noncoop``, ``centralized``, ``residual:PATH``).
+- :func:`run_episode`: play one seeded episode, returning its metrics
+  (:mod:`baselines.experiments.metrics`) and optionally its trace
+  (:mod:`baselines.experiments.trace`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from baselines.experiments.metrics import EpisodeMetrics
+from baselines.experiments.trace import TraceRecorder
+
+__all__ = ["POLICY_CHOICES", "make_env", "make_policy", "run_episode", "teleop_cycles"]
+
+POLICY_CHOICES = ("tpik", "equal", "leader-youbot_a", "leader-youbot_b", "noncoop",
+                  "centralized", "residual:PATH")
+
+
+def make_policy(spec: str, env, **kw):
+    """The policy named by ``spec`` for ``env``: a :class:`controllers.ScriptedPolicy`
+    (``tpik``, ``equal``, ``leader-<agent>``, ``noncoop``, ``centralized``) or, for
+    ``residual:PATH``, :func:`baselines.rl.residual.make_residual_policy` ``(PATH, env, **kw)``
+    (it needs the ``[rl]`` extra)."""
+    if not isinstance(spec, str) or not spec:
+        raise ValueError(f"policy spec must be a non-empty string, got {spec!r}")
+    if spec.startswith("residual:"):
+        path = spec[len("residual:"):]
+        if not path:
+            raise ValueError("policy 'residual:PATH' needs a PATH")
+        from baselines.rl.residual import make_residual_policy
+
+        return make_residual_policy(path, env, **kw)
+    from controllers import ScriptedPolicy
+
+    return ScriptedPolicy(env, spec, **kw)
+
+
+def teleop_cycles(control_hz: float = 100.0) -> int:
+    """Control cycles of the default teleoperation profile (its whole duration)."""
+    from coop_env.scenarios import DEFAULT_TELEOP_PROFILE
+
+    return int(round(sum(d for d, _ in DEFAULT_TELEOP_PROFILE) * control_hz))
+
+
+def make_env(scenario: str, *, n_agents: int = 2, randomize: bool = False,
+             obstacle_near: str | None = None, base_time_constant: float | None = None,
+             base_noise: float | None = None, max_cycles: int | None = None,
+             render_mode: str | None = None, **env_kwargs):
+    """The ``coop_env`` ParallelEnv of ``scenario`` (``teleop``/``obstacle``); ``None``
+    arguments keep the environment's defaults. ``teleop`` episodes last the profile's duration
+    unless ``max_cycles`` says otherwise."""
+    if scenario not in ("teleop", "obstacle"):
+        raise ValueError(f"scenario must be 'teleop' or 'obstacle' here, got {scenario!r}")
+    from coop_env.transport_env import CoopTransportEnv
+
+    kw = dict(env_kwargs)
+    kw.update(n_agents=n_agents, randomize=randomize)
+    for key, value in (("obstacle_near", obstacle_near),
+                       ("base_time_constant", base_time_constant), ("base_noise", base_noise),
+                       ("render_mode", render_mode)):
+        if value is not None:
+            kw[key] = value
+    if max_cycles is None and scenario == "teleop" and "profile" not in kw:
+        max_cycles = teleop_cycles()
+    if max_cycles is not None:
+        kw["max_cycles"] = int(max_cycles)
+    return CoopTransportEnv(scenario, **kw)
+
+
+def run_episode(env, policy, *, seed: int, record_trace: bool = False, video=None,
+                progress: bool = False) -> tuple[dict, dict | None]:
+    """Run one episode of ``policy`` on ``env`` from ``env.reset(seed=seed)``.
+
+    ``video``: an object with ``capture()`` (called after the reset and after every cycle),
+    e.g. :class:`baselines.experiments.video.VideoRecorder`. Returns ``(metrics, trace)``
+    (``trace`` is None unless ``record_trace``)."""
+    u = env.unwrapped
+    agents = list(u.possible_agents)
+    ix = u.obs_index
+    obs, _ = env.reset(seed=seed)
+    policy.reset(obs, seed=seed)
+    if video is not None:
+        video.capture()
+    goal = np.array(obs[agents[0]][ix["goal"]])
+    metrics = EpisodeMetrics(agents, u.scenario, obs[agents[0]][ix["object_pos"]], goal,
+                             1.0 / float(u.control_hz))
+    trace = TraceRecorder(agents, ix) if record_trace else None
+    end_reason = "max_cycles"
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=u.max_cycles, desc=f"episode seed {seed}", unit="cycle", leave=False,
+                   mininterval=0.5)
+    try:
+        while env.agents:
+            o_prev = obs
+            actions = policy.act(obs)
+            d = policy.diagnostics
+            obs, _, term, trunc, infos = env.step(actions)
+            if video is not None:
+                video.capture()
+            if bar is not None:
+                bar.update(1)
+            metrics.add(d, infos, o_prev[agents[0]][ix["object_pos"]])
+            if trace is not None:
+                trace.add(d, infos, o_prev)
+            if any(term.values()) or any(trunc.values()):
+                end_reason = infos[agents[0]].get("end_reason", "max_cycles")
+    finally:
+        if bar is not None:
+            bar.close()
+    result = metrics.finish(end_reason, bool(getattr(policy, "stopped", False)), seed)
+    arrays = None if trace is None else trace.arrays(u.obstacles, goal)
+    return result, arrays

@@ -1,0 +1,207 @@
+"""``coop-env evaluate``: run a policy over seeded episodes of a scenario and report metrics.
+
+::
+
+    coop-env evaluate --scenario obstacle --policy tpik --episodes 5 --seed 0 \\
+        --json out/obstacle_tpik.json --trace out/trace.npz --plots out/plots --video out/ep.mp4
+
+Policies: ``tpik`` (the paper: eq. 19 weighting), ``equal``, ``leader-<agent>``, ``noncoop``,
+``centralized`` (:class:`controllers.ScriptedPolicy`) and ``residual:PATH``
+(:func:`baselines.rl.residual.make_residual_policy`). ``--scenario reach`` is the single-robot
+scenario of :mod:`baselines.experiments.evaluate_reach` (its own options). Episode k uses seed
+``S + k``.
+
+``--json``: ``{"episodes": [...], "summary": {...}}``, the per-episode metrics of
+:mod:`baselines.experiments.metrics` and their means and rates. ``--trace``: an ``.npz`` of the
+first episode (:mod:`baselines.experiments.trace`). ``--plots``: the paper's Fig. 6 / Fig. 8
+panels (:mod:`baselines.experiments.plots`). ``--video``: an MP4 of the first episode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from baselines.experiments.episode import POLICY_CHOICES, make_env, make_policy, run_episode
+from baselines.experiments.metrics import summarize
+
+__all__ = ["POLICY_CHOICES", "SCENARIOS", "build_parser", "evaluate", "main"]
+
+SCENARIOS = ("teleop", "obstacle", "reach")
+
+
+def evaluate(scenario: str, policy_spec: str, episodes: int = 1, seed: int = 0, *,
+             randomize: bool = False, n_agents: int = 2, obstacle_near: str | None = None,
+             mu0: float | None = None, channel_loss: float = 0.0, channel_delay: float = 0.0,
+             channel_jitter: float = 0.0, channel_timeout: float | None = None,
+             base_time_constant: float | None = None, base_noise: float | None = None,
+             max_cycles: int | None = None, record_trace: bool = False,
+             video_path: str | Path | None = None, progress: bool = True,
+             env_kwargs: dict | None = None, policy_kwargs: dict | None = None) -> dict:
+    """Evaluate ``policy_spec`` on ``episodes`` episodes of ``scenario`` (seeds ``seed + k``).
+
+    Returns ``{"episodes": [metrics...], "summary": summarize(...)}``, plus ``"trace"`` (the
+    first episode's) when ``record_trace``. ``video_path``: an MP4 of the first episode
+    (:class:`baselines.experiments.video.VideoRecorder`)."""
+    if int(episodes) != episodes or episodes < 1:
+        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    env_kwargs = dict(env_kwargs or {})
+    render_mode = None
+    if video_path is not None:
+        # the video's frame size (CPU rendering costs ~4x more at the env's default 640x480)
+        from baselines.experiments.video import VIDEO_HEIGHT, VIDEO_WIDTH
+
+        render_mode = "rgb_array"
+        env_kwargs.setdefault("width", VIDEO_WIDTH)
+        env_kwargs.setdefault("height", VIDEO_HEIGHT)
+    env = make_env(scenario, n_agents=n_agents, randomize=randomize,
+                   obstacle_near=obstacle_near, base_time_constant=base_time_constant,
+                   base_noise=base_noise, max_cycles=max_cycles, render_mode=render_mode,
+                   **env_kwargs)
+    kw = dict(policy_kwargs or {})
+    if not policy_spec.startswith("residual:") or channel_loss or channel_delay or \
+            channel_jitter:
+        kw.update(channel_loss=channel_loss, channel_delay=channel_delay,
+                  channel_jitter=channel_jitter)
+    if mu0 is not None:
+        kw["mu0"] = mu0
+    if channel_timeout is not None:
+        kw["channel_timeout"] = channel_timeout
+    kw.setdefault("seed", int(seed))
+    policy = make_policy(policy_spec, env, **kw)
+    results = []
+    trace = None
+    it = range(int(episodes))
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc=f"{scenario} {policy_spec}", unit="episode")
+    try:
+        for k in it:
+            video = None
+            if k == 0 and video_path is not None:
+                try:
+                    from baselines.experiments.video import VideoRecorder
+                except ImportError as exc:
+                    raise ImportError("--video needs baselines.experiments.video") from exc
+                video = VideoRecorder(env, video_path)
+            try:
+                metrics, tr = run_episode(env, policy, seed=int(seed) + k,
+                                          record_trace=record_trace and k == 0, video=video,
+                                          progress=progress)
+            finally:
+                if video is not None:
+                    video.close()
+            if tr is not None:
+                trace = tr
+            results.append(metrics)
+    finally:
+        env.close()
+    out = {"episodes": results, "summary": summarize(results)}
+    if record_trace:
+        out["trace"] = trace
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="coop-env evaluate", description=__doc__.split("\n")[0])
+    p.add_argument("--scenario", choices=SCENARIOS, default="obstacle")
+    p.add_argument("--policy", default="tpik",
+                   help="tpik | equal | leader-<agent> | noncoop | centralized | residual:PATH")
+    p.add_argument("--episodes", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--randomize", action="store_true")
+    p.add_argument("--n-agents", type=int, default=2)
+    p.add_argument("--obstacle-near", default=None)
+    p.add_argument("--mu0", type=float, default=None)
+    p.add_argument("--squeeze", type=float, default=0.0,
+                   help="eq. 20 internal-wrench request speed [m/s] (> 0 squeeze, < 0 stretch)")
+    p.add_argument("--channel-loss", type=float, default=0.0)
+    p.add_argument("--channel-delay", type=float, default=0.0)
+    p.add_argument("--channel-jitter", type=float, default=0.0)
+    p.add_argument("--channel-timeout", type=float, default=None)
+    p.add_argument("--base-time-constant", type=float, default=None)
+    p.add_argument("--base-noise", type=float, default=None)
+    p.add_argument("--max-cycles", type=int, default=None)
+    p.add_argument("--reference-accel", type=float, nargs=2, default=None,
+                   metavar=("A_LIN", "A_ANG"),
+                   help="limit the reference's acceleration [m/s^2, rad/s^2] (default: off)")
+    p.add_argument("--no-arm-agreement", action="store_true",
+                   help="Algorithm 2 exactly as the paper states it: each arm tracks the "
+                        "cooperative velocity alone (default: the arm agreement)")
+    p.add_argument("--json", default=None, help="write episodes + summary here")
+    p.add_argument("--trace", default=None, help="write the first episode's trace (.npz)")
+    p.add_argument("--plots", default=None, help="draw Fig. 6 / Fig. 8 panels into this folder")
+    p.add_argument("--video", default=None, help="MP4 of the first episode")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if "--scenario" in argv and argv.index("--scenario") + 1 < len(argv) and \
+            argv[argv.index("--scenario") + 1] == "reach" or "--scenario=reach" in argv:
+        from baselines.experiments.evaluate_reach import main as reach_main
+
+        rest = [a for i, a in enumerate(argv)
+                if a != "--scenario=reach" and not (a == "--scenario" or
+                                                    (i > 0 and argv[i - 1] == "--scenario"))]
+        return int(reach_main(rest) or 0)
+    args = build_parser().parse_args(argv)
+    if args.episodes < 1:
+        print("coop-env evaluate: --episodes must be >= 1", file=sys.stderr)
+        return 2
+    if args.n_agents < 2:
+        print("coop-env evaluate: --n-agents must be >= 2", file=sys.stderr)
+        return 2
+    policy_kwargs = {"squeeze": args.squeeze} if args.squeeze else {}
+    if args.no_arm_agreement:
+        if args.policy.startswith("residual:"):
+            print("coop-env evaluate: --no-arm-agreement applies to the scripted policies",
+                  file=sys.stderr)
+            return 2
+        policy_kwargs["arm_agreement"] = False
+    if args.video:
+        import os
+
+        os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        result = evaluate(
+            args.scenario, args.policy, args.episodes, args.seed, randomize=args.randomize,
+            n_agents=args.n_agents, obstacle_near=args.obstacle_near, mu0=args.mu0,
+            channel_loss=args.channel_loss, channel_delay=args.channel_delay,
+            channel_jitter=args.channel_jitter, channel_timeout=args.channel_timeout,
+            base_time_constant=args.base_time_constant, base_noise=args.base_noise,
+            max_cycles=args.max_cycles, record_trace=bool(args.trace or args.plots),
+            video_path=args.video, progress=not args.no_progress,
+            policy_kwargs=policy_kwargs,
+            env_kwargs=({"reference_accel": tuple(args.reference_accel)}
+                        if args.reference_accel else None))
+    except ValueError as exc:
+        print(f"coop-env evaluate: {exc}", file=sys.stderr)
+        return 2
+    trace = result.pop("trace", None)
+    print(json.dumps(result["summary"], indent=2))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=2))
+    if args.trace and trace is not None:
+        Path(args.trace).parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(args.trace, **trace)
+    if args.plots and trace is not None:
+        try:
+            from baselines.experiments.plots import plot_trace
+        except ImportError as exc:
+            raise ImportError("--plots needs baselines.experiments.plots.plot_trace") from exc
+        for path in plot_trace(trace, args.plots, args.scenario):
+            print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,166 @@
+"""The per-episode metrics of the transport scenarios, one definition each.
+
+:class:`EpisodeMetrics` takes every control cycle's diagnostics and infos and gives the
+episode's metrics (the dict ``coop-env evaluate --json`` writes per episode, that ``coop-env
+compare`` compares and ``coop-env policies`` tabulates); :func:`summarize` averages them over
+episodes. The force metrics are the environment's (``coop_env.metrics``: the grasp force
+``||f_i||`` and the internal force ``||f_i - mean_j f_j||``, per agent and cycle).
+
+Per episode:
+
+- ``success`` (obstacle: goal reached; teleop: the profile ran to the end without collision,
+  broken grasp or cooperation stop), ``collision``, ``grasp_broken`` (a grasp overloaded),
+  ``cooperation_stopped`` (an agent stopped on a channel time-out), ``end_reason``;
+- ``time_to_goal_s`` (None if not reached), ``duration_s``, ``cycles``;
+- ``min_clearance_m``, ``min_manipulability``, ``max_act_manipulability``,
+  ``max_act_obstacle``, ``leader_share`` (fraction of cycles in which the agent has the
+  largest mu): dicts by agent;
+- ``grasp_force_max_N``, ``grasp_force_rms_N``, ``internal_force_max_N``,
+  ``internal_force_rms_N``, ``internal_force_mean_N``: over agents and cycles;
+- ``tool_velocity_mismatch_max`` and ``_mean``: the largest difference between two agents'
+  commanded tool twists (the kinematic constraint of eq. 7) [m/s, rad/s];
+- ``path_deviation_max_m``: the object's largest lateral distance from the straight start-goal
+  line (obstacle scenario).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+__all__ = ["EpisodeMetrics", "summarize"]
+
+
+class EpisodeMetrics:
+    """Accumulates one episode of the transport environment, cycle by cycle.
+
+    Args:
+        agents: the agent names (team order).
+        scenario: ``"teleop"`` or ``"obstacle"``.
+        start, goal: the object's start position (3) and goal [x, y, yaw] (3).
+        dt: the control period [s].
+    """
+
+    def __init__(self, agents: Sequence[str], scenario: str, start: np.ndarray,
+                 goal: np.ndarray, dt: float) -> None:
+        self.agents = list(agents)
+        self.scenario = scenario
+        self.dt = float(dt)
+        n = len(self.agents)
+        self.start = np.asarray(start, dtype=np.float64)[:2].copy()
+        line = np.asarray(goal, dtype=np.float64)[:2] - self.start
+        self._line = line
+        self._line_len = float(np.hypot(*line))
+        self.min_clear = np.full(n, np.inf)
+        self.min_manip = np.full(n, np.inf)
+        self.max_am = np.zeros(n)
+        self.max_ao = np.zeros(n)
+        self.leader = np.zeros(n)
+        self.grasp_max = self.grasp_sq = 0.0
+        self.internal_max = self.internal_sq = self.internal_sum = 0.0
+        self.mismatch_max = self.mismatch_sum = 0.0
+        self.dev_max = 0.0
+        self.cycles = 0
+        self.collision = False
+
+    def add(self, diagnostics, infos: Mapping[str, Mapping], object_pos: np.ndarray) -> None:
+        """One cycle: the policy's diagnostics, the env's infos after the step, and the object
+        position the cycle started from."""
+        grasp = np.array([infos[a]["grasp_force"] for a in self.agents])
+        internal = np.array([infos[a]["internal_force"] for a in self.agents])
+        clear = np.array([infos[a]["clearance"] for a in self.agents])
+        self.grasp_max = max(self.grasp_max, float(grasp.max()))
+        self.grasp_sq += float(grasp @ grasp)
+        self.internal_max = max(self.internal_max, float(internal.max()))
+        self.internal_sq += float(internal @ internal)
+        self.internal_sum += float(internal.sum())
+        np.minimum(self.min_clear, clear, out=self.min_clear)
+        np.minimum(self.min_manip, diagnostics.manipulability, out=self.min_manip)
+        np.maximum(self.max_am, diagnostics.act_manipulability, out=self.max_am)
+        np.maximum(self.max_ao, diagnostics.act_obstacle, out=self.max_ao)
+        mm = float(diagnostics.tool_velocity_mismatch)
+        self.mismatch_max = max(self.mismatch_max, mm)
+        self.mismatch_sum += mm
+        self.leader[int(np.argmax(diagnostics.mu))] += 1
+        if self.scenario == "obstacle" and self._line_len > 1e-9:
+            rel = np.asarray(object_pos[:2]) - self.start
+            L = self._line
+            self.dev_max = max(self.dev_max, abs(L[0] * rel[1] - L[1] * rel[0]) / self._line_len)
+        self.collision |= any(bool(infos[a]["collision"]) for a in self.agents)
+        self.cycles += 1
+
+    def finish(self, end_reason: str, cooperation_stopped: bool, seed: int) -> dict:
+        """The episode's metrics (module docstring)."""
+        reached = end_reason == "goal"
+        grasp_broken = end_reason == "overload"
+        if self.scenario == "obstacle":
+            success = reached
+        else:
+            success = end_reason == "max_cycles" and not (self.collision or grasp_broken
+                                                          or cooperation_stopped)
+        cycles = max(self.cycles, 1)
+        n = len(self.agents)
+
+        def by_agent(values) -> dict[str, float]:
+            return {a: float(v) for a, v in zip(self.agents, values, strict=True)}
+
+        return {
+            "seed": int(seed),
+            "success": bool(success),
+            "collision": bool(self.collision),
+            "grasp_broken": bool(grasp_broken),
+            "cooperation_stopped": bool(cooperation_stopped),
+            "end_reason": end_reason,
+            "time_to_goal_s": cycles * self.dt if reached else None,
+            "duration_s": cycles * self.dt,
+            "cycles": int(cycles),
+            "min_clearance_m": by_agent(self.min_clear),
+            "min_manipulability": by_agent(self.min_manip),
+            "max_act_manipulability": by_agent(self.max_am),
+            "max_act_obstacle": by_agent(self.max_ao),
+            "grasp_force_max_N": self.grasp_max,
+            "grasp_force_rms_N": math.sqrt(self.grasp_sq / (cycles * n)),
+            "internal_force_max_N": self.internal_max,
+            "internal_force_rms_N": math.sqrt(self.internal_sq / (cycles * n)),
+            "internal_force_mean_N": self.internal_sum / (cycles * n),
+            "tool_velocity_mismatch_max": self.mismatch_max,
+            "tool_velocity_mismatch_mean": self.mismatch_sum / cycles,
+            "leader_share": by_agent(self.leader / cycles),
+            "path_deviation_max_m": self.dev_max,
+        }
+
+
+def _mean(values) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+#: The numeric per-episode metrics :func:`summarize` averages.
+MEAN_KEYS = ("duration_s", "grasp_force_max_N", "grasp_force_rms_N", "internal_force_max_N",
+             "internal_force_rms_N", "internal_force_mean_N", "tool_velocity_mismatch_max",
+             "tool_velocity_mismatch_mean", "path_deviation_max_m")
+
+
+def summarize(episodes: Sequence[dict]) -> dict:
+    """Means and rates over episode metrics: rates of the booleans, means of the numbers
+    (``time_to_goal_s`` over the episodes that reached it), per-agent means of the dict
+    metrics, and the worst case of clearance and manipulability."""
+    if not episodes:
+        raise ValueError("summarize: no episodes")
+    out: dict = {"episodes": len(episodes)}
+    for key in ("success", "collision", "grasp_broken", "cooperation_stopped"):
+        out[f"{key}_rate"] = float(np.mean([bool(e[key]) for e in episodes]))
+    out["time_to_goal_s"] = _mean(e["time_to_goal_s"] for e in episodes)
+    for key in MEAN_KEYS:
+        if key in episodes[0]:
+            out[key] = _mean(e[key] for e in episodes)
+    for key in ("min_clearance_m", "min_manipulability", "leader_share",
+                "max_act_manipulability", "max_act_obstacle"):
+        agents = list(episodes[0][key])
+        out[key] = {a: _mean(e[key][a] for e in episodes) for a in agents}
+    out["worst_clearance_m"] = float(min(min(e["min_clearance_m"].values()) for e in episodes))
+    out["worst_manipulability"] = float(min(min(e["min_manipulability"].values())
+                                            for e in episodes))
+    return out

@@ -1,0 +1,725 @@
+"""Residual learning of the cooperation weights: ``mu_i = mu_i,rule * exp(beta * a_i)``.
+
+The scripted cooperative policy (``controllers.ScriptedPolicy(env, "tpik")``, paper
+section 3, Algorithm 2) weights the agents' non-cooperative tool velocities with eq. 19,
+``mu_i = mu0 + ||xbar_t - xdot_t,i||``, before fusing them (eq. 17) and projecting the result on
+the feasible cooperative velocities (eq. 18). A learner here outputs one log-correction per agent
+on top of that rule (residual policy learning, Silver et al. 2018); ``a = 0`` *is* the rule, bit
+for bit (``ScriptedPolicy.set_mu_correction`` with zeros falls back to the uncorrected path).
+
+:class:`MuResidualEnv` (a Gymnasium env, registered on ``import coop_env`` as
+``coop_env/MuResidual-Obstacle-v0`` and ``coop_env/MuResidual-Teleop-v0``)
+------------------------------------------------------------------------------------------------
+- **Action** ``Box(-1, 1, (N,))``, float32: ``a_i``; the policy's weights become
+  ``mu_i,rule exp(beta a_i)``, held for ``hold`` control cycles (default 5: the learner runs at
+  20 Hz on top of the 100 Hz kinematic layer). Out-of-range values are clipped; NaN/inf or a wrong
+  shape raise ValueError. Only ratios of the mu matter (eq. 17), so one of the N directions is
+  redundant; it is left in (a symmetric action space) and the ``correction`` penalty keeps it
+  near zero.
+- **Observation** ``Box(-10, 10, (9 N + 9,))``, float32, every entry O(1) and finite
+  (:data:`FEATURE_NAMES`): per agent (agent-major blocks of 9) the tracking error norm
+  ``||xbar_t - xdot_t,i||`` / 0.1 m/s, the activations of the manipulability, obstacle and
+  joint-limit tasks (0..1), the arm manipulability / 0.005, the clearance of the base box to the
+  nearest obstacle surface / 0.5 m (clipped to [-0.5, 2] m), the smallest joint-limit margin /
+  0.5 rad, whether the agent still cooperates (0/1, channel time-outs), and its last action
+  ``a_i``; then the desired object twist (v / 0.15 m/s, w / 0.2 rad/s) and the object's planar
+  pose error to the goal (dx, dy / 2 m, dyaw / 0.5 rad). The diagnostic features are those of the
+  policy's last control cycle (at the episode start, before any cycle ran: zeros, and
+  cooperating = 1); the clearance
+  is computed from the observation (the base box against the observed obstacle rows, the
+  environment's own formula), so that a deployed policy (:func:`make_residual_policy`) sees the
+  same features from observations alone.
+- **Reward** per learner step; each term is in ``info["reward_terms"]`` (per-cycle terms are
+  averaged over the cycles of the step; weights in :data:`DEFAULT_REWARD_WEIGHTS`):
+
+  - ``progress``: ``w 10 (d_prev - d)``, d = object distance to the goal in the plane
+    (the env's own progress term; 0 in teleop);
+  - ``tracking``: ``-w ||object_twist - xdot_ref||``;
+  - ``internal_force``: ``-w mean_i internal_force_i / 10 N`` (the environment's
+    ``internal_force``, ``coop_env.metrics``: the part of the grasp forces that squeezes or
+    stretches the object rather than carries it);
+  - ``clearance``: ``-w max(0, 1 - min_i clearance_i / 0.15 m)``;
+  - ``manipulability``: ``-w max_i act_manipulability_i`` (the rule's own activation);
+  - ``correction``: ``-w mean_i a_i^2``; ``correction_change``: ``-w mean_i (a_i - a_i,prev)^2``;
+  - ``success``: ``+w`` (10) when the goal is reached (teleop: the profile ran to
+    ``max_cycles`` without failure);
+  - ``failure``: ``-w`` (20) on a robot-obstacle collision or an overloaded grasp.
+
+- **Episode** ends when the underlying ``CoopTransportEnv`` episode ends (goal, collision,
+  overload: ``terminated``; ``max_cycles``: ``truncated``). ``info["is_success"]`` is set at the
+  episode's end (SB3's EvalCallback reads it), with ``info["end_reason"]``.
+
+Scenario seeds, train / held-out split (disjoint by construction)
+------------------------------------------------------------------
+Every episode is one *scenario seed* ``s`` of ``CoopTransportEnv.reset(seed=s)`` (goal, obstacle
+and arm poses with ``randomize=True``) plus the robot imperfections drawn from ``s``
+(:func:`episode_conditions`). ``reset(seed=k)`` of this env seeds a generator that draws the
+scenario seeds of the following episodes:
+
+- ``seed_split="train"``: ``s = 2 u``, ``u`` uniform in ``[0, 2^30)``: even seeds only;
+- ``seed_split="eval"``: ``s = 2 u + 1``, ``u`` uniform in ``[HELDOUT_BLOCK, 2^30)``: odd seeds
+  (for the periodic evaluation during training);
+- held-out test seeds (``coop-env compare``, :func:`heldout_seeds`): ``s = 2 k + 1`` with
+  ``k < HELDOUT_BLOCK``: odd and below the range the eval split draws from.
+
+The three sets never intersect. ``reset(options={"scenario_seed": s})`` plays one given scenario
+(its parity must match the split, else ValueError).
+
+Robot imperfections (``imperfections=``)
+-----------------------------------------
+A sloppy base, drawn per episode from the scenario seed (a generator separate from the scene's):
+the base servo time constant uniform in ``base_time_constant`` (default 0.05-0.25 s; the rule's
+nominal robot has 0.05 s) and the base command noise std uniform in ``base_noise`` (default
+0-0.03 m/s and rad/s). ``imperfections=None`` turns them off (nominal robot). A lossy channel is
+the scripted policy's (``channel_loss``, ``channel_delay``, ``channel_jitter``: fixed per env).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+__all__ = [
+    "DEFAULT_IMPERFECTIONS",
+    "DEFAULT_MAX_CYCLES",
+    "DEFAULT_REWARD_WEIGHTS",
+    "FEATURE_NAMES",
+    "HELDOUT_BLOCK",
+    "MuResidualEnv",
+    "ResidualPolicy",
+    "apply_conditions",
+    "episode_conditions",
+    "feature_names",
+    "heldout_seeds",
+    "make_residual_policy",
+    "observation_features",
+    "scenario_seed_split",
+    "train_seeds",
+]
+
+SPLITS = ("train", "eval")
+#: Held-out test scenario seeds are ``2 k + 1`` for ``k < HELDOUT_BLOCK``; the eval split's random
+#: draws start above it.
+HELDOUT_BLOCK = 1_000_000
+_U_MAX = 2**30
+
+#: Default ranges of the per-episode robot imperfections (uniform draws).
+DEFAULT_IMPERFECTIONS: dict[str, tuple[float, float]] = {
+    "base_time_constant": (0.05, 0.25),
+    "base_noise": (0.0, 0.03),
+}
+#: Nominal values used when ``imperfections=None`` (those of ``CoopTransportEnv``'s defaults).
+NOMINAL_CONDITIONS: dict[str, float] = {"base_time_constant": 0.05, "base_noise": 0.0}
+
+#: Episode length limits [control cycles] of the learning envs and of ``coop-env compare``:
+#: teleop: the default operator profile lasts 15 s; obstacle: 45 s, since the saturated position
+#: loop (0.15 m/s) needs about 30 s for a 4.5 m goal and then converges exponentially to the
+#: 5 cm / 0.05 rad tolerance (CoopTransportEnv's own default of 30 s truncates many episodes).
+DEFAULT_MAX_CYCLES: dict[str, int] = {"obstacle": 4500, "teleop": 1500}
+
+#: Weights of the reward terms (module docstring).
+DEFAULT_REWARD_WEIGHTS: dict[str, float] = {
+    "progress": 1.0,
+    "tracking": 0.5,
+    "internal_force": 0.1,
+    "clearance": 0.5,
+    "manipulability": 0.02,
+    "correction": 0.05,
+    "correction_change": 0.05,
+    "success": 10.0,
+    "failure": 20.0,
+}
+
+#: Feature scales (module docstring).
+ERR_SCALE, MANIP_SCALE, CLEAR_SCALE, JL_SCALE = 0.1, 0.005, 0.5, 0.5
+CLEAR_RANGE = (-0.5, 2.0)
+V_SCALE, W_SCALE, POS_SCALE, YAW_SCALE = 0.15, 0.2, 2.0, 0.5
+F_INTERNAL_REF = 10.0  # N
+CLEARANCE_SAFE = 0.15  # m
+OBS_BOUND = 10.0
+
+_PER_AGENT = ("error_norm", "act_manipulability", "act_obstacle", "act_joint_limits",
+              "manipulability", "clearance", "joint_limit_margin", "cooperating", "last_action")
+_GLOBAL = ("xdot_ref_vx", "xdot_ref_vy", "xdot_ref_vz", "xdot_ref_wx", "xdot_ref_wy",
+           "xdot_ref_wz", "goal_dx", "goal_dy", "goal_dyaw")
+
+
+def feature_names(agents: Sequence[str]) -> list[str]:
+    """Names of the observation entries, in order."""
+    return [f"{a}/{f}" for a in agents for f in _PER_AGENT] + list(_GLOBAL)
+
+
+FEATURE_NAMES = feature_names(["youbot_a", "youbot_b"])
+"""Observation entries for N = 2 (``feature_names(agents)`` for other N)."""
+
+
+# ------------------------------------------------------------------------------------------------
+# seeds and conditions
+
+
+def _check_split(seed_split: str) -> None:
+    if seed_split not in SPLITS:
+        raise ValueError(f"seed_split: expected one of {SPLITS}, got {seed_split!r}")
+
+
+def scenario_seed_split(seed: int) -> str:
+    """``"train"`` for an even scenario seed, ``"eval"`` (held-out) for an odd one."""
+    return "train" if int(seed) % 2 == 0 else "eval"
+
+
+def heldout_seeds(n: int, start: int = 0) -> list[int]:
+    """The held-out test scenario seeds ``2 k + 1``, ``k = start .. start + n - 1``."""
+    if n < 1 or start < 0 or start + n > HELDOUT_BLOCK:
+        raise ValueError(f"n, start: need n >= 1, start >= 0, start + n <= {HELDOUT_BLOCK}, "
+                         f"got n={n}, start={start}")
+    return [2 * k + 1 for k in range(start, start + n)]
+
+
+def train_seeds(n: int, start: int = 0) -> list[int]:
+    """Training scenario seeds ``2 k`` (used by the ``tuned-mu0`` grid search)."""
+    if n < 1 or start < 0:
+        raise ValueError(f"n, start: need n >= 1 and start >= 0, got n={n}, start={start}")
+    return [2 * k for k in range(start, start + n)]
+
+
+def _check_imperfections(imperfections) -> dict[str, tuple[float, float]] | None:
+    if imperfections is None:
+        return None
+    if not isinstance(imperfections, Mapping):
+        raise ValueError(f"imperfections: expected a dict name -> (low, high) or None, got "
+                         f"{type(imperfections).__name__}")
+    unknown = set(imperfections) - set(DEFAULT_IMPERFECTIONS)
+    if unknown:
+        raise ValueError(f"imperfections: unknown keys {sorted(unknown)}; known "
+                         f"{sorted(DEFAULT_IMPERFECTIONS)}")
+    out = dict(DEFAULT_IMPERFECTIONS)
+    for key, rng in imperfections.items():
+        try:
+            lo, hi = (float(v) for v in rng)
+        except (TypeError, ValueError):
+            raise ValueError(f"imperfections[{key!r}]: expected (low, high), got {rng!r}") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+            raise ValueError(f"imperfections[{key!r}]: need finite low <= high, got {rng!r}")
+        if key == "base_time_constant" and lo <= 0:
+            raise ValueError(f"imperfections['base_time_constant']: must be > 0, got {rng!r}")
+        if key == "base_noise" and lo < 0:
+            raise ValueError(f"imperfections['base_noise']: must be >= 0, got {rng!r}")
+        out[key] = (lo, hi)
+    return out
+
+
+def episode_conditions(scenario_seed: int, imperfections=DEFAULT_IMPERFECTIONS) -> dict:
+    """The robot imperfections of one scenario (deterministic in ``scenario_seed``).
+
+    Drawn from a generator of its own (``SeedSequence([seed, 0x1A4F])``), so the scene
+    randomization of ``CoopTransportEnv.reset(seed)`` is untouched. ``None``: nominal robot.
+    """
+    ranges = _check_imperfections(imperfections)
+    if ranges is None:
+        return dict(NOMINAL_CONDITIONS)
+    rng = np.random.default_rng([int(scenario_seed), 0x1A4F])
+    return {k: float(rng.uniform(*ranges[k])) for k in sorted(ranges)}
+
+
+def apply_conditions(par_env, conditions: Mapping[str, float]) -> None:
+    """Set a ``CoopTransportEnv``'s base servo time constant and base noise (before reset)."""
+    from coop_env import robot as rb
+
+    par = par_env.unwrapped
+    tau = float(conditions["base_time_constant"])
+    noise = float(conditions["base_noise"])
+    if not (math.isfinite(tau) and tau > 0):
+        raise ValueError(f"conditions: base_time_constant must be > 0, got {tau}")
+    if not (math.isfinite(noise) and noise >= 0):
+        raise ValueError(f"conditions: base_noise must be >= 0, got {noise}")
+    rb.set_base_gains(par.model, [f"{a}/" for a in par.possible_agents], tau)
+    par.params = dataclasses.replace(par.params, base_time_constant=tau)
+    par.base_noise = noise
+
+
+# ------------------------------------------------------------------------------------------------
+# features
+
+
+def _clearance_from_obs(o: np.ndarray, idx: Mapping[str, slice], box_half: np.ndarray) -> float:
+    """Base box (oriented) to the nearest observed obstacle surface, as the env computes it."""
+    rows = o[idx["obstacles"]].reshape(-1, 4)
+    rows = rows[rows[:, 3] > 0.5]
+    if rows.size == 0:
+        return CLEAR_RANGE[1]
+    psi = o[idx["base_pose"]][2]
+    c, s = math.cos(psi), math.sin(psi)
+    dx, dy, r = rows[:, 0], rows[:, 1], rows[:, 2]
+    lx = np.abs(c * dx + s * dy) - box_half[0]
+    ly = np.abs(-s * dx + c * dy) - box_half[1]
+    out = np.hypot(np.maximum(lx, 0.0), np.maximum(ly, 0.0)) + np.minimum(np.maximum(lx, ly), 0.0)
+    return float(np.min(out - r))
+
+
+def _object_yaw_from_quat(q: np.ndarray) -> float:
+    w, x, y, z = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def observation_features(
+    observations: Mapping[str, np.ndarray],
+    agents: Sequence[str],
+    obs_index: Mapping[str, slice],
+    diagnostics,
+    last_action: np.ndarray,
+) -> np.ndarray:
+    """The learner's observation (module docstring) from the agents' observations and the
+    scripted policy's diagnostics of its last cycle (``None``: no cycle yet, zeros).
+
+    Raises ValueError when an input is not finite (nothing is silently replaced).
+    """
+    from coop_env.robot import BASE_BOX_HALF
+
+    n = len(agents)
+    per = np.zeros((n, len(_PER_AGENT)))
+    if diagnostics is not None:
+        cols = []
+        for name, scale in (("error_norm", ERR_SCALE), ("act_manipulability", 1.0),
+                            ("act_obstacle", 1.0), ("act_joint_limits", 1.0),
+                            ("manipulability", MANIP_SCALE)):
+            v = np.asarray(getattr(diagnostics, name), dtype=np.float64)
+            if v.shape != (n,) or not np.isfinite(v).all():
+                raise ValueError(f"diagnostics.{name}: expected {n} finite values, got {v}")
+            cols.append(v / scale)
+        per[:, :5] = np.stack(cols, axis=1)
+        jl = np.asarray(diagnostics.joint_limit_margin, dtype=np.float64)
+        if jl.shape != (n,) or not np.isfinite(jl).all():
+            raise ValueError(f"diagnostics.joint_limit_margin: expected {n} finite values")
+        per[:, 6] = jl / JL_SCALE
+        per[:, 7] = np.asarray(diagnostics.cooperating, dtype=np.float64)
+    else:
+        per[:, 7] = 1.0
+    for i, a in enumerate(agents):
+        o = observations[a]
+        if not np.isfinite(o).all():
+            raise ValueError(f"observations[{a!r}]: contains NaN or inf")
+        per[i, 5] = np.clip(_clearance_from_obs(o, obs_index, BASE_BOX_HALF),
+                            *CLEAR_RANGE) / CLEAR_SCALE
+    last = np.asarray(last_action, dtype=np.float64)
+    if last.shape != (n,):
+        raise ValueError(f"last_action: expected shape ({n},), got {last.shape}")
+    per[:, 8] = last
+    o0 = observations[agents[0]]
+    xref = o0[obs_index["xdot_ref"]]
+    goal = o0[obs_index["goal"]]
+    pos = o0[obs_index["object_pos"]]
+    yaw = _object_yaw_from_quat(o0[obs_index["object_quat"]])
+    dyaw = (goal[2] - yaw + math.pi) % (2 * math.pi) - math.pi
+    glob = np.concatenate([xref[:3] / V_SCALE, xref[3:] / W_SCALE,
+                           [(goal[0] - pos[0]) / POS_SCALE, (goal[1] - pos[1]) / POS_SCALE,
+                            dyaw / YAW_SCALE]])
+    feat = np.concatenate([per.ravel(), glob])
+    return np.clip(feat, -OBS_BOUND, OBS_BOUND).astype(np.float32)
+
+
+def _check_action(a, n: int) -> np.ndarray:
+    try:
+        arr = np.asarray(a, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"action: not numeric, got {a!r}") from None
+    if arr.shape != (n,):
+        raise ValueError(f"action: expected shape ({n},), got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"action: contains NaN or inf: {arr}")
+    return np.clip(arr, -1.0, 1.0)
+
+
+def _make_scripted(par, mu0: float | None, policy_kwargs: Mapping[str, Any]):
+    from controllers import ScriptedPolicy
+
+    kw = dict(policy_kwargs)
+    if mu0 is not None:
+        kw["mu0"] = float(mu0)
+    return ScriptedPolicy(par, "tpik", **kw)
+
+
+# ------------------------------------------------------------------------------------------------
+# the learning environment
+
+
+class MuResidualEnv(gym.Env):
+    """One learner correcting the cooperation weights of the scripted TPIK policy (module doc).
+
+    Args:
+        scenario: ``"obstacle"`` or ``"teleop"``.
+        n_agents: number of YouBots (>= 2).
+        hold: control cycles per learner step (each learned action is held this long).
+        beta: correction gain, ``mu_i = mu_i,rule exp(beta a_i)`` (``beta = 0``: the rule).
+        seed_split: ``"train"`` (even scenario seeds) or ``"eval"`` (odd, above the held-out
+            block); see the module docstring.
+        randomize: ``CoopTransportEnv``'s scene randomization.
+        imperfections: per-episode sloppy-base ranges (dict, merged with
+            :data:`DEFAULT_IMPERFECTIONS`), or ``None`` for the nominal robot.
+        mu0: eq. 19's ``mu0`` of the rule (``None``: the scripted policy's default).
+        channel_loss, channel_delay, channel_jitter: the scripted policy's channel.
+        reward_weights: overrides of :data:`DEFAULT_REWARD_WEIGHTS`.
+        policy_kwargs: extra keyword arguments of ``ScriptedPolicy``.
+        **env_kwargs: passed to ``CoopTransportEnv`` (e.g. ``max_cycles``, default
+            :data:`DEFAULT_MAX_CYCLES`).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        scenario: str = "obstacle",
+        n_agents: int = 2,
+        hold: int = 5,
+        beta: float = 1.0,
+        seed_split: str = "train",
+        randomize: bool = True,
+        imperfections: Mapping | None = DEFAULT_IMPERFECTIONS,
+        mu0: float | None = None,
+        channel_loss: float = 0.0,
+        channel_delay: float = 0.0,
+        channel_jitter: float = 0.0,
+        reward_weights: Mapping[str, float] | None = None,
+        policy_kwargs: Mapping[str, Any] | None = None,
+        render_mode: str | None = None,
+        **env_kwargs: Any,
+    ) -> None:
+        from coop_env.transport_env import CoopTransportEnv
+
+        _check_split(seed_split)
+        if not isinstance(hold, int | np.integer) or hold < 1:
+            raise ValueError(f"hold: must be a positive int, got {hold!r}")
+        if not math.isfinite(beta) or beta < 0:
+            raise ValueError(f"beta: must be finite and >= 0, got {beta!r}")
+        weights = dict(DEFAULT_REWARD_WEIGHTS)
+        for k, v in (reward_weights or {}).items():
+            if k not in weights:
+                raise ValueError(f"reward_weights: unknown term {k!r}; known {sorted(weights)}")
+            if not math.isfinite(float(v)):
+                raise ValueError(f"reward_weights[{k!r}]: must be finite, got {v!r}")
+            weights[k] = float(v)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
+        self.scenario = scenario
+        self.hold = int(hold)
+        self.beta = float(beta)
+        self.seed_split = seed_split
+        self.imperfections = _check_imperfections(imperfections)
+        self.reward_weights = weights
+        env_kwargs.setdefault("max_cycles", DEFAULT_MAX_CYCLES.get(scenario, 3000))
+        self.par = CoopTransportEnv(scenario, n_agents=n_agents, randomize=randomize,
+                                    render_mode=render_mode, **env_kwargs)
+        self.render_mode = render_mode
+        self.agents = list(self.par.possible_agents)
+        self.n = len(self.agents)
+        pk = dict(policy_kwargs or {})
+        pk.update(channel_loss=channel_loss, channel_delay=channel_delay,
+                  channel_jitter=channel_jitter)
+        self.policy = _make_scripted(self.par, mu0, pk)
+        self.action_space = spaces.Box(-1.0, 1.0, (self.n,), np.float32)
+        dim = len(_PER_AGENT) * self.n + len(_GLOBAL)
+        self.observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (dim,), np.float32)
+        self.feature_names = feature_names(self.agents)
+        self._seed_rng = np.random.default_rng()
+        self._last_a = np.zeros(self.n)
+        self._obs: dict[str, np.ndarray] = {}
+        self._acted = False
+        self._done = True
+        self.scenario_seed: int | None = None
+        self.conditions: dict[str, float] = dict(NOMINAL_CONDITIONS)
+
+    # ---------------------------------------------------------------------------------------
+    def _draw_scenario_seed(self) -> int:
+        if self.seed_split == "train":
+            return 2 * int(self._seed_rng.integers(0, _U_MAX))
+        return 2 * int(self._seed_rng.integers(HELDOUT_BLOCK, _U_MAX)) + 1
+
+    def _features(self) -> np.ndarray:
+        diag = self.policy.diagnostics if self._acted else None
+        return observation_features(self._obs, self.agents, self.par.obs_index, diag,
+                                    self._last_a)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._seed_rng = np.random.default_rng(seed)
+        options = dict(options or {})
+        if "scenario_seed" in options:
+            s = int(options.pop("scenario_seed"))
+            if s < 0 or scenario_seed_split(s) != self.seed_split:
+                raise ValueError(f"options['scenario_seed']: {s} is not a {self.seed_split!r} "
+                                 f"seed (train: even >= 0, eval: odd >= 0)")
+        else:
+            s = self._draw_scenario_seed()
+        if options:
+            raise ValueError(f"options: unknown keys {sorted(options)}")
+        self.scenario_seed = s
+        self.conditions = episode_conditions(s, self.imperfections)
+        apply_conditions(self.par, self.conditions)
+        obs, _ = self.par.reset(seed=s)
+        self.policy.reset(obs, seed=s)
+        self.policy.set_mu_correction(np.zeros(self.n))
+        self._obs = obs
+        self._last_a = np.zeros(self.n)
+        self._acted = False
+        self._done = False
+        self._cycles = 0
+        return self._features(), {"scenario_seed": s, "conditions": dict(self.conditions)}
+
+    def step(self, action):
+        if self._done:
+            raise ValueError("step() called after the episode ended: call reset()")
+        a = _check_action(action, self.n)
+        self.policy.set_mu_correction(self.beta * a)
+        w = self.reward_weights
+        sums = dict.fromkeys(("progress", "tracking", "internal_force", "clearance",
+                              "manipulability"), 0.0)
+        terminated = truncated = False
+        end_reason = None
+        k = 0
+        infos: dict = {}
+        while k < self.hold:
+            actions = self.policy.act(self._obs)
+            self._acted = True
+            obs, _, term, trunc, infos = self.par.step(actions)
+            self._obs = obs if obs else self._obs
+            k += 1
+            info0 = infos[self.agents[0]]
+            terms = info0["reward_terms"]
+            clear = min(infos[ag]["clearance"] for ag in self.agents)
+            sums["progress"] += terms["progress"]
+            sums["tracking"] += terms["tracking"]
+            sums["internal_force"] += float(np.mean(
+                [infos[ag]["internal_force"] for ag in self.agents])) / F_INTERNAL_REF
+            sums["clearance"] += max(0.0, 1.0 - clear / CLEARANCE_SAFE)
+            sums["manipulability"] += float(np.max(self.policy.diagnostics.act_manipulability))
+            if term[self.agents[0]] or trunc[self.agents[0]]:
+                terminated, truncated = bool(term[self.agents[0]]), bool(trunc[self.agents[0]])
+                end_reason = info0.get("end_reason")
+                break
+        self._cycles += k
+        reward_terms = {
+            "progress": w["progress"] * sums["progress"],
+            "tracking": w["tracking"] * sums["tracking"] / k,
+            "internal_force": -w["internal_force"] * sums["internal_force"] / k,
+            "clearance": -w["clearance"] * sums["clearance"] / k,
+            "manipulability": -w["manipulability"] * sums["manipulability"] / k,
+            "correction": -w["correction"] * float(np.mean(a**2)),
+            "correction_change": -w["correction_change"]
+            * float(np.mean((a - self._last_a) ** 2)),
+            "success": 0.0,
+            "failure": 0.0,
+        }
+        done = terminated or truncated
+        success = False
+        if done:
+            if self.scenario == "obstacle":
+                success = end_reason == "goal"
+            else:
+                success = end_reason == "max_cycles"
+            if success:
+                reward_terms["success"] = w["success"]
+            if end_reason in ("collision", "overload"):
+                reward_terms["failure"] = -w["failure"]
+        reward = float(sum(reward_terms.values()))
+        self._last_a = a
+        self._done = done
+        info: dict[str, Any] = {"reward_terms": reward_terms, "cycles": self._cycles,
+                                "scenario_seed": self.scenario_seed,
+                                "time": infos[self.agents[0]]["time"],
+                                "mu": np.asarray(self.policy.diagnostics.mu, dtype=np.float64)}
+        if done:
+            info["is_success"] = bool(success)
+            info["end_reason"] = end_reason
+        return self._features(), reward, terminated, truncated, info
+
+    def render(self):
+        return self.par.render()
+
+    def close(self) -> None:
+        self.par.close()
+
+
+# ------------------------------------------------------------------------------------------------
+# deployed residual policy (the ScriptedPolicy interface)
+
+
+class _ZeroModel:
+    """Stands in for a trained model: always the zero correction (``residual:zero``)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+
+    def predict(self, observation, deterministic: bool = True):
+        return np.zeros(self.n, dtype=np.float32), None
+
+
+class ResidualPolicy:
+    """The scripted ``tpik`` policy with the learned correction, behind ScriptedPolicy's interface.
+
+    Every ``hold`` cycles (the first at the episode's first ``act``), it builds the learner's
+    observation exactly as :class:`MuResidualEnv` does, asks the model for ``a`` and sets
+    ``mu_i <- mu_i,rule exp(beta a_i)``; :meth:`set_mu_correction` adds an external
+    log-correction on top (zero by default).
+    """
+
+    def __init__(self, model, env, *, hold: int = 5, beta: float = 1.0, mu0: float | None = None,
+                 deterministic: bool = True, **policy_kwargs: Any) -> None:
+        if not isinstance(hold, int | np.integer) or hold < 1:
+            raise ValueError(f"hold: must be a positive int, got {hold!r}")
+        if not math.isfinite(beta) or beta < 0:
+            raise ValueError(f"beta: must be finite and >= 0, got {beta!r}")
+        self.env = env
+        self.model = model
+        self.hold, self.beta = int(hold), float(beta)
+        self.deterministic = deterministic
+        self.inner = _make_scripted(env, mu0, policy_kwargs)
+        self.agents = list(self.inner.agents)
+        self.n = len(self.agents)
+        self.obs_index = env.unwrapped.obs_index
+        expected = len(_PER_AGENT) * self.n + len(_GLOBAL)
+        space = getattr(model, "observation_space", None)
+        if space is not None and tuple(space.shape) != (expected,):
+            raise ValueError(f"model: observation shape {space.shape} does not match this env's "
+                             f"{expected} features ({self.n} agents)")
+        self.external = np.zeros(self.n)
+        self.reset_state()
+
+    def reset_state(self) -> None:
+        self.last_action = np.zeros(self.n)
+        self._cycle = 0
+        self._acted = False
+
+    def reset(self, observations, *, seed: int | None = None) -> None:
+        self.inner.reset(observations, seed=seed)
+        self.reset_state()
+        self.inner.set_mu_correction(self.external.copy())
+
+    def set_mu_correction(self, correction) -> None:
+        if correction is None:
+            self.external = np.zeros(self.n)
+            return
+        if isinstance(correction, Mapping):
+            c = np.array([float(correction.get(a, 0.0)) for a in self.agents])
+        else:
+            c = np.asarray(correction, dtype=np.float64).reshape(-1)
+        if c.shape != (self.n,) or not np.isfinite(c).all():
+            raise ValueError(f"correction: expected {self.n} finite values, got {correction!r}")
+        self.external = c
+
+    @property
+    def diagnostics(self):
+        return self.inner.diagnostics
+
+    @property
+    def stopped(self) -> bool:
+        """True once the team has stopped cooperating (channel time-out)."""
+        return self.inner.stopped
+
+    def act(self, observations):
+        if self._cycle % self.hold == 0:
+            diag = self.inner.diagnostics if self._acted else None
+            feat = observation_features(observations, self.agents, self.obs_index, diag,
+                                        self.last_action)
+            raw, _ = self.model.predict(feat, deterministic=self.deterministic)
+            a = _check_action(np.asarray(raw, dtype=np.float32).reshape(-1), self.n)
+            self.last_action = a
+            self.inner.set_mu_correction(self.beta * a + self.external)
+        self._cycle += 1
+        self._acted = True
+        return self.inner.act(observations)
+
+
+def _read_train_config(path: Path) -> dict:
+    for cfg in (path.parent / "config.json", path.parent.parent / "config.json",
+                path.with_suffix(".json")):
+        if cfg.exists():
+            return json.loads(cfg.read_text())
+    return {}
+
+
+def make_residual_policy(path: str | Path, env, **kw: Any) -> ResidualPolicy:
+    """A ``ResidualPolicy`` for ``coop-env evaluate --policy residual:PATH``.
+
+    ``path``: a model saved by ``coop-env train`` (``model.zip``, a checkpoint, or the run
+    directory), whose ``config.json`` gives ``hold``, ``beta`` and ``mu0`` of the training env
+    (explicit keyword arguments win); ``"zero"``: the learning env's path with zero corrections
+    (the ``tpik`` results exactly). Other keyword arguments go to ``ScriptedPolicy``.
+    """
+    import inspect
+
+    n = len(env.unwrapped.possible_agents)
+    defaults = {
+        k: p.default for k, p in inspect.signature(MuResidualEnv.__init__).parameters.items()
+        if k in ("hold", "beta", "mu0", "channel_loss", "channel_delay", "channel_jitter")
+    }
+    if str(path) == "zero":
+        settings = {k: kw.pop(k, defaults[k]) for k in ("hold", "beta", "mu0")}
+        return ResidualPolicy(_ZeroModel(n), env, **settings, **kw)
+    from baselines.rl.sb3 import load_model
+
+    p = Path(path)
+    if p.is_dir():
+        p = p / "model.zip"
+    cfg = _read_train_config(p)
+    env_kw = dict(cfg.get("args", {}).get("env_kwargs", {}))
+    if cfg.get("args", {}).get("beta") is not None:
+        env_kw["beta"] = cfg["args"]["beta"]
+    settings = {k: kw.pop(k, env_kw.get(k, defaults[k])) for k in ("hold", "beta", "mu0")}
+    device = kw.pop("device", "cpu")
+    deterministic = kw.pop("deterministic", True)
+    model = load_model(p, device=device)
+    return ResidualPolicy(model, env, deterministic=deterministic, **settings, **kw)
+
+
+# ------------------------------------------------------------------------------------------------
+# benchmark: python -m baselines.rl.residual [--episodes N] [--scenario obstacle]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print the learner-step throughput of :class:`MuResidualEnv` alone (zero corrections)."""
+    import argparse
+    import time
+
+    p = argparse.ArgumentParser(prog="python -m baselines.rl.residual",
+                                description="MuResidualEnv throughput (zero corrections)")
+    p.add_argument("--scenario", default="obstacle", choices=("obstacle", "teleop"))
+    p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--hold", type=int, default=5)
+    p.add_argument("--nominal", action="store_true", help="no robot imperfections")
+    args = p.parse_args(argv)
+    env = MuResidualEnv(args.scenario, hold=args.hold,
+                        imperfections=None if args.nominal else DEFAULT_IMPERFECTIONS)
+    zero = np.zeros(env.n, np.float32)
+    steps, cycles, wall = 0, 0, 0.0
+    env.reset(seed=args.seed)
+    for ep in range(args.episodes):
+        if ep:
+            env.reset()
+        done, ret, info = False, 0.0, {}
+        t0 = time.perf_counter()
+        while not done:
+            _, r, term, trunc, info = env.step(zero)
+            ret += r
+            steps += 1
+            done = term or trunc
+        wall += time.perf_counter() - t0
+        cycles += info["cycles"]
+        print(f"episode {ep}: scenario seed {env.scenario_seed}, {info['cycles']} cycles, "
+              f"end {info['end_reason']}, success {info['is_success']}, return {ret:.2f}, "
+              f"conditions {env.conditions}")
+    print(f"MuResidualEnv {args.scenario} hold={args.hold}: {steps / wall:.1f} learner steps/s "
+          f"({cycles / wall:.0f} control cycles/s) over {steps} steps, one process")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

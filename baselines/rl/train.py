@@ -1,0 +1,395 @@
+"""``coop-env train``: train a residual correction policy with stable-baselines3.
+
+Read top to bottom (CleanRL style): one dataclass of arguments with defaults and help strings,
+seeding, environments, model, callbacks, ``learn``, save, throughput. Any Gymnasium id with a
+``Box`` action space works; the residual environments are ``coop_env/MuResidual-Obstacle-v0`` and
+``coop_env/MuResidual-Teleop-v0``.
+
+Output directory ``--out DIR``::
+
+    DIR/config.json            the full configuration (TrainArgs) + run facts (throughput, ...)
+    DIR/model.zip              the final model (load with baselines.rl.sb3.load_model)
+    DIR/tb/                    TensorBoard logs
+    DIR/eval/                  evaluations.npz and best_model.zip of the periodic evaluation
+    DIR/checkpoints/           model_<steps>_steps.zip (+ model_replay_buffer_<steps>_steps.pkl
+                               for SAC, so that --resume continues with the same buffer)
+
+``--timesteps N`` is the *total* number of environment steps of the run: resuming from a
+checkpoint at step k trains N - k more, continuing the step counter.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import re
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+
+@dataclass
+class TrainArgs:
+    """Arguments of ``coop-env train`` (each field is a ``--kebab-case`` option)."""
+
+    env: str = field(
+        default="coop_env/MuResidual-Obstacle-v0",
+        metadata={"help": "Gymnasium env id (Box action space)"},
+    )
+    algo: str = field(default="sac", metadata={"help": "sac or ppo", "choices": ("sac", "ppo")})
+    timesteps: int = field(default=200_000, metadata={"help": "total environment steps"})
+    seed: int = field(default=0, metadata={"help": "seed of torch, SB3 and the training envs"})
+    out: str = field(default="runs/residual", metadata={"help": "output directory"})
+    n_envs: int = field(
+        default=max(1, (os.cpu_count() or 1)),
+        metadata={"help": "parallel training envs (SubprocVecEnv when > 1)"},
+    )
+    env_kwargs: dict = field(
+        default_factory=dict, metadata={"help": "JSON dict of keyword arguments for gym.make"}
+    )
+    eval_env_kwargs: dict = field(
+        default_factory=dict,
+        metadata={"help": "JSON dict overriding env_kwargs for the evaluation env"},
+    )
+    beta: float | None = field(
+        default=None,
+        metadata={"help": "correction gain of mu = mu_rule exp(beta a); sets env_kwargs['beta']"},
+    )
+    resume: str | None = field(
+        default=None, metadata={"help": "checkpoint .zip to resume from (continues the counter)"}
+    )
+    eval_freq: int = field(
+        default=10_000, metadata={"help": "evaluate every N env steps (0: never)"}
+    )
+    eval_episodes: int = field(default=10, metadata={"help": "episodes per evaluation"})
+    eval_seed: int | None = field(
+        default=None, metadata={"help": "seed of the evaluation env (default: seed + 1000003)"}
+    )
+    checkpoint_freq: int = field(
+        default=50_000, metadata={"help": "checkpoint every N env steps (0: never)"}
+    )
+    burn_in: int = field(
+        default=0, metadata={"help": "SAC: gradient steps with the actor frozen (critic burn-in)"}
+    )
+    initial_std: float = field(
+        default=0.05, metadata={"help": "initial std of the exploration noise (pre-tanh for SAC)"}
+    )
+    prefill_steps: int = field(
+        default=0,
+        metadata={"help": "SAC: vector steps of zero-correction transitions put in the buffer"},
+    )
+    learning_rate: float = field(default=3e-4, metadata={"help": "learning rate (Adam)"})
+    gamma: float = field(default=0.99, metadata={"help": "discount factor"})
+    net_arch: list[int] = field(
+        default_factory=lambda: [256, 256], metadata={"help": "hidden layer sizes (actor, critic)"}
+    )
+    batch_size: int = field(default=256, metadata={"help": "SAC/PPO minibatch size"})
+    buffer_size: int = field(default=300_000, metadata={"help": "SAC replay buffer size"})
+    learning_starts: int = field(
+        default=1_000,
+        metadata={"help": "SAC: env steps before gradient steps (actions come from the policy)"},
+    )
+    train_freq: int = field(default=1, metadata={"help": "SAC: vector steps between updates"})
+    gradient_steps: int = field(
+        default=1,
+        metadata={"help": "SAC: gradient steps per update; -1: one per env step (n_envs per "
+                  "vector step, update-to-data ratio 1 whatever n_envs)"},
+    )
+    tau: float = field(default=0.005, metadata={"help": "SAC: target network update rate"})
+    ent_coef: str = field(default="auto", metadata={"help": "SAC: entropy coefficient or 'auto'"})
+    use_sde: bool = field(default=False, metadata={"help": "SAC/PPO: state-dependent exploration"})
+    n_steps: int = field(default=1024, metadata={"help": "PPO: rollout steps per env"})
+    n_epochs: int = field(default=10, metadata={"help": "PPO: epochs per rollout"})
+    device: str = field(default="cpu", metadata={"help": "torch device"})
+    torch_threads: int = field(default=1, metadata={"help": "torch.set_num_threads"})
+    progress: bool = field(default=True, metadata={"help": "show a progress bar"})
+    verbose: int = field(default=0, metadata={"help": "SB3 verbosity"})
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainArgs:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise ValueError(f"config: unknown keys {sorted(unknown)}")
+        return cls(**data)
+
+    @classmethod
+    def from_json(cls, text: str) -> TrainArgs:
+        data = json.loads(text)
+        return cls.from_dict(data.get("args", data))
+
+
+# ------------------------------------------------------------------------------------------------
+# argument parsing from the dataclass
+
+
+def _json_dict(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"not valid JSON: {exc}") from exc
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError("must be a JSON object")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="coop-env train",
+        description="Train a residual correction policy (SAC or PPO, stable-baselines3).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    hints = get_type_hints(TrainArgs)
+    for f in dataclasses.fields(TrainArgs):
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        kw: dict[str, Any] = {"default": default, "help": f.metadata.get("help", "")}
+        kw["dest"] = f.name
+        if "choices" in f.metadata:
+            kw["choices"] = f.metadata["choices"]
+        tp = hints[f.name]
+        origin = get_origin(tp)
+        if tp is bool:
+            kw["action"] = argparse.BooleanOptionalAction
+        elif tp is dict:
+            kw["type"] = _json_dict
+        elif origin is list:
+            kw.update(type=int, nargs="+")
+        elif origin is not None and type(None) in get_args(tp):  # X | None
+            kw["type"] = next(a for a in get_args(tp) if a is not type(None))
+        else:
+            kw["type"] = tp
+        parser.add_argument(flag, **kw)
+    return parser
+
+
+def parse_args(argv: list[str]) -> TrainArgs:
+    return TrainArgs(**vars(build_parser().parse_args(argv)))
+
+
+def validate(args: TrainArgs) -> None:
+    """Raise ValueError naming the first unusable argument."""
+    positive = ("timesteps", "n_envs", "eval_episodes", "batch_size", "buffer_size", "train_freq",
+                "n_steps", "n_epochs", "torch_threads")
+    for name in positive:
+        if getattr(args, name) < 1:
+            raise ValueError(f"{name}: must be >= 1, got {getattr(args, name)}")
+    for name in ("eval_freq", "checkpoint_freq", "burn_in", "prefill_steps", "learning_starts"):
+        if getattr(args, name) < 0:
+            raise ValueError(f"{name}: must be >= 0, got {getattr(args, name)}")
+    if args.gradient_steps < 1 and args.gradient_steps != -1:
+        raise ValueError(f"gradient_steps: must be >= 1 or -1, got {args.gradient_steps}")
+    if not args.initial_std > 0:
+        raise ValueError(f"initial_std: must be > 0, got {args.initial_std}")
+    if args.algo == "ppo" and (args.burn_in or args.prefill_steps):
+        raise ValueError("burn_in/prefill_steps: SAC only (PPO has no replay buffer)")
+    if args.beta is not None and not math.isfinite(args.beta):
+        raise ValueError(f"beta: must be finite, got {args.beta}")
+    if args.resume is not None and not Path(args.resume).exists():
+        raise ValueError(f"resume: no checkpoint at {args.resume}")
+
+
+# ------------------------------------------------------------------------------------------------
+# training
+
+
+def _replay_buffer_of(checkpoint: Path) -> Path | None:
+    """The replay buffer CheckpointCallback saved beside ``checkpoint`` (same step count)."""
+    m = re.fullmatch(r"(?P<prefix>.*)_(?P<steps>\d+)_steps\.zip", checkpoint.name)
+    if m is not None:
+        p = checkpoint.with_name(f"{m['prefix']}_replay_buffer_{m['steps']}_steps.pkl")
+        if p.exists():
+            return p
+    p = checkpoint.with_name("replay_buffer.pkl")
+    return p if p.exists() else None
+
+
+def _model_kwargs(args: TrainArgs) -> dict[str, Any]:
+    policy_kwargs = {"net_arch": list(args.net_arch)}
+    common = dict(
+        learning_rate=args.learning_rate,
+        gamma=args.gamma,
+        use_sde=args.use_sde,
+        initial_std=args.initial_std,
+        seed=args.seed,
+        device=args.device,
+        verbose=args.verbose,
+        policy_kwargs=policy_kwargs,
+    )
+    if args.algo == "sac":
+        ent = args.ent_coef if args.ent_coef.startswith("auto") else float(args.ent_coef)
+        return dict(
+            common,
+            buffer_size=args.buffer_size,
+            batch_size=args.batch_size,
+            learning_starts=args.learning_starts,
+            train_freq=args.train_freq,
+            gradient_steps=args.gradient_steps,
+            tau=args.tau,
+            ent_coef=ent,
+            burn_in_steps=args.burn_in,
+        )
+    return dict(common, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs)
+
+
+def train(args: TrainArgs) -> dict[str, Any]:
+    """Run one training; return the run facts (also written to ``DIR/config.json``)."""
+    validate(args)
+    import torch as th
+    from stable_baselines3.common.callbacks import (
+        CallbackList,
+        CheckpointCallback,
+        EvalCallback,
+    )
+    from stable_baselines3.common.utils import set_random_seed
+
+    from baselines.rl.sb3 import ALGORITHMS, TqdmCallback, make_vec_env
+
+    th.set_num_threads(args.torch_threads)
+    set_random_seed(args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    env_kwargs = dict(args.env_kwargs)
+    if args.beta is not None:
+        env_kwargs["beta"] = args.beta
+    eval_kwargs = {**env_kwargs, **args.eval_env_kwargs}
+    eval_seed = args.seed + 1_000_003 if args.eval_seed is None else args.eval_seed
+
+    venv = make_vec_env(args.env, args.n_envs, seed=args.seed, env_kwargs=env_kwargs)
+    eval_env = None
+    cls = ALGORITHMS[args.algo]
+    try:
+        if args.resume:
+            resume = Path(args.resume)
+            model = cls.load(resume, env=venv, device=args.device)
+            buffer = _replay_buffer_of(resume) if args.algo == "sac" else None
+            if buffer is not None:
+                model.load_replay_buffer(buffer)
+        else:
+            model = cls("MlpPolicy", venv, **_model_kwargs(args))
+        model.set_logger(_logger(out / "tb", args.verbose))
+        start_steps = int(model.num_timesteps)
+        remaining = args.timesteps - start_steps
+        if remaining <= 0:
+            raise ValueError(
+                f"timesteps: {args.timesteps} total but the checkpoint is at {start_steps} steps"
+            )
+        prefilled = 0
+        if args.algo == "sac" and not args.resume:
+            prefilled = model.prefill_zero_correction(args.prefill_steps)
+
+        callbacks = []
+        if args.progress:
+            callbacks.append(TqdmCallback())
+        if args.eval_freq > 0:
+            eval_env = make_vec_env(args.env, 1, seed=eval_seed, env_kwargs=eval_kwargs)
+            callbacks.append(
+                EvalCallback(
+                    eval_env,
+                    n_eval_episodes=args.eval_episodes,
+                    # EvalCallback counts vector steps: one vector step is n_envs env steps.
+                    eval_freq=max(args.eval_freq // args.n_envs, 1),
+                    log_path=str(out / "eval"),
+                    best_model_save_path=str(out / "eval"),
+                    deterministic=True,
+                    verbose=args.verbose,
+                )
+            )
+        if args.checkpoint_freq > 0:
+            callbacks.append(
+                CheckpointCallback(
+                    save_freq=max(args.checkpoint_freq // args.n_envs, 1),
+                    save_path=str(out / "checkpoints"),
+                    name_prefix="model",
+                    save_replay_buffer=args.algo == "sac",
+                )
+            )
+
+        _write_config(out, args, {"status": "running", "eval_seed": eval_seed})
+        t0 = time.perf_counter()
+        model.learn(
+            total_timesteps=remaining,
+            callback=CallbackList(callbacks),
+            reset_num_timesteps=False,
+            tb_log_name="run",
+        )
+        wall = time.perf_counter() - t0
+        steps = int(model.num_timesteps) - start_steps
+        model.save(out / "model.zip")
+    finally:
+        venv.close()
+        if eval_env is not None:
+            eval_env.close()
+
+    facts = {
+        "status": "done",
+        "eval_seed": eval_seed,
+        "start_timesteps": start_steps,
+        "num_timesteps": int(model.num_timesteps),
+        "prefilled_transitions": prefilled,
+        "wall_s": wall,
+        "env_steps_per_s": steps / wall if wall > 0 else float("nan"),
+        "n_envs": args.n_envs,
+        "resumed_from": args.resume,
+    }
+    _write_config(out, args, facts)
+    return facts
+
+
+def _logger(folder: Path, verbose: int):
+    from stable_baselines3.common.logger import configure
+
+    formats = ["tensorboard"] + (["stdout"] if verbose else [])
+    return configure(str(folder), formats)
+
+
+def _write_config(out: Path, args: TrainArgs, facts: dict[str, Any]) -> None:
+    import stable_baselines3
+    import torch
+
+    payload = {
+        "args": dataclasses.asdict(args),
+        "algo": args.algo,
+        "env": args.env,
+        "versions": {"stable_baselines3": stable_baselines3.__version__,
+                     "torch": torch.__version__},
+        **facts,
+    }
+    (out / "config.json").write_text(json.dumps(payload, indent=2, sort_keys=True) + "\n")
+
+
+def load_config(path: str | Path) -> TrainArgs:
+    """The TrainArgs saved in ``DIR/config.json`` (``path`` is the file or the directory)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "config.json"
+    return TrainArgs.from_json(path.read_text())
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(list(argv or []))
+    try:
+        facts = train(args)
+    except ValueError as exc:
+        print(f"coop-env train: {exc}", file=sys.stderr)
+        return 2
+    print(
+        f"trained {args.algo} on {args.env}: {facts['num_timesteps']} steps "
+        f"(+{facts['num_timesteps'] - facts['start_timesteps']} this run) in "
+        f"{facts['wall_s']:.1f} s"
+    )
+    print(
+        f"throughput: {facts['env_steps_per_s']:.1f} env steps/s with n_envs={args.n_envs} "
+        f"(learner wall clock, including gradient steps and evaluation)"
+    )
+    print(f"model: {Path(args.out) / 'model.zip'}  config: {Path(args.out) / 'config.json'}")
+    return 0

@@ -1,0 +1,107 @@
+"""The cooperative coordination policy of N mobile manipulators (paper section 3).
+
+- :mod:`~controllers.cooperation.equations`: eqs. 8-20 as checked pure functions.
+- :mod:`~controllers.cooperation.arm_agreement`: Algorithm 1 across agents.
+- :mod:`~controllers.cooperation.datagram`: :class:`Datagram`, what agents exchange, with its
+  versioned byte layout.
+- :mod:`~controllers.cooperation.channel`: :class:`Channel`, a simulated lossy, delayed network.
+- :mod:`~controllers.cooperation.view`: one agent's observation as a typed view.
+- :mod:`~controllers.cooperation.agent`: :class:`CooperativeAgent` (``send`` / ``act``).
+- :mod:`~controllers.cooperation.config`: :class:`ControllerConfig`.
+- :mod:`~controllers.cooperation.diagnostics`: :class:`CycleDiagnostics`.
+- :mod:`~controllers.cooperation.policies`: :class:`ScriptedPolicy` and the policies it builds.
+"""
+
+from controllers.cooperation.agent import AgentRecord, CooperativeAgent, JointHold, solve_alone
+from controllers.cooperation.arm_agreement import (
+    ARM_AGREEMENT_RTOL,
+    agree_on_arm_motion,
+    arm_motion_constraint,
+)
+from controllers.cooperation.channel import Channel, LinkStats
+from controllers.cooperation.config import DEFAULT_CONFIG, ControllerConfig
+from controllers.cooperation.datagram import Datagram, DatagramError
+from controllers.cooperation.diagnostics import CycleDiagnostics, diagnose
+from controllers.cooperation.equations import (
+    RANK_ATOL,
+    RANK_RTOL,
+    WEIGHTINGS,
+    CooperativeStep,
+    blkdiag,
+    constrained_motion_projector,
+    constraint_matrix,
+    cooperative_step,
+    equal_weights,
+    feasible_cooperative_velocities,
+    feasible_cooperative_velocity,
+    fuse,
+    grasp_constraint_matrix,
+    internal_wrench_projector,
+    internal_wrench_velocity,
+    leader_weights,
+    moore_penrose,
+    motion_space,
+    mu_weights,
+    partition_spread,
+    squeeze_requests,
+    tool_velocity_mismatch,
+    tracking_errors,
+)
+from controllers.cooperation.policies import (
+    POLICIES,
+    CentralizedPolicy,
+    CooperativePolicy,
+    NoncoopPolicy,
+    ScriptedPolicy,
+    parse_policy,
+)
+from controllers.cooperation.view import AgentObservation, ObservationParser
+
+__all__ = [
+    "ARM_AGREEMENT_RTOL",
+    "DEFAULT_CONFIG",
+    "POLICIES",
+    "RANK_ATOL",
+    "RANK_RTOL",
+    "WEIGHTINGS",
+    "AgentObservation",
+    "AgentRecord",
+    "CentralizedPolicy",
+    "Channel",
+    "ControllerConfig",
+    "CooperativeAgent",
+    "CooperativePolicy",
+    "CooperativeStep",
+    "CycleDiagnostics",
+    "Datagram",
+    "DatagramError",
+    "JointHold",
+    "LinkStats",
+    "NoncoopPolicy",
+    "ObservationParser",
+    "ScriptedPolicy",
+    "agree_on_arm_motion",
+    "arm_motion_constraint",
+    "blkdiag",
+    "constrained_motion_projector",
+    "constraint_matrix",
+    "cooperative_step",
+    "diagnose",
+    "equal_weights",
+    "feasible_cooperative_velocities",
+    "feasible_cooperative_velocity",
+    "fuse",
+    "grasp_constraint_matrix",
+    "internal_wrench_projector",
+    "internal_wrench_velocity",
+    "leader_weights",
+    "moore_penrose",
+    "motion_space",
+    "mu_weights",
+    "parse_policy",
+    "partition_spread",
+    "solve_alone",
+    "squeeze_requests",
+    "tool_velocity_mismatch",
+    "tracking_errors",
+]

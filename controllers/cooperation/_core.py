@@ -1,0 +1,364 @@
+"""The one implementation of the cooperation's arithmetic (paper section 3), unchecked.
+
+Private to :mod:`controllers.cooperation`: :mod:`~controllers.cooperation.equations` and
+:mod:`~controllers.cooperation.arm_agreement` check their arguments and call these; the agent
+(:mod:`~controllers.cooperation.agent`), whose inputs are checked where they enter, calls them
+directly every control cycle.
+
+Twists are ``[vx, vy, vz, wx, wy, wz]`` in the world frame, of the object frame origin; stacked
+twists of N agents are (N, 6) arrays (row i: agent i's partition of the paper's 6N-vector).
+
+Rank tolerance: Moore-Penrose inverses are computed by SVD and a singular value ``s_k`` counts
+as non-zero when ``s_k > RANK_RTOL * s_max`` (and ``s_max > RANK_ATOL``). It is tiny on purpose:
+eq. 9 is the exact motion space of the tool, so ``H_i = I`` until the Jacobian is singular to
+working precision; near-singular Jacobians are the business of the TPIK's regularization and of
+the weights, and a larger tolerance would only move the (unavoidable) jump of ``H_i`` at a
+singularity to an arbitrary place.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from controllers._linalg import chol, chol_solve, gram
+
+#: Relative rank tolerance of every SVD-based pseudo-inverse of the cooperation.
+RANK_RTOL = 1e-9
+#: Absolute floor: a matrix whose largest singular value is below this has rank 0.
+RANK_ATOL = 1e-12
+#: The full-rank certificate of eq. 9: ``lambda_min(J J^T) > 1e-12 trace(J J^T)`` means
+#: ``s_min > 1e-6 s_max`` (since ``s_max^2 <= trace``), three orders above RANK_RTOL: the
+#: rounding of the Gram matrix and of its Cholesky factorization (~1e-15 relative) is far
+#: below that margin, so a passed certificate never disagrees with the SVD's rank-6 verdict; a
+#: failed one only sends the call to the SVD.
+FULL_RANK_GRAM_RTOL = 1e-12
+#: The certificate is used only for rank tolerances it covers with margin.
+FULL_RANK_MAX_RTOL = 1e-8
+#: Relative rank tolerance of the stacked arm constraints of the arm agreement. Its rows are
+#: unit normals; two agents' normals closer than ~8 degrees (a singular value below 0.1 of the
+#: largest) count as one constraint, solved in least squares, so the correction stays within
+#: ~10 times the residual it removes instead of growing without bound.
+ARM_AGREEMENT_RTOL = 0.1
+#: The compiled arm normal is used when ``lambda_min(J_a^T J_a) > 1e-8 trace`` (``s_min >
+#: 1e-4 s_max``): the projector it is read from is then accurate to ~1e-8; else the SVD decides.
+ARM_GRAM_RTOL = 1e-8
+#: Number of arm columns of the 6 x 8 tool Jacobian (the base's three follow).
+N_ARM_COLUMNS = 5
+
+IDENTITY6 = np.eye(6)
+IDENTITY6.setflags(write=False)
+
+#: weighting modes of eq. 17's weights, as the kernels take them
+WEIGHTINGS = ("paper", "equal", "leader")
+PAPER, EQUAL, LEADER = 0, 1, 2
+
+
+class CooperativeStep(NamedTuple):
+    """What one agent computes from the exchanged data in one cycle (Algorithm 2 lines 7-11).
+
+    Attributes:
+        error_norm: ``||xbar_t - xdot_t,i||`` per agent (N,) (eq. 19).
+        mu: the weights used (N,) (after the correction, if any).
+        xhat: fused cooperative twist (6,) (eq. 17).
+        xtilde: feasible cooperative twist (6,) (eq. 18), common to all agents.
+        references: per-agent tool-velocity references (N, 6) for the top task of action Ac:
+            ``xtilde`` in every row, plus row i of the internal-wrench term (eq. 20) when
+            requests were given.
+    """
+
+    error_norm: np.ndarray
+    mu: np.ndarray
+    xhat: np.ndarray
+    xtilde: np.ndarray
+    references: np.ndarray
+
+
+# ---------------------------------------------------------------------------------------------
+# eq. 9
+# ---------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _clearly_full_rank(J, tau_rel):
+    """True when ``G - tau I`` (``G = J J^T``, ``tau = tau_rel trace(G)``) has a Cholesky
+    factorization with positive pivots, i.e. ``lambda_min(J J^T) > tau``."""
+    m = J.shape[0]
+    G = np.empty((m, m))
+    tr = gram(J, G)
+    if not tr > 1e-20:  # s_max >= sqrt(trace / m) must clear RANK_ATOL by far
+        return False
+    return chol(G, m, tau_rel * tr, np.empty((m, m)))
+
+
+def rank(s: np.ndarray, rtol: float) -> int:
+    if s.size == 0 or s[0] <= RANK_ATOL:
+        return 0
+    return int(np.count_nonzero(s > rtol * s[0]))
+
+
+def moore_penrose(X: np.ndarray, rtol: float = RANK_RTOL) -> np.ndarray:
+    U, s, Vt = np.linalg.svd(X, full_matrices=False)
+    r = rank(s, rtol)
+    return (Vt[:r].T / s[:r]) @ U[:, :r].T
+
+
+def motion_space(J: np.ndarray, rtol: float = RANK_RTOL) -> np.ndarray:
+    """``H = J J^#`` (eq. 9): the exact :data:`IDENTITY6` when ``J`` has rank 6 (the compiled
+    certificate first, the SVD when it fails), else the projector ``U_r U_r^T``."""
+    if rtol <= FULL_RANK_MAX_RTOL and _clearly_full_rank(J, FULL_RANK_GRAM_RTOL):
+        return IDENTITY6
+    if rank(np.linalg.svd(J, compute_uv=False), rtol) == J.shape[0]:
+        return IDENTITY6
+    U, s, _ = np.linalg.svd(J, full_matrices=False)
+    Ur = U[:, :rank(s, rtol)]
+    return Ur @ Ur.T
+
+
+def is_identity(H: np.ndarray) -> bool:
+    # motion_space returns exactly IDENTITY6 for a full-rank Jacobian, so exact comparison is
+    # the cheap and reliable test; a nearly-identity H simply takes the general path
+    return H is IDENTITY6 or bool(np.array_equal(H, IDENTITY6))
+
+
+# ---------------------------------------------------------------------------------------------
+# eqs. 17 and 19
+# ---------------------------------------------------------------------------------------------
+@njit(cache=True)
+def fusion(mu, X, xhat):
+    """Eq. 17: ``xhat = sum mu_i xdot_i / sum mu_i`` for weights ``mu >= 0`` (normalized by the
+    largest first, so huge weights do not overflow). Returns False when no weight is > 0."""
+    big = 0.0
+    for i in range(mu.shape[0]):
+        if mu[i] > big:
+            big = mu[i]
+    if not big > 0.0:
+        return False
+    total = 0.0
+    for k in range(6):
+        xhat[k] = 0.0
+    for i in range(X.shape[0]):
+        w = mu[i] / big
+        total += w
+        for k in range(6):
+            xhat[k] += w * X[i, k]
+    for k in range(6):
+        xhat[k] /= total
+    return True
+
+
+@njit(cache=True)
+def weights_and_fusion(xref, X, mode, mu0, leader, c, e, mu, xhat):
+    """Eq. 19's tracking errors ``e_i = ||xbar_t - xdot_t,i||``, the weights (``mode``: PAPER
+    ``mu0 + e_i``, EQUAL 1, LEADER one-hot on ``leader``) times ``exp(c_i)``, and eq. 17's
+    fusion (:func:`fusion`). Returns False when the weights are not finite and positive in sum
+    (nothing is fused then)."""
+    n = X.shape[0]
+    for i in range(n):
+        acc = 0.0
+        for k in range(6):
+            d = X[i, k] - xref[k]
+            acc += d * d
+        e[i] = np.sqrt(acc)
+    for i in range(n):
+        if mode == PAPER:
+            w = mu0 + e[i]
+        elif mode == EQUAL:
+            w = 1.0
+        else:
+            w = 1.0 if i == leader else 0.0
+        if c[i] != 0.0:
+            w *= np.exp(c[i])
+        if not (np.isfinite(w) and w >= 0.0):
+            return False
+        mu[i] = w
+    return fusion(mu, X, xhat)
+
+
+def fuse_and_weigh(xref: np.ndarray, X: np.ndarray, mode: int, mu0: float, leader: int,
+                   c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(e, mu, xhat)`` of :func:`weights_and_fusion`, ValueError when the weights fail."""
+    n = X.shape[0]
+    e, mu, xhat = np.empty(n), np.empty(n), np.empty(6)
+    if not weights_and_fusion(xref, X, mode, mu0, leader, c, e, mu, xhat):
+        raise ValueError("correction: exp(c) overflows or underflows the weights mu")
+    return e, mu, xhat
+
+
+# ---------------------------------------------------------------------------------------------
+# eqs. 11, 18, 20
+# ---------------------------------------------------------------------------------------------
+def constraint_matrix(Hs: Sequence[np.ndarray]) -> np.ndarray:
+    """C, 6(N-1) x 6N: block row k holds ``H_k`` and ``-H_{k+1}`` (eq. 11 for N agents)."""
+    n = len(Hs)
+    C = np.zeros((6 * (n - 1), 6 * n))
+    for k in range(n - 1):
+        C[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] = Hs[k]
+        C[6 * k : 6 * k + 6, 6 * k + 6 : 6 * k + 12] = -Hs[k + 1]
+    return C
+
+
+def row_space_basis(Hs: Sequence[np.ndarray], rtol: float = RANK_RTOL) -> np.ndarray | None:
+    """Orthonormal basis V_r (6N x r) of the row space of C, so ``C^# C = V_r V_r^T``; None
+    when every ``H_i`` is the identity (then ``C^# C`` subtracts the partition mean)."""
+    if all(is_identity(H) for H in Hs):
+        return None
+    _, s, Vt = np.linalg.svd(constraint_matrix(Hs), full_matrices=False)
+    return Vt[: rank(s, rtol)].T
+
+
+def apply_constraint_projector(Z: np.ndarray, V: np.ndarray | None) -> np.ndarray:
+    """``C^# C z`` for a stacked (N, 6) z."""
+    if V is None:
+        return Z - Z.mean(axis=0)
+    return (V @ (V.T @ Z.reshape(-1))).reshape(Z.shape)
+
+
+def apply_H(Hs: Sequence[np.ndarray], Z: np.ndarray) -> np.ndarray:
+    """``H z`` with ``H = blkdiag(H_1..H_N)``, for a stacked (N, 6) z."""
+    out = np.empty_like(Z)
+    for i, H in enumerate(Hs):
+        out[i] = Z[i] if is_identity(H) else H @ Z[i]
+    return out
+
+
+def cooperative_step(xref: np.ndarray, X: np.ndarray, Hs: Sequence[np.ndarray], mode: int,
+                     mu0: float, leader: int, c: np.ndarray, xw: np.ndarray | None,
+                     rtol: float = RANK_RTOL) -> CooperativeStep:
+    """Algorithm 2 lines 7-11 for N agents (+ eq. 20 when ``xw`` is given)."""
+    e, mu, xhat = fuse_and_weigh(xref, X, mode, mu0, leader, c)
+    n = X.shape[0]
+    V = row_space_basis(Hs, rtol)  # one SVD for eqs. 18 and 20
+    if V is None:
+        stacked = np.empty((n, 6))
+        stacked[:] = xhat
+    else:
+        T = np.broadcast_to(xhat, (n, 6))
+        stacked = apply_H(Hs, T - apply_constraint_projector(T, V))
+    refs = stacked.copy()
+    if xw is not None:
+        refs += apply_H(Hs, apply_constraint_projector(xw, V))
+    return CooperativeStep(e, mu, xhat, stacked[0].copy(), refs)
+
+
+# ---------------------------------------------------------------------------------------------
+# the arm agreement (Algorithm 1 across agents)
+# ---------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _arm_normal(J, v, n_out):
+    """Unit normal of ``range(J[:, :5])`` and ``n . (J[:, 5:] v)`` when the arm columns are
+    clearly of rank 5: column j* of the projector ``P = I - J_a G^-1 J_a^T`` (``G = J_a^T J_a``)
+    with the largest diagonal, normalized (``P = n n^T``). Returns (ok, c)."""
+    G = np.empty((5, 5))
+    tr = gram(J[:, :5].T, G)
+    if not tr > 1e-20:
+        return False, 0.0
+    L = np.empty((5, 5))
+    if not chol(G, 5, ARM_GRAM_RTOL * tr, L):
+        return False, 0.0
+    chol(G, 5, 0.0, L)
+    # diag of P: 1 - a_j^T G^-1 a_j (a_j: row j of J_a), by forward substitution
+    best, jstar = -1.0, 0
+    w = np.empty(5)
+    for j in range(6):
+        for i in range(5):
+            t = J[j, i]
+            for q in range(i):
+                t -= L[i, q] * w[q]
+            w[i] = t / L[i, i]
+        d = 1.0
+        for i in range(5):
+            d -= w[i] * w[i]
+        if d > best:
+            best, jstar = d, j
+    z = np.empty((5, 1))
+    for i in range(5):
+        z[i, 0] = J[jstar, i]
+    chol_solve(L, 5, z, 1)
+    norm = 0.0
+    for k in range(6):
+        acc = 1.0 if k == jstar else 0.0
+        for i in range(5):
+            acc -= J[k, i] * z[i, 0]
+        n_out[k] = acc
+        norm += acc * acc
+    norm = np.sqrt(norm)
+    c = 0.0
+    for k in range(6):
+        n_out[k] /= norm
+        b = J[k, 5] * v[0] + J[k, 6] * v[1] + J[k, 7] * v[2]
+        c += n_out[k] * b
+    return True, c
+
+
+def arm_constraint(J: np.ndarray, v: np.ndarray, rtol: float = RANK_RTOL,
+                   fast: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """``(N, c)``: the rows of ``N`` span the orthogonal complement of the arm's tool twists
+    ``range(J[:, :5])``, ``c = N J[:, 5:] v``: the agent realises a twist ``x`` only if
+    ``N x = c``. The compiled normal when the arm is clearly of rank 5 (``fast``), else the
+    SVD."""
+    if fast and rtol <= FULL_RANK_MAX_RTOL:
+        n = np.empty(6)
+        ok, c = _arm_normal(J, v, n)
+        if ok:
+            return n.reshape(1, 6), np.array([c])
+    U, s, _ = np.linalg.svd(J[:, :N_ARM_COLUMNS], full_matrices=True)
+    N = U[:, rank(s, rtol):].T.copy()
+    return N, N @ (J[:, N_ARM_COLUMNS:] @ v)
+
+
+@njit(cache=True)
+def _agree(x, N, c, rtol, out):
+    """``out = x + N^T (N N^T)^-1 (c - N x)`` when ``lambda_min(N N^T) > rtol^2 trace`` (then
+    no singular value of N is below ``rtol s_max`` and this is the pseudo-inverse solution).
+    Returns False (out untouched) otherwise."""
+    m = N.shape[0]
+    G = np.empty((m, m))
+    tr = gram(N, G)
+    L = np.empty((m, m))
+    if not (tr > 0.0 and chol(G, m, rtol * rtol * tr, L)):
+        return False
+    chol(G, m, 0.0, L)
+    lam = np.empty((m, 1))
+    for i in range(m):
+        acc = c[i]
+        for k in range(6):
+            acc -= N[i, k] * x[k]
+        lam[i, 0] = acc
+    chol_solve(L, m, lam, 1)
+    for k in range(6):
+        acc = x[k]
+        for i in range(m):
+            acc += N[i, k] * lam[i, 0]
+        out[k] = acc
+    return True
+
+
+def agree(x: np.ndarray, constraints: Sequence[tuple[np.ndarray, np.ndarray]],
+          rtol: float = ARM_AGREEMENT_RTOL, fast: bool = True) -> np.ndarray:
+    """``x + N^# (c - N x)`` over the stacked constraints (the nearest twist every arm can
+    produce): a compiled Cholesky solve when it certifies that the pseudo-inverse truncates
+    nothing (``fast``), the SVD otherwise."""
+    if len(constraints) == 1:
+        N, c = constraints[0]
+    else:
+        N = np.concatenate([N_i for N_i, _ in constraints])
+        c = np.concatenate([c_i for _, c_i in constraints])
+    if fast and N.shape[0] <= 6:
+        out = np.empty(6)
+        if _agree(x, np.ascontiguousarray(N), np.ascontiguousarray(c), float(rtol), out):
+            return out
+    return x + moore_penrose(N, rtol) @ (c - N @ x)
+
+
+# ---------------------------------------------------------------------------------------------
+# evaluation
+# ---------------------------------------------------------------------------------------------
+def tool_velocity_mismatch(T: np.ndarray) -> float:
+    """Largest norm of the difference between two rows of (N, 6) ``T``."""
+    if T.shape[0] == 2:
+        d = T[0] - T[1]
+        return float(np.sqrt(d @ d))
+    d = T[:, None, :] - T[None, :, :]
+    return float(np.sqrt(np.einsum("ijk,ijk->ij", d, d)).max())

@@ -1,0 +1,286 @@
+"""One cooperating robot's controller (paper section 3.2, Algorithm 2), decentralized.
+
+A :class:`CooperativeAgent` reads only its own observation and the datagrams it receives. A
+control cycle has two phases::
+
+    datagram = agent.send(obs, now)          # lines 1-5: own TPIK (Am), xdot_t,i, H_i -> out
+    ydot = agent.act(obs, received, now)     # lines 6-13: in, fuse, project, TPIK (Ac)
+
+``send`` parses the observation once (:class:`~controllers.cooperation.view.ObservationParser`),
+solves the agent's own TPIK with action Am as if alone, and returns the
+:class:`~controllers.cooperation.datagram.Datagram` to broadcast. ``act`` takes in what arrived
+(any iterable of datagrams, e.g. ``Channel.receive`` or datagrams decoded from a socket), keeps
+the latest one per peer, stops the cooperation for good on a peer's time-out or stop (section
+4), and otherwise computes the weights (eq. 19), the fusion (eq. 17), the projection (eq. 18,
+plus eq. 20's internal-wrench term when requested) and the coordinated TPIK (Algorithm 1 with
+action Ac). ``act`` reuses ``send``'s solution when it is given the same observation object
+(the normal cycle); given another one it solves phase 1 itself first.
+
+What a receiver does with datagrams, as a UDP receiver with sequence numbers would: a datagram
+from an agent outside the team, from itself, or older than (or as old as) the latest one held
+from its sender is dropped and counted (:attr:`CooperativeAgent.dropped`).
+
+Safe stop: before the agent has heard from every peer, and for good once any peer has been
+silent for longer than the time-out (the agent's own clock: since the latest datagram from that
+peer arrived, or since :meth:`CooperativeAgent.reset`) or announced its stop, :meth:`act`
+returns zero velocities; :attr:`CooperativeAgent.record` says why.
+
+The robot's kinematic layer is injected (``tpik``): an object with ``observe(view)``,
+``solve_am() -> ydot``, ``tool_jacobian``, ``solve_ac(xtilde, xtilde_arm=None) -> ydot``,
+``activations()``, ``joint_limit_margin()``, ``state.mu`` and ``reset()``
+(:class:`controllers.youbot.CooperativeYouBotTPIK`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controllers.cooperation import _core
+from controllers.cooperation._core import WEIGHTINGS, CooperativeStep
+from controllers.cooperation.config import DEFAULT_CONFIG, ControllerConfig
+from controllers.cooperation.datagram import Datagram
+from controllers.cooperation.view import AgentObservation, ObservationParser
+
+__all__ = ["HOLD_BAND", "AgentRecord", "CooperativeAgent", "JointHold", "solve_alone"]
+
+#: Largest |q_ref - q| [rad] kept by the joint-position hold (anti wind-up).
+HOLD_BAND = 0.05
+# Two times closer than this (s) are the same instant: control times are sums of float cycles.
+_TIME_EPS = 1e-9
+_N_ARM = 5
+
+
+@dataclass(slots=True)
+class AgentRecord:
+    """What one agent computed in its last cycle (the policy's diagnostics read it)."""
+
+    time: float
+    view: AgentObservation
+    ydot_noncoop: np.ndarray  # (8,) the Am solution (line 2)
+    tool_jacobian: np.ndarray  # (6, 8) J_t,i, prolonged to the object frame
+    xdot_noncoop: np.ndarray  # (6,) J_t,i ydot_i (eq. 16)
+    activations: tuple[float, float, float]  # manipulability, obstacle, joint limits
+    manipulability: float
+    joint_limit_margin: float
+    command: np.ndarray = field(default_factory=lambda: np.zeros(8))  # kinematic layer's
+    cooperating: bool = False
+    stopped: bool = False
+    timed_out: tuple[str, ...] = ()
+    peer_stopped: tuple[str, ...] = ()
+    waiting_for: tuple[str, ...] = ()
+    xdot_team: np.ndarray | None = None  # (N, 6) the fused agents' xdot, team order
+    step: CooperativeStep | None = None
+    xdot_arm: np.ndarray | None = None  # (6,) the arm agreement's twist (TPIK 2), if any
+
+
+def solve_alone(now: float, view: AgentObservation, tpik) -> tuple[AgentRecord, np.ndarray]:
+    """Lines 2-3 of Algorithm 2, shared by every policy: the agent's own TPIK with action Am
+    and what it implies; returns the cycle's record and ``J_t,i``."""
+    tpik.observe(view)
+    ydot = tpik.solve_am()
+    J = tpik.tool_jacobian.copy()
+    rec = AgentRecord(now, view, ydot, J, J @ ydot, tpik.activations(), float(tpik.state.mu),
+                      tpik.joint_limit_margin())
+    return rec, J
+
+
+class JointHold:
+    """The optional arm joint-position hold below the kinematic layer (a stand-in for a real
+    arm's joint position servo): it integrates the arm command into ``q_ref`` and adds
+    ``gain (q_ref - q)``, with ``|q_ref - q| <= HOLD_BAND`` (anti wind-up). ``gain = 0``: off."""
+
+    def __init__(self, gain: float, dt: float) -> None:
+        self.gain, self.dt = float(gain), float(dt)
+        self.reset()
+
+    def reset(self) -> None:
+        self._q_ref: np.ndarray | None = None
+
+    def __call__(self, ydot: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """The command to send for the kinematic layer's ``ydot`` at arm joints ``q``."""
+        if self.gain == 0.0:
+            return ydot.copy()
+        if self._q_ref is None:
+            self._q_ref = q.copy()
+        np.clip(self._q_ref, q - HOLD_BAND, q + HOLD_BAND, out=self._q_ref)
+        out = ydot.copy()
+        out[:_N_ARM] += self.gain * (self._q_ref - q)
+        self._q_ref += ydot[:_N_ARM] * self.dt
+        return out
+
+
+class CooperativeAgent:
+    """The cooperative coordination policy of one agent (Algorithm 2), N >= 2 agents.
+
+    Args:
+        name: this agent's name, one of ``team``.
+        team: every agent's name, in the one order all agents fuse in (``possible_agents``).
+        tpik: the robot's kinematic layer (module docstring).
+        obs_index: the environment's observation layout (``env.unwrapped.obs_index``).
+        config: :class:`~controllers.cooperation.config.ControllerConfig` (mu0, time-out, arm
+            agreement, eq. 20 request, joint hold).
+        weighting: ``"paper"`` (eq. 19), ``"equal"`` or ``"leader"`` (``leader`` imposes its
+            velocity).
+        dt: the control period [s] (the joint hold integrates with it).
+    """
+
+    def __init__(self, name: str, team: Sequence[str], tpik, obs_index: Mapping[str, slice],
+                 *, config: ControllerConfig = DEFAULT_CONFIG, weighting: str = "paper",
+                 leader: str | None = None, dt: float = 0.01) -> None:
+        team = [str(a) for a in team]
+        if len(team) < 2 or len(set(team)) != len(team):
+            raise ValueError(f"team: at least 2 distinct agent names, got {team}")
+        if name not in team:
+            raise ValueError(f"name: {name!r} is not one of the team {team}")
+        if weighting not in WEIGHTINGS:
+            raise ValueError(f"weighting: expected one of {WEIGHTINGS}, got {weighting!r}")
+        if not isinstance(config, ControllerConfig):
+            raise ValueError(f"config: expected a ControllerConfig, got {type(config).__name__}")
+        self.name = name
+        self.team = tuple(team)
+        self.index = team.index(name)
+        self.peers = tuple(a for a in team if a != name)
+        self.tpik = tpik
+        self.parser = ObservationParser(obs_index)
+        self.config = config
+        self.weighting = weighting
+        self._mode = WEIGHTINGS.index(weighting)
+        self._leader = 0
+        if weighting == "leader":
+            if leader not in team:
+                raise ValueError(f"leader: expected one of {team}, got {leader!r}")
+            self._leader = team.index(leader)
+        self.dt = float(dt)
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt: must be > 0, got {dt}")
+        self.correction = 0.0
+        self.hold = JointHold(config.hold_gain, self.dt)
+        self.reset()
+
+    # ------------------------------------------------------------------------- episode
+    def reset(self, now: float = 0.0) -> None:
+        """Start an episode at time ``now``: cooperating again, no peer heard, counters at zero.
+        The log-correction is kept (set it again)."""
+        self.stopped = False
+        self.latest: dict[str, Datagram] = {}
+        self.arrival: dict[str, float] = {}
+        self.dropped = {"foreign": 0, "own": 0, "stale": 0}
+        self._t0 = float(now)
+        self._seq = 0
+        self._cycle = 0
+        self._own: tuple[object, AgentRecord, Datagram] | None = None
+        self.hold.reset()
+        self.record: AgentRecord | None = None
+        self.tpik.reset()
+
+    def set_correction(self, c: float) -> None:
+        """This agent's log-correction of its own weight, ``mu_i exp(c)`` (eq. 19); it travels
+        in the agent's datagrams, so every agent weights it the same way."""
+        c = float(c)
+        if not np.isfinite(c):
+            raise ValueError(f"c: must be finite, got {c}")
+        self.correction = c
+
+    # ------------------------------------------------------------------------- phase 1
+    def send(self, obs, now: float) -> Datagram:
+        """Lines 1-5: the agent's own TPIK (Am), ``xdot_t,i = J_t,i ydot_i`` (eq. 16), ``H_i``
+        (eq. 9), the eq. 20 request and the arm constraint; returns the datagram to send."""
+        view = self.parser.parse(obs)
+        rec, J = solve_alone(float(now), view, self.tpik)
+        cfg = self.config
+        xw = np.zeros(6)
+        if cfg.squeeze != 0.0:
+            d = view.object_pos - view.grasp_point()
+            n = np.linalg.norm(d)
+            if n > 1e-9:  # a grasp at the object centre has no squeeze direction
+                xw[:3] = cfg.squeeze * d / n
+        arm = _core.arm_constraint(J, view.base_vel) if cfg.arm_agreement else None
+        self._seq += 1
+        self._cycle += 1
+        dg = Datagram(self.name, self._seq, self._cycle, float(now), rec.xdot_noncoop,
+                      _core.motion_space(J), self.correction, xw, not self.stopped, arm)
+        self._own = (obs, rec, dg)
+        return dg
+
+    # ------------------------------------------------------------------------- phase 2
+    def receive(self, received: Iterable[Datagram], now: float) -> None:
+        """Take in datagrams (in arrival order): keep the newest per peer, drop and count the
+        others (foreign sender, own, stale)."""
+        for dg in received:
+            s = dg.sender
+            if s == self.name:
+                self.dropped["own"] += 1
+            elif s not in self.peers:
+                self.dropped["foreign"] += 1
+            elif s in self.latest and dg.seq <= self.latest[s].seq:
+                self.dropped["stale"] += 1
+            else:
+                self.latest[s] = dg
+                self.arrival[s] = now
+
+    def act(self, obs, received: Iterable[Datagram] | Mapping[str, Datagram],
+            now: float) -> np.ndarray:
+        """Lines 6-13: receive, fuse (eqs. 17, 19), project (eq. 18, + eq. 20), coordinated
+        TPIK (Ac). Returns the control vector ``ydot`` (8,), zeros while waiting or after a
+        stop."""
+        now = float(now)
+        if self._own is None or self._own[0] is not obs:
+            self.send(obs, now)
+        _, rec, own = self._own
+        self._own = None
+        if isinstance(received, Mapping):
+            received = received.values()
+        self.receive(received, now)
+        timeout = self.config.timeout
+        lost = tuple(p for p in self.peers
+                     if now - self.arrival.get(p, self._t0) > timeout + _TIME_EPS)
+        peer_stopped = tuple(p for p in self.peers
+                             if p in self.latest and not self.latest[p].cooperating)
+        if lost or peer_stopped:
+            self.stopped = True  # the paper stops the cooperation; it does not resume
+        missing = tuple(p for p in self.peers if p not in self.latest)
+        rec.stopped = self.stopped
+        rec.timed_out, rec.peer_stopped, rec.waiting_for = lost, peer_stopped, missing
+        if self.stopped or missing:
+            self.record = rec
+            return np.zeros(8)
+        latest = self.latest
+        team = [own if i == self.index else latest[a] for i, a in enumerate(self.team)]
+        n = len(team)
+        X = np.empty((n, 6))
+        c = np.empty(n)
+        for i, dg in enumerate(team):
+            X[i] = dg.xdot
+            c[i] = dg.log_correction
+        identity = all(dg.motion_space_is_identity for dg in team)
+        xw = None
+        if any(dg.has_wrench_request for dg in team):
+            xw = np.array([dg.wrench_request for dg in team])
+        view = rec.view
+        mu0 = self.config.mu0
+        if identity and xw is None:  # the common case: eq. 18 returns the fused twist itself
+            e, mu, xhat = _core.fuse_and_weigh(view.xdot_ref, X, self._mode, mu0, self._leader,
+                                               c)
+            refs = np.empty((n, 6))
+            refs[:] = xhat
+            step = CooperativeStep(e, mu, xhat, xhat.copy(), refs)
+        else:
+            step = _core.cooperative_step(view.xdot_ref, X, [dg.motion_space for dg in team],
+                                          self._mode, mu0, self._leader, c, xw)
+        ref = step.references[self.index]
+        rec.cooperating, rec.xdot_team, rec.step = True, X, step
+        arms = [dg.arm_constraint for dg in team]
+        if self.config.arm_agreement and all(arm is not None for arm in arms):
+            # the same correction in every agent (same data, same order): eq. 7 holds for the
+            # twists the arms command against their bases' measured velocities
+            rec.xdot_arm = _core.agree(step.xtilde, arms)
+            ydot = self.tpik.solve_ac(ref, ref + (rec.xdot_arm - step.xtilde))
+        else:
+            ydot = self.tpik.solve_ac(ref)
+        rec.command = ydot
+        self.record = rec
+        return self.hold(ydot, view.q)
+

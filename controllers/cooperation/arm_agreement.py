@@ -1,0 +1,81 @@
+"""The arm agreement: Algorithm 1 across agents (one step beyond the paper's Algorithm 2).
+
+Algorithm 1 solves each arm (TPIK 2) against its base's *measured* velocity ``v``: the tool then
+moves at ``J_b v + J_a qdot`` (``J_a``, ``J_b``: the arm and base columns of the 6x8 tool
+Jacobian, prolonged to the object frame). A 5-joint arm spans only a 5-D subspace of twists, so
+while the bases lag their set-points (start-up, steps of the reference, fast changes of the
+cooperative velocity) each arm's best effort at the cooperative velocity differs from the
+others', and the agents command different tool twists (eq. 7 broken).
+
+With the agreement every agent also sends the linear equation its arm's tool twists satisfy
+this cycle (:func:`arm_motion_constraint`), and every agent drives its arm with the twist
+nearest the cooperative velocity that every arm can produce (:func:`agree_on_arm_motion`); its
+base still tracks the cooperative velocity (TPIK 1), as in the paper. Once the bases track,
+the two twists coincide (the Appendix property) and the policy is the paper's.
+``docs/cooperation.md`` states the design and ``docs/results/`` the measurements.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from controllers.cooperation import _core
+from controllers.cooperation._core import ARM_AGREEMENT_RTOL, RANK_RTOL
+from controllers.cooperation.equations import as_array
+
+__all__ = ["ARM_AGREEMENT_RTOL", "agree_on_arm_motion", "arm_motion_constraint"]
+
+
+def arm_motion_constraint(tool_jacobian, base_velocity, *, rtol: float = RANK_RTOL,
+                          fast: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The tool twists this agent's arm can produce this cycle, as linear equations.
+
+    The agent can realise a twist ``x`` only if ``N (x - J_b v) = 0``, where the rows of ``N``
+    span the orthogonal complement of ``range(J_a)`` (one row for a non-singular YouBot arm;
+    more at arm singularities).
+
+    Returns:
+        ``(N, c)``: ``N`` (k, 6) with orthonormal rows, ``c = N J_b v`` (k,), ``k >= 1``. The
+        rows are determined up to sign (and, for k > 1, rotation within the complement).
+
+    ``fast`` (default): a compiled normal from the arm's Gram matrix when the arm is clearly of
+    rank 5, else (and with ``fast=False``) the SVD.
+    """
+    J = as_array("tool_jacobian", tool_jacobian, (6, 8))
+    v = as_array("base_velocity", base_velocity, (3,))
+    rtol = float(rtol)
+    if not (np.isfinite(rtol) and 0.0 < rtol < 1.0):
+        raise ValueError(f"rtol: must lie in (0, 1), got {rtol}")
+    return _core.arm_constraint(J, v, rtol, fast)
+
+
+def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGREEMENT_RTOL,
+                        fast: bool = True) -> np.ndarray:
+    """The twist closest to ``xtilde`` that every agent's arm can produce this cycle.
+
+    ``constraints`` holds each agent's ``(N_i, c_i)`` of :func:`arm_motion_constraint`. The
+    result is ``xtilde + N^# (c - N xtilde)`` over the stacked rows (the least-squares,
+    minimum-change correction; rank tolerance ``rtol`` relative to the largest singular value
+    of the stack). When every base does what its TPIK 1 asked, ``xtilde`` already satisfies
+    every constraint and is returned unchanged up to rounding.
+
+    ``fast`` (default): a compiled Cholesky solve of the normal equations when it certifies
+    that the pseudo-inverse truncates nothing; the SVD otherwise (and with ``fast=False``).
+    """
+    x = as_array("xtilde", xtilde, (6,))
+    if not isinstance(constraints, Sequence) or len(constraints) < 1:
+        raise ValueError("constraints: expected a non-empty sequence of (N_i, c_i)")
+    checked = []
+    for i, item in enumerate(constraints):
+        try:
+            N_i, c_i = item
+        except (TypeError, ValueError):
+            raise ValueError(f"constraints[{i}]: expected a pair (N_i, c_i)") from None
+        N_i = as_array(f"constraints[{i}][0]", N_i, (None, 6))
+        checked.append((N_i, as_array(f"constraints[{i}][1]", c_i, (N_i.shape[0],))))
+    rtol = float(rtol)
+    if not (np.isfinite(rtol) and 0.0 < rtol < 1.0):
+        raise ValueError(f"rtol: must lie in (0, 1), got {rtol}")
+    return _core.agree(x, checked, rtol, fast)

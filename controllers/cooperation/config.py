@@ -1,0 +1,95 @@
+"""The parameters of the cooperative controller, as one value.
+
+:class:`ControllerConfig` gathers what a cooperating agent needs beyond its robot: the weight
+floor ``mu0`` of eq. 19, the channel time-out, the arm agreement, the eq. 20 request, the
+regularization of its three solves (Am, TPIK 1 and TPIK 2 of Algorithm 1), the task
+parameters. ``ScriptedPolicy(env, ..., config=...)`` takes one; keyword arguments of
+``ScriptedPolicy`` override single fields. Why each default is what it is:
+``docs/cooperation.md`` (with the measurements in ``docs/results/``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from controllers.tpik import SolverSettings
+
+__all__ = ["DEFAULT_CONFIG", "ControllerConfig"]
+
+
+def _frozen_params(params: Mapping[str, Mapping[str, Any]] | None) -> dict:
+    return {str(k): dict(v) for k, v in (params or {}).items()}
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Parameters of one cooperating agent (all agents of a team use the same).
+
+    Attributes:
+        mu0: eq. 19's weight floor ``mu0 > 0`` [m/s]: small against the tracking errors that
+            matter (a few cm/s when a safety task takes over), so the agent in trouble
+            dominates the fusion.
+        timeout: silence [s] after which an agent stops cooperating (section 4): 20 cycles.
+        arm_agreement: Algorithm 1 across agents (:mod:`~controllers.cooperation.arm_agreement`;
+            False: Algorithm 2 exactly as the paper states it).
+        squeeze: eq. 20 request speed [m/s]: > 0 squeezes the object (from each grasp toward
+            the object centre), < 0 stretches it, 0 no request.
+        hold_gain: gain [1/s] of the optional arm joint-position hold below the kinematic
+            layer (0: off).
+        am, tpik1, tpik2: the regularization of the Am solve (line 2) and of TPIK 1 (the base)
+            and TPIK 2 (the arm against the measured base) of Algorithm 1 (line 12).
+        task_params: per-task constructor overrides, e.g. ``{"obstacle_avoidance":
+            {"d_min": 0.15}}`` (:func:`controllers.youbot.youbot_tasks`).
+        vehicle_period: Algorithm 1's multi-rate option.
+    """
+
+    mu0: float = 0.01
+    timeout: float = 0.2
+    arm_agreement: bool = True
+    squeeze: float = 0.0
+    hold_gain: float = 0.0
+    am: SolverSettings = SolverSettings(theta=1e-2, eta=10.0)
+    tpik1: SolverSettings = SolverSettings(theta=1e-2, eta=10.0)
+    tpik2: SolverSettings = SolverSettings(theta=1e-3, eta=10.0)
+    task_params: dict = field(default_factory=dict)
+    vehicle_period: int = 1
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        mu0 = float(self.mu0)
+        if not (math.isfinite(mu0) and mu0 > 0.0):
+            raise ValueError(f"mu0: must be finite and > 0, got {self.mu0!r}")
+        put(self, "mu0", mu0)
+        timeout = float(self.timeout)
+        if not timeout > 0.0:  # inf allowed (never time out); NaN rejected
+            raise ValueError(f"timeout: must be > 0, got {self.timeout!r}")
+        put(self, "timeout", timeout)
+        for key in ("squeeze", "hold_gain"):
+            v = float(getattr(self, key))
+            if not math.isfinite(v) or (key == "hold_gain" and v < 0.0):
+                raise ValueError(f"{key}: must be finite{' and >= 0' if key == 'hold_gain' else ''}"
+                                 f", got {getattr(self, key)!r}")
+            put(self, key, v)
+        put(self, "arm_agreement", bool(self.arm_agreement))
+        for key in ("am", "tpik1", "tpik2"):
+            if not isinstance(getattr(self, key), SolverSettings):
+                raise ValueError(f"{key}: expected a SolverSettings, got "
+                                 f"{type(getattr(self, key)).__name__}")
+        put(self, "task_params", _frozen_params(self.task_params))
+        if int(self.vehicle_period) != self.vehicle_period or self.vehicle_period < 1:
+            raise ValueError(f"vehicle_period: a positive integer, got {self.vehicle_period!r}")
+
+    def replace(self, **changes) -> ControllerConfig:
+        """A copy with some fields changed (unknown names raise ValueError)."""
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ValueError(f"ControllerConfig has no field(s) {sorted(unknown)}")
+        return dataclasses.replace(self, **changes)
+
+
+DEFAULT_CONFIG = ControllerConfig()
+"""The defaults (``docs/cooperation.md``)."""

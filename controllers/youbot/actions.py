@@ -1,0 +1,145 @@
+"""The YouBot's actions of the paper: Am (section 2.4) and Ac (section 3.2, step 8), over
+unified hierarchies of the YouBot tasks (``docs/tpik.md`` sections 5-6).
+
+- :func:`youbot_tasks`: one instance of every task, with per-task parameter overrides.
+- :func:`make_action_am` / :func:`make_action_ac`: a hierarchy holding exactly that action.
+- :func:`make_youbot_hierarchy`: the unified list with Am, its velocity form and Ac (for
+  missions that switch between them with the transitions of section 2.7).
+- :func:`make_cooperative_hierarchy`: what one cooperating agent solves every cycle: action
+  ``Am_velocity`` (Algorithm 2 line 2) and ``Ac`` (line 12), sharing every task but the two
+  tool-velocity levels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+from controllers.tpik import Action, Level, Task, TaskHierarchy
+from controllers.youbot.tasks import (
+    JointLimitsTask,
+    ManipulabilityTask,
+    ObstacleAvoidanceTask,
+    PreferredPoseTask,
+    ToolAttitudeTask,
+    ToolPositionTask,
+    ToolVelocityTask,
+)
+
+__all__ = [
+    "AC_LEVELS",
+    "AM_LEVELS",
+    "AM_VELOCITY_LEVELS",
+    "COOPERATIVE_LEVELS",
+    "MANIPULABILITY_LAM",
+    "MANIPULABILITY_THETA",
+    "UNIFIED_LEVELS",
+    "make_action_ac",
+    "make_action_am",
+    "make_cooperative_hierarchy",
+    "make_youbot_hierarchy",
+    "youbot_tasks",
+]
+
+#: Regularization of the manipulability level (``docs/tpik.md`` section 4): its gradient row
+#: is small (mu ~ 0.01), so its singular values are far below the default theta.
+MANIPULABILITY_LAM = 1e-6
+MANIPULABILITY_THETA = 1e-4
+
+# ---------------------------------------------------------------------------------------------
+AM_LEVELS = ("joint_limits", "obstacle_avoidance", "manipulability", "tool_position",
+             "tool_attitude", "preferred_pose")
+"""Action Am (section 2.4): o1 joint limits, o2 obstacle avoidance, o3 manipulability,
+o4 tool position, o5 tool attitude, o6 preferred pose."""
+AM_VELOCITY_LEVELS = ("joint_limits", "obstacle_avoidance", "manipulability", "tool_velocity",
+                      "preferred_pose")
+"""Am with o4 + o5 non-reactive (teleoperation, the cooperative phase): tool velocity tracking."""
+AC_LEVELS = ("constrained_tool_velocity", "joint_limits", "obstacle_avoidance", "manipulability",
+             "preferred_pose")
+"""Action Ac (section 3.2, step 8): constrained tool velocity on top, then the safety and
+optimization objectives."""
+UNIFIED_LEVELS = ("constrained_tool_velocity", "joint_limits", "obstacle_avoidance",
+                  "manipulability", "tool_position", "tool_attitude", "tool_velocity",
+                  "preferred_pose")
+
+
+def youbot_tasks(max_obstacles: int = 1, task_params: Mapping[str, Mapping] | None = None
+                 ) -> dict[str, Task]:
+    """One instance of every YouBot task, keyed by level name. ``task_params`` maps a name to
+    constructor keyword arguments, e.g. ``{"tool_position": {"gain": 2.0}}``."""
+    params = {k: dict(v) for k, v in (task_params or {}).items()}
+    unknown = set(params) - set(UNIFIED_LEVELS)
+    if unknown:
+        raise ValueError(f"unknown task names in task_params: {sorted(unknown)}")
+    tasks: dict[str, Task] = {
+        "constrained_tool_velocity": ToolVelocityTask(**params.get(
+            "constrained_tool_velocity", {})),
+        "joint_limits": JointLimitsTask(**params.get("joint_limits", {})),
+        "obstacle_avoidance": ObstacleAvoidanceTask(
+            max_obstacles=max_obstacles, **params.get("obstacle_avoidance", {})),
+        "manipulability": ManipulabilityTask(**params.get("manipulability", {})),
+        "tool_position": ToolPositionTask(**params.get("tool_position", {})),
+        "tool_attitude": ToolAttitudeTask(**params.get("tool_attitude", {})),
+        "tool_velocity": ToolVelocityTask(**params.get("tool_velocity", {})),
+        "preferred_pose": PreferredPoseTask(**params.get("preferred_pose", {})),
+    }
+    for name, t in tasks.items():
+        t.name = name
+    return tasks
+
+
+def _levels_for(names: Sequence[str], tasks: Mapping[str, Task]) -> list[Level]:
+    out = []
+    for n in names:
+        if n == "manipulability":
+            out.append(Level(n, tasks[n], lam=MANIPULABILITY_LAM, theta=MANIPULABILITY_THETA))
+        else:
+            out.append(Level(n, tasks[n]))
+    return out
+
+
+def make_youbot_hierarchy(max_obstacles: int = 1, initial: str = "Am",
+                          transition_time: float = 1.0,
+                          task_params: Mapping[str, Mapping] | None = None) -> TaskHierarchy:
+    """The unified hierarchy of one YouBot with the actions ``Am``, ``Am_velocity`` and
+    ``Ac`` (levels: :data:`UNIFIED_LEVELS`)."""
+    tasks = youbot_tasks(max_obstacles, task_params)
+    return TaskHierarchy(
+        _levels_for(UNIFIED_LEVELS, tasks),
+        [Action("Am", AM_LEVELS), Action("Am_velocity", AM_VELOCITY_LEVELS),
+         Action("Ac", AC_LEVELS)],
+        transition_time=transition_time, initial=initial)
+
+
+COOPERATIVE_LEVELS = ("constrained_tool_velocity", "joint_limits", "obstacle_avoidance",
+                      "manipulability", "tool_velocity", "preferred_pose")
+"""Unified list of a cooperating agent: Am in velocity mode and Ac share every task but the
+two tool-velocity levels."""
+
+
+def make_cooperative_hierarchy(max_obstacles: int = 1,
+                               task_params: Mapping[str, Mapping] | None = None
+                               ) -> TaskHierarchy:
+    """The unified hierarchy of one cooperating YouBot (section 3.2): actions ``Am_velocity``
+    (Algorithm 2 line 2) and ``Ac`` (line 12) over :data:`COOPERATIVE_LEVELS`."""
+    tasks = youbot_tasks(max_obstacles, task_params)
+    tasks = {n: tasks[n] for n in COOPERATIVE_LEVELS}
+    return TaskHierarchy(_levels_for(COOPERATIVE_LEVELS, tasks),
+                         [Action("Am_velocity", AM_VELOCITY_LEVELS), Action("Ac", AC_LEVELS)])
+
+
+def make_action_am(max_obstacles: int = 1, velocity_mode: bool = False,
+                   task_params: Mapping[str, Mapping] | None = None) -> TaskHierarchy:
+    """A hierarchy holding exactly action Am (section 2.4; levels of 5, K, 1, 3, 3, 5 rows), or
+    with ``velocity_mode`` its non-reactive form (tool velocity tracking as o4 + o5)."""
+    tasks = youbot_tasks(max_obstacles, task_params)
+    names = AM_VELOCITY_LEVELS if velocity_mode else AM_LEVELS
+    return TaskHierarchy(_levels_for(names, tasks), [Action("Am", names)])
+
+
+def make_action_ac(max_obstacles: int = 1,
+                   task_params: Mapping[str, Mapping] | None = None) -> TaskHierarchy:
+    """A hierarchy holding exactly action Ac (section 3.2, step 8): constrained tool velocity
+    tracking (6 rows) on top, then joint limits, obstacle avoidance, manipulability, preferred
+    pose. Set the twist with ``h.tasks["constrained_tool_velocity"].set_reference(x)``."""
+    tasks = youbot_tasks(max_obstacles, task_params)
+    return TaskHierarchy(_levels_for(AC_LEVELS, tasks), [Action("Ac", AC_LEVELS)])

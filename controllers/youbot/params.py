@@ -1,0 +1,68 @@
+"""The YouBot's numbers as the controllers use them (numpy arrays), read from
+:mod:`youbot_description`, where each number is written once (``docs/youbot.md``).
+
+Control vector of one YouBot: ``ydot = [qdot_1..qdot_5, vx, vy, wz]`` (n = 8), the base
+velocities in the base frame (what a YouBot base driver takes).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import youbot_description as yd
+
+__all__ = [
+    "ARM_BASE_OFFSET",
+    "ARM_COLUMNS",
+    "BASE_ANGULAR_SPEED_LIMIT",
+    "BASE_COLUMNS",
+    "BASE_HEIGHT",
+    "BASE_LINEAR_SPEED_LIMIT",
+    "GEOMETRY",
+    "JOINT_AXES",
+    "JOINT_LOWER",
+    "JOINT_UPPER",
+    "JOINT_VELOCITY_LIMIT",
+    "LINK_OFFSETS",
+    "N_ARM",
+    "N_DOF",
+    "TOOL_SITE_OFFSET",
+    "VELOCITY_LIMITS",
+    "WHEEL_HALF_DISTANCE",
+    "WHEEL_RADIUS",
+    "WHEEL_SPEED_LIMIT",
+]
+
+N_ARM = yd.N_ARM
+N_DOF = N_ARM + 3
+ARM_COLUMNS = slice(0, N_ARM)
+"""Arm joint rates in ``ydot``."""
+BASE_COLUMNS = slice(N_ARM, N_DOF)
+"""Base velocities ``[vx, vy, wz]`` (base frame) in ``ydot``: Algorithm 1's vehicle columns."""
+
+BASE_HEIGHT = float(yd.BASE_HEIGHT)
+ARM_BASE_OFFSET = np.array(yd.ARM_BASE_POSITION)
+LINK_OFFSETS = np.array([link.position for link in yd.ARM_LINKS])
+"""(5, 3): each link frame (= joint origin) in its parent frame."""
+JOINT_AXES = np.array([{"y": 1, "z": 2}[link.axis] for link in yd.ARM_LINKS], dtype=np.int64)
+"""Joint axis index in its parent frame (1 = y, 2 = z)."""
+TOOL_SITE_OFFSET = np.array(yd.TOOL_POSITION)
+JOINT_LOWER = np.array(yd.joint_lower())
+JOINT_UPPER = np.array(yd.joint_upper())
+JOINT_VELOCITY_LIMIT = np.full(N_ARM, yd.ARM_VELOCITY_LIMIT)
+BASE_LINEAR_SPEED_LIMIT = float(yd.BASE_LINEAR_SPEED_LIMIT)
+BASE_ANGULAR_SPEED_LIMIT = float(yd.BASE_ANGULAR_SPEED_LIMIT)
+VELOCITY_LIMITS = np.concatenate([JOINT_VELOCITY_LIMIT, [BASE_LINEAR_SPEED_LIMIT,
+                                                         BASE_LINEAR_SPEED_LIMIT,
+                                                         BASE_ANGULAR_SPEED_LIMIT]])
+"""The bounds of ``ydot`` (the environment's action bounds), usable as the solver's velocity
+budget."""
+WHEEL_RADIUS = float(yd.WHEEL_RADIUS)
+WHEEL_HALF_DISTANCE = float(yd.WHEEL_HALF_DISTANCE)
+WHEEL_SPEED_LIMIT = float(yd.WHEEL_SPEED_LIMIT)
+
+GEOMETRY = np.vstack([ARM_BASE_OFFSET, LINK_OFFSETS, TOOL_SITE_OFFSET,
+                      [BASE_HEIGHT, 0.0, 0.0]])
+"""(8, 3), the chain as the compiled kinematics takes it: arm base offset, the five link
+offsets, the tool site offset, then ``[base height, 0, 0]``."""
+GEOMETRY.setflags(write=False)

@@ -1,0 +1,71 @@
+"""o1: arm joint limits (paper section 2.4; ``docs/tpik.md`` section 5)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from controllers.tpik import Task, check_positive, saturate_compiled
+from controllers.youbot.params import JOINT_LOWER, JOINT_UPPER, N_ARM, N_DOF
+
+
+@njit(cache=True)
+def _joint_limits_kernel(q, lower, lo_in, hi_in, upper, gain, max_rate, x, a, J, xbar):
+    for j in range(q.shape[0]):
+        for c in range(J.shape[1]):
+            J[j, c] = 0.0
+        J[j, j] = 1.0
+        qj = q[j]
+        x[j] = qj
+        if qj < lo_in[j]:
+            phase = min(max((qj - lower[j]) / (lo_in[j] - lower[j]), 0.0), 1.0)
+            a[j] = 0.5 * (1.0 + math.cos(math.pi * phase))
+            xbar[j] = gain * (lo_in[j] - qj)
+        elif qj > hi_in[j]:
+            phase = min(max((qj - hi_in[j]) / (upper[j] - hi_in[j]), 0.0), 1.0)
+            a[j] = 0.5 * (1.0 - math.cos(math.pi * phase))
+            xbar[j] = gain * (hi_in[j] - qj)
+        else:
+            a[j] = 0.0
+            xbar[j] = 0.0
+    saturate_compiled(xbar, max_rate)
+
+
+class JointLimitsTask(Task):
+    """Keep every arm joint inside ``[q_min, q_max]``: one row per joint, ``x = q_j``,
+    ``J = row j of [I_5 0]``.
+
+    Activation (eq. 2, two-sided): ``dec_bell(q; q_min, q_min + delta) +
+    inc_bell(q; q_max - delta, q_max)``. Reference rate (eq. 1): ``gain * (x* - q)`` toward the
+    inner edge of the band it is in (``q_min + delta`` or ``q_max - delta``), 0 outside both
+    bands; saturated at ``max_rate`` (direction preserving).
+
+    Args:
+        lower, upper: limits (5,), default the YouBot's ranges (``youbot_description``).
+        delta: band width [rad] (scalar or (5,)), default 0.25.
+        gain [1/s], max_rate [rad/s].
+    """
+
+    name = "joint_limits"
+
+    def __init__(self, lower=None, upper=None, delta=0.25, gain: float = 1.0,
+                 max_rate: float = 0.5):
+        super().__init__(N_ARM, N_DOF)
+        self.lower = np.array(JOINT_LOWER if lower is None else lower, dtype=float)
+        self.upper = np.array(JOINT_UPPER if upper is None else upper, dtype=float)
+        self.delta = np.broadcast_to(np.asarray(delta, dtype=float), (N_ARM,)).copy()
+        if self.lower.shape != (N_ARM,) or self.upper.shape != (N_ARM,):
+            raise ValueError("lower and upper must have shape (5,)")
+        if np.any(self.delta <= 0) or np.any(self.lower + self.delta > self.upper - self.delta):
+            raise ValueError("delta must be > 0 and the two bands of a joint must not overlap")
+        self.gain = check_positive("gain", gain)
+        self.max_rate = check_positive("max_rate", max_rate, allow_inf=True)
+        self._lo_in = self.lower + self.delta
+        self._hi_in = self.upper - self.delta
+
+    def _fill(self, state, activation, jacobian, reference_rate) -> None:
+        _joint_limits_kernel(state.q, self.lower, self._lo_in, self._hi_in, self.upper,
+                             self.gain, self.max_rate, self.x, activation, jacobian,
+                             reference_rate)

@@ -1,0 +1,150 @@
+"""controllers.Datagram: the typed, versioned message the agents exchange (Algorithm 2 line 5)
+and its byte layout: round trips, immutability, and every kind of bad input refused with a
+reason."""
+
+from __future__ import annotations
+
+import copy
+import pickle
+import struct
+
+import numpy as np
+import pytest
+
+from controllers import Datagram, DatagramError
+from controllers.cooperation._core import IDENTITY6
+from controllers.cooperation.datagram import HEADER, MAX_SIZE, VERSION
+
+
+def sample(k: int = 1, *, identity: bool = False, seed: int = 0) -> Datagram:
+    g = np.random.default_rng(seed)
+    H = IDENTITY6 if identity else np.diag([1.0, 1, 1, 1, 1, 0])
+    arm = None if k == 0 else (g.normal(size=(k, 6)), g.normal(size=k))
+    return Datagram("youbot_b", 41, 40, 0.4, g.normal(size=6), H, -0.3, g.normal(size=6),
+                    True, arm)
+
+
+@pytest.mark.parametrize("k", [0, 1, 3, 6])
+@pytest.mark.parametrize("identity", [True, False])
+def test_bytes_round_trip_is_exact(k, identity):
+    d = sample(k, identity=identity)
+    b = d.to_bytes()
+    assert len(b) == HEADER + 56 * k
+    e = Datagram.from_bytes(b)
+    for name in ("sender", "seq", "cycle", "send_time", "log_correction", "cooperating",
+                 "motion_space_is_identity", "has_wrench_request"):
+        assert getattr(e, name) == getattr(d, name), name
+    for name in ("xdot", "motion_space", "wrench_request"):
+        np.testing.assert_array_equal(getattr(e, name), getattr(d, name))
+    if k:
+        for x, y in zip(e.arm_constraint, d.arm_constraint, strict=True):
+            np.testing.assert_array_equal(x, y)
+    else:
+        assert e.arm_constraint is None
+    assert e.to_bytes() == b
+    assert (e.motion_space is IDENTITY6) == identity
+
+
+def test_the_layout_is_the_documented_one():
+    d = sample(1)
+    b = d.to_bytes()
+    assert b[:2] == b"CM" and b[2] == VERSION
+    assert b[4:20].rstrip(b"\0") == b"youbot_b"
+    assert struct.unpack_from("<II", b, 20) == (41, 40)
+    assert struct.unpack_from("<d", b, 28)[0] == 0.4
+    assert struct.unpack_from("<d", b, 36)[0] == -0.3
+    np.testing.assert_array_equal(np.frombuffer(b, "<f8", 6, 44), d.xdot)
+    np.testing.assert_array_equal(np.frombuffer(b, "<f8", 6, 92), d.wrench_request)
+    np.testing.assert_array_equal(np.frombuffer(b, "<f8", 36, 140).reshape(6, 6), d.motion_space)
+    assert b[428] == 1
+
+
+def test_a_message_cannot_change_in_flight():
+    xdot = np.zeros(6)
+    d = Datagram("youbot_a", 1, 1, 0.0, xdot, IDENTITY6)
+    xdot[:] = 5.0  # the sender reuses its buffer
+    np.testing.assert_array_equal(d.xdot, 0.0)
+    with pytest.raises(ValueError):
+        d.xdot[0] = 1.0  # read-only
+    with pytest.raises(AttributeError, match="immutable"):
+        d.seq = 7
+    for clone in (copy.deepcopy(d), pickle.loads(pickle.dumps(d))):
+        assert clone.to_bytes() == d.to_bytes()
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"sender": ""}, "sender"), ({"sender": "x" * 17}, "sender"), ({"sender": "jürgen"},
+                                                                   "sender"),
+    ({"seq": -1}, "seq"), ({"seq": 2**32}, "seq"), ({"seq": 1.5}, "seq"), ({"cycle": True},
+                                                                          "cycle"),
+    ({"xdot": np.zeros(5)}, "xdot"), ({"xdot": [0, 0, np.nan, 0, 0, 0]}, "NaN"),
+    ({"motion_space": np.eye(5)}, "motion_space"), ({"send_time": float("inf")}, "NaN"),
+    ({"arm_constraint": (np.zeros((7, 6)), np.zeros(7))}, "arm_constraint"),
+    ({"arm_constraint": (np.zeros((1, 6)), np.zeros(2))}, "arm_constraint"),
+    ({"arm_constraint": np.zeros(6)}, "arm_constraint"),
+])
+def test_bad_fields_are_refused_by_name(kwargs, match):
+    args = dict(sender="youbot_a", seq=1, cycle=1, send_time=0.0, xdot=np.zeros(6),
+                motion_space=IDENTITY6)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        Datagram(**args)
+
+
+def test_corrupt_bytes_are_refused_with_a_reason():
+    b = bytearray(sample(1).to_bytes())
+    cases = {
+        "truncated": bytes(b[:HEADER - 1]),
+        "oversized": bytes(b) + b"\0" * (MAX_SIZE - len(b) + 1),
+        "magic": b"XY" + bytes(b[2:]),
+        "version": bytes(b[:2]) + bytes([VERSION + 1]) + bytes(b[3:]),
+    }
+    bad_flags = bytearray(b)
+    bad_flags[3] |= 0x80
+    cases["malformed"] = bytes(bad_flags)
+    for reason, data in cases.items():
+        with pytest.raises(DatagramError) as info:
+            Datagram.from_bytes(data)
+        assert info.value.reason == reason, reason
+    # the arm rows announced but missing; too many rows; a NaN; a lying identity flag
+    short = bytes(b[:-8])
+    with pytest.raises(DatagramError, match="truncated"):
+        Datagram.from_bytes(short)
+    many = bytearray(b)
+    many[428] = 7
+    with pytest.raises(DatagramError, match="rows"):
+        Datagram.from_bytes(bytes(many))
+    nan = bytearray(b)
+    nan[44:52] = struct.pack("<d", float("nan"))
+    with pytest.raises(DatagramError, match="NaN"):
+        Datagram.from_bytes(bytes(nan))
+    liar = bytearray(b)
+    liar[3] |= 2  # "H is the identity", but it is not
+    with pytest.raises(DatagramError, match="identity"):
+        Datagram.from_bytes(bytes(liar))
+    noname = bytearray(b)
+    noname[4:20] = b"\0" * 16
+    with pytest.raises(DatagramError, match="name"):
+        Datagram.from_bytes(bytes(noname))
+
+
+def test_random_bytes_and_mutations_never_decode_silently_wrong():
+    """Fuzz: random bytes and one-byte mutations of a valid datagram either decode to a valid
+    datagram (a mutation inside a float) or raise DatagramError; nothing else escapes."""
+    g = np.random.default_rng(9)
+    valid = sample(2).to_bytes()
+    for _ in range(2000):
+        if g.random() < 0.3:
+            data = g.bytes(int(g.integers(0, MAX_SIZE + 20)))
+        else:
+            m = bytearray(valid)
+            for _ in range(int(g.integers(1, 4))):
+                m[int(g.integers(0, len(m)))] = int(g.integers(0, 256))
+            data = bytes(m[: int(g.integers(len(m) - 3, len(m) + 1))])
+        try:
+            d = Datagram.from_bytes(data)
+        except DatagramError as exc:
+            assert exc.reason in ("truncated", "oversized", "magic", "version", "malformed")
+            continue
+        assert np.isfinite(d.payload).all()
+        assert d.to_bytes() == data
