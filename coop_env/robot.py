@@ -98,13 +98,13 @@ class RobotParams:
                                  f"got {value!r}")
 
 
-def _cylinder_inertia(mass: float, radius: float, length: float) -> list[float]:
+def cylinder_inertia(mass: float, radius: float, length: float) -> list[float]:
     """Diagonal inertia of a solid cylinder along z (approximating a link)."""
     ixx = mass * (3 * radius**2 + length**2) / 12
     return [ixx, ixx, 0.5 * mass * radius**2]
 
 
-def _box_inertia(mass: float, half: np.ndarray) -> list[float]:
+def box_inertia(mass: float, half: np.ndarray) -> list[float]:
     sx, sy, sz = 2 * half
     return [mass * (sy**2 + sz**2) / 12, mass * (sx**2 + sz**2) / 12,
             mass * (sx**2 + sy**2) / 12]
@@ -134,7 +134,7 @@ def build_youbot_spec(params: RobotParams | None = None) -> mujoco.MjSpec:
 
     base = spec.worldbody.add_body(name="base", pos=[0, 0, BASE_HEIGHT])
     base.mass = BASE_MASS
-    base.inertia = _box_inertia(BASE_MASS, BASE_BOX_HALF)
+    base.inertia = box_inertia(BASE_MASS, BASE_BOX_HALF)
     base.explicitinertial = True
     base.add_joint(name="base_x", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1, 0, 0])
     base.add_joint(name="base_y", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 1, 0])
@@ -145,7 +145,7 @@ def build_youbot_spec(params: RobotParams | None = None) -> mujoco.MjSpec:
     for wname, wpos in WHEEL_POS.items():
         wheel = base.add_body(name=wname, pos=list(wpos))
         wheel.mass = WHEEL_MASS
-        wheel.inertia = _cylinder_inertia(WHEEL_MASS, WHEEL_RADIUS, 0.05)
+        wheel.inertia = cylinder_inertia(WHEEL_MASS, WHEEL_RADIUS, 0.05)
         wheel.explicitinertial = True
         # visual only: rotated so the cylinder axis is the wheel axle (base y)
         wheel.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[WHEEL_RADIUS, 0.025, 0],
@@ -154,7 +154,7 @@ def build_youbot_spec(params: RobotParams | None = None) -> mujoco.MjSpec:
 
     parent = base.add_body(name="arm_base", pos=list(ARM_BASE_POS))
     parent.mass = ARM_BASE_MASS
-    parent.inertia = _cylinder_inertia(ARM_BASE_MASS, 0.06, 0.05)
+    parent.inertia = cylinder_inertia(ARM_BASE_MASS, 0.06, 0.05)
     parent.explicitinertial = True
     parent.gravcomp = 1.0
     parent.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.06, 0.025, 0],
@@ -164,7 +164,7 @@ def build_youbot_spec(params: RobotParams | None = None) -> mujoco.MjSpec:
         body = parent.add_body(name=name, pos=list(pos))
         body.mass = mass
         body.ipos = [0, 0, length / 2]
-        body.inertia = _cylinder_inertia(mass, 0.04, max(length, 0.04))
+        body.inertia = cylinder_inertia(mass, 0.04, max(length, 0.04))
         body.explicitinertial = True
         body.gravcomp = 1.0
         body.add_joint(name=f"joint{name[-1]}", type=mujoco.mjtJoint.mjJNT_HINGE,

@@ -190,7 +190,7 @@ def build_transport_scene(n_agents: int = 2, *, max_obstacles: int = 4,
     color = [0.2, 0.45, 0.85, 1.0]
     if n_agents == 2:
         half = np.array([0.02, GRASP_RADIUS + 0.05, 0.02])
-        obj.inertia = rb._box_inertia(mass, half)
+        obj.inertia = rb.box_inertia(mass, half)
         obj.add_geom(name="object_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=half.tolist(),
                      rgba=color, contype=0, conaffinity=0)
     else:

@@ -19,6 +19,13 @@ from coop_env import scene as scn
 from coop_env.layout import transport_layout
 
 SCENARIOS = ("teleop", "obstacle")
+END_REASONS = ("running", "goal", "collision", "overload", "max_cycles")
+"""``infos[agent]["end_reason"]`` is an index into this tuple: 0 while the episode runs, then
+why it ended (``END_REASONS[code]``)."""
+REWARD_TERMS = ("tracking", "internal_force", "progress", "collision", "overload", "goal")
+"""The team reward's terms; ``infos[agent]["reward_<term>"]`` holds each (the reward is their
+sum)."""
+_RUNNING = 0
 
 
 class CoopTransportEnv(ParallelEnv):
@@ -94,13 +101,22 @@ class CoopTransportEnv(ParallelEnv):
     ``grasp_pos``/``grasp_quat`` are the nominal grasp transform of the episode (the weld's
     definition), which the agent knows; the weld is stiff, so the measured one differs by < 1 mm.
 
-    **Infos** ``infos[agent]``: ``grasp_wrench`` (6: force [N] and torque [N m, about the object
-    frame origin] that this gripper's weld applies to the object, world frame, from the weld
-    rows of ``data.efc_force``), ``clearance`` (m: smallest horizontal distance from the agent's
-    base collision box to any obstacle surface, negative when penetrating, 100.0 with no
-    obstacle), ``collision`` (bool: a robot geom of this agent touches an obstacle), ``time``
-    (s), ``object_twist`` (6, world), ``goal_error`` ([dx, dy, dyaw]), ``base_cmd_world``
-    (3, the servo set-points applied), ``reward_terms`` (dict).
+    **Infos** ``infos[agent]``, the same keys from ``reset`` to the last step, numbers and
+    float arrays only, no array shared between agents:
+
+    | key | meaning | unit |
+    |---|---|---|
+    | grasp_wrench | (6) this weld's force, torque (about the object origin), world | N, N m |
+    | grasp_force | ``||f_i||``, the whole force of the grasp (``coop_env.metrics``) | N |
+    | internal_force | ``||f_i - mean_j f_j||``: what squeezes or stretches the object | N |
+    | clearance | base box to nearest obstacle surface, horizontal (< 0: inside; 100: none) | m |
+    | collision | a robot geom of this agent touches an obstacle (bool) | - |
+    | time | simulated time | s |
+    | object_twist | (6) the object's twist, world frame | m/s, rad/s |
+    | goal_error | (3) [dx, dy, dyaw] from the object to the goal | m, rad |
+    | base_cmd_world | (3) the base servo set-points applied, world frame | m/s, rad/s |
+    | reward_<term> | the team reward's terms (:data:`REWARD_TERMS`, below) | - |
+    | end_reason | 0 while running, then why it ended: an index into :data:`END_REASONS` | - |
 
     **Reward** (team, the same for every agent), per control cycle:
     ``tracking = -|| object_twist - xdot_ref ||``; ``internal_force = -0.1 sum_i
@@ -366,7 +382,8 @@ class CoopTransportEnv(ParallelEnv):
         e = goal[:2] - d.xpos[obj, :2]
         yaw_err = (goal[2] - sc.object_yaw(d.xmat[obj].reshape(3, 3)) + np.pi) % (2 * np.pi) \
             - np.pi
-        infos = self._infos(np.zeros(self.n, bool), {}, np.array([e[0], e[1], yaw_err]))
+        infos = self._infos(np.zeros(self.n, bool), (0.0,) * len(REWARD_TERMS),
+                            (e[0], e[1], yaw_err), _RUNNING)
         if self.render_mode == "human":
             self.render()
         return obs, infos
@@ -436,25 +453,20 @@ class CoopTransportEnv(ParallelEnv):
         any_collision = collision is not self._no_hit and bool(collision.any())
         reached = (self._is_obstacle and dist < self._goal_tol_xy
                    and abs(yaw_err) < self._goal_tol_yaw)
-        terms = {
-            "tracking": -track,
-            "internal_force": -0.1 * f_int / self._f_limit,
-            "progress": 10.0 * (self._prev_dist - dist) if self._is_obstacle else 0.0,
-            "collision": -10.0 if any_collision else 0.0,
-            "overload": -10.0 if overload else 0.0,
-            "goal": 10.0 if reached else 0.0,
-        }
+        terms = (-track, -0.1 * f_int / self._f_limit,  # REWARD_TERMS order
+                 10.0 * (self._prev_dist - dist) if self._is_obstacle else 0.0,
+                 -10.0 if any_collision else 0.0, -10.0 if overload else 0.0,
+                 10.0 if reached else 0.0)
         self._prev_dist = dist
-        reward = sum(terms.values())
+        reward = sum(terms)
         terminated = reached or any_collision or overload
         truncated = (not terminated) and self._cycle >= self.max_cycles
-        obs = self._copy_obs()
-        infos = self._infos(collision, terms, np.array([ex, ey, yaw_err]))
+        reason = _RUNNING
         if terminated or truncated:
-            reason = ("goal" if reached else "collision" if any_collision else
-                      "overload" if overload else "max_cycles")
-            for info in infos.values():
-                info["end_reason"] = reason
+            reason = END_REASONS.index("goal" if reached else "collision" if any_collision else
+                                       "overload" if overload else "max_cycles")
+        obs = self._copy_obs()
+        infos = self._infos(collision, terms, (ex, ey, yaw_err), reason)
         agents = self.agents
         rewards = dict.fromkeys(agents, reward)
         terminations = dict.fromkeys(agents, terminated)
@@ -503,19 +515,26 @@ class CoopTransportEnv(ParallelEnv):
         out = self._obs.copy()
         return {a: out[i] for i, a in enumerate(self.agents)}
 
-    def _infos(self, collision, terms, goal_error) -> dict:
+    def _infos(self, collision, terms: tuple, goal_error: tuple, end_reason: int) -> dict:
+        """Per agent: the same keys from reset to the last step, numbers and float arrays only,
+        no array shared between agents (clients batch them: TorchRL, RLlib)."""
+        n = self.n
         t = self._cycle / self.control_hz
         wrench = self._wrench.copy()
         cmd = self._base_cmd.copy()
+        twist = np.repeat(self._twist[None], n, axis=0)  # one row per agent
+        gerr = np.repeat(np.array(goal_error, dtype=np.float64)[None], n, axis=0)
         clear = self._clear.tolist()
-        hit = collision.tolist()  # Python bools, as bool(collision[i]) but in one call
-        twist = self._twist.copy()
+        hit = collision.tolist()  # Python bools
         grasp_force, internal_force = self._forces.tolist()
+        shared = {f"reward_{k}": float(v) for k, v in zip(REWARD_TERMS, terms, strict=True)}
+        shared["time"] = t
+        shared["end_reason"] = end_reason
         return {
             a: {"grasp_wrench": wrench[i], "grasp_force": grasp_force[i],
                 "internal_force": internal_force[i], "clearance": clear[i],
-                "collision": hit[i], "time": t, "object_twist": twist,
-                "goal_error": goal_error, "base_cmd_world": cmd[i], "reward_terms": terms}
+                "collision": hit[i], "object_twist": twist[i], "goal_error": gerr[i],
+                "base_cmd_world": cmd[i], **shared}
             for i, a in enumerate(self.agents)
         }
 

@@ -89,6 +89,35 @@ def test_observation_layout_matches_contract():
         assert info["grasp_wrench"].shape == (6,)
 
 
+def _markdown_tables(text: str) -> list[str]:
+    """The markdown tables of a text (or docstring), indentation removed."""
+    tables, current = [], []
+    for line in text.splitlines() + [""]:
+        if line.strip().startswith("|"):
+            current.append(line.strip())
+        elif current:
+            tables.append("\n".join(current))
+            current = []
+    return tables
+
+
+def test_the_documented_observation_tables_are_the_layouts():
+    """docs/architecture.md and the env docstrings show the layouts the code uses."""
+    from pathlib import Path
+
+    from coop_env.layout import reach_layout, transport_layout
+    from coop_env.reach import YouBotReachEnv
+    from coop_env.transport_env import CoopTransportEnv
+
+    docs = Path(__file__).resolve().parents[1] / "docs" / "architecture.md"
+    assert transport_layout(4).markdown() in _markdown_tables(docs.read_text())
+    assert transport_layout(4).markdown() in _markdown_tables(CoopTransportEnv.__doc__)
+    assert reach_layout(1).markdown() in _markdown_tables(YouBotReachEnv.__doc__)
+    env = coop_env.parallel_env("obstacle", max_obstacles=2)
+    assert env.unwrapped.obs_index == transport_layout(2).slices
+    assert env.observation_space("youbot_a").shape == (transport_layout(2).size,)
+
+
 def _zero(env):
     return {a: np.zeros(8) for a in env.agents}
 

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import coop_env
+from coop_env.transport_env import END_REASONS
 
 
 def _drive(env, obs, v_world, steps, arm=None):
@@ -72,7 +73,7 @@ def test_overload_terminates():
         if any(term.values()):
             break
     assert all(term.values())
-    assert infos["youbot_a"]["end_reason"] == "overload"
+    assert END_REASONS[infos["youbot_a"]["end_reason"]] == "overload"
     assert rew["youbot_a"] < -9
 
 
@@ -111,7 +112,7 @@ def test_collision_with_obstacle_terminates_and_clearance_shrinks():
         if any(term.values()):
             end = infos
             break
-    assert end is not None and end["youbot_b"]["end_reason"] == "collision"
+    assert end is not None and END_REASONS[end["youbot_b"]["end_reason"]] == "collision"
     assert end["youbot_b"]["collision"] and not end["youbot_a"]["collision"]
     assert end["youbot_b"]["clearance"] < 0.01
 

@@ -12,7 +12,7 @@ import torch as th
 import coop_env  # noqa: F401  (registers the ids)
 from baselines.rl import residual as res
 from controllers import ScriptedPolicy
-from coop_env.transport_env import CoopTransportEnv
+from coop_env.transport_env import END_REASONS, CoopTransportEnv
 
 th.set_num_threads(1)
 
@@ -79,7 +79,7 @@ def test_zero_action_reproduces_the_scripted_policy_cycle_by_cycle(imperfect):
     if not imperfect:
         assert last["cycles"] == SHORT
     else:
-        assert last["is_success"] == (last["end_reason"] == "goal")
+        assert last["is_success"] == (END_REASONS[last["end_reason"]] == "goal")
         assert cond["base_time_constant"] != 0.05 and cond["base_noise"] > 0
         nominal_acts, _, _ = _run_scripted(seed)
         assert not np.array_equal(nominal_acts, ref_acts)  # the imperfections act
@@ -175,10 +175,10 @@ def test_failure_ends_the_episode_with_the_penalty_and_no_success():
     while not done:
         _, r, term, trunc, info = env.step(np.zeros(2, np.float32))
         done = term or trunc
-    assert term and info["end_reason"] == "collision"
+    assert term and END_REASONS[info["end_reason"]] == "collision"
     assert info["is_success"] is False
-    assert info["reward_terms"]["failure"] == -res.DEFAULT_REWARD_WEIGHTS["failure"]
-    assert r == pytest.approx(sum(info["reward_terms"].values()))
+    assert info["reward_failure"] == -res.DEFAULT_REWARD_WEIGHTS["failure"]
+    assert r == pytest.approx(sum(v for k, v in info.items() if k.startswith("reward_")))
     with pytest.raises(ValueError, match="after the episode ended"):
         env.step(np.zeros(2, np.float32))
 
@@ -188,15 +188,16 @@ def test_reward_terms_and_observation_are_finite_and_documented():
     obs, _ = env.reset(seed=0)
     a = np.array([0.3, -0.2], np.float32)
     _, r, _, _, info = env.step(a)
-    assert set(info["reward_terms"]) == set(res.DEFAULT_REWARD_WEIGHTS) | {"correction_change"}
-    assert info["reward_terms"]["correction"] == pytest.approx(-0.05 * np.mean(a**2), rel=1e-6)
-    assert info["reward_terms"]["correction_change"] == pytest.approx(
+    terms = {k[len("reward_"):] for k in info if k.startswith("reward_")}
+    assert terms == set(res.DEFAULT_REWARD_WEIGHTS) | {"correction_change"}
+    assert info["reward_correction"] == pytest.approx(-0.05 * np.mean(a**2), rel=1e-6)
+    assert info["reward_correction_change"] == pytest.approx(
         -0.05 * np.mean(a**2), rel=1e-6)
     assert np.isfinite(r)
     obs2, _, _, _, info = env.step(a)
     names = env.feature_names
     np.testing.assert_allclose(obs2[names.index("youbot_a/last_action")], 0.3, rtol=1e-6)
-    assert info["reward_terms"]["correction_change"] == 0.0
+    assert info["reward_correction_change"] == 0.0
     assert np.all(np.abs(obs2) <= res.OBS_BOUND) and np.isfinite(obs2).all()
 
 

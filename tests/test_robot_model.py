@@ -1,4 +1,4 @@
-"""The YouBot model against the numbers of YOUBOT.md (candle-pose check values)."""
+"""The YouBot model against the numbers of docs/youbot.md (candle-pose check values)."""
 
 import mujoco
 import numpy as np
@@ -26,7 +26,7 @@ def _forward(model, qarm, base=(0.0, 0.0, 0.0)):
 
 def test_candle_pose_check_values(model):
     d = _forward(model, np.zeros(5))
-    h = rb.BASE_HEIGHT  # base frame height: YOUBOT.md values are in the base frame
+    h = rb.BASE_HEIGHT  # base frame height: docs/youbot.md values are in the base frame
     anchor = {j: d.xanchor[model.joint(P + j).id] for j in rb.ARM_JOINTS}
     assert anchor["joint1"][0] == pytest.approx(0.167, abs=1e-9)
     np.testing.assert_allclose(anchor["joint2"], [0.200, 0, 0.161 + h], atol=1e-9)

@@ -6,6 +6,7 @@ import pytest
 import coop_env
 from coop_env import robot as rb
 from coop_env import scenarios as sc
+from coop_env.transport_env import END_REASONS
 
 
 def test_teleop_profile_is_piecewise_constant():
@@ -145,7 +146,7 @@ def test_obstacle_scenario_reaches_goal_under_ideal_tracking():
         obs, _, term, trunc, infos = env.step(acts)
         if not env.agents:
             break
-    assert all(term.values()) and infos["youbot_a"]["end_reason"] == "goal"
+    assert all(term.values()) and END_REASONS[infos["youbot_a"]["end_reason"]] == "goal"
 
 
 def test_position_loop_kernel_matches_numpy_formula():

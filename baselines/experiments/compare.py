@@ -370,6 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "baselines.rl.residual.DEFAULT_MAX_CYCLES)")
     p.add_argument("--n-agents", type=int, default=2)
     p.add_argument("--channel-loss", type=float, default=0.0)
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="controller parameters of every policy (JSON, "
+                        "controllers.cooperation.load_config)")
     p.add_argument("--env-kwargs", type=json.loads, default={},
                    help="JSON dict of further CoopTransportEnv keyword arguments")
     p.add_argument("--n-resamples", type=int, default=10_000, help="bootstrap resamples")
@@ -411,13 +414,23 @@ def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
 
         return CoopTransportEnv(args.scenario, **env_kw)
 
-    base_kw = {"channel_loss": args.channel_loss} if args.channel_loss else {}
+    base_kw: dict[str, Any] = {"channel_loss": args.channel_loss} if args.channel_loss else {}
+    if args.config is not None:
+        from controllers.cooperation import load_config
+
+        try:
+            base_kw["config"] = load_config(args.config)
+        except ValueError as exc:
+            print(f"coop-env compare: {exc}", file=sys.stderr)
+            return 2
     policy_kwargs = {s: dict(base_kw) for s in specs}
     t0 = time.perf_counter()
     tuned = None
     if "tuned-mu0" in specs:
         settings = {"scenario": args.scenario, "env_kwargs": env_kw,
-                    "imperfect": args.imperfect, "policy_kwargs": base_kw}
+                    "imperfect": args.imperfect,
+                    "policy_kwargs": {k: v.to_dict() if hasattr(v, "to_dict") else v
+                                      for k, v in base_kw.items()}}
         tuned = tune_mu0(make_env, args.tune_grid, res.train_seeds(args.tune_episodes),
                          imperfections=imperfections, runner=runner, factory=factory,
                          cache=out / "tuned_mu0.json", settings=settings,

@@ -14,6 +14,7 @@ import numpy as np
 
 from baselines.experiments.metrics import EpisodeMetrics
 from baselines.experiments.trace import TraceRecorder
+from coop_env.transport_env import END_REASONS
 
 __all__ = ["POLICY_CHOICES", "make_env", "make_policy", "run_episode", "teleop_cycles"]
 
@@ -111,7 +112,7 @@ def run_episode(env, policy, *, seed: int, record_trace: bool = False, video=Non
             if trace is not None:
                 trace.add(d, infos, o_prev)
             if any(term.values()) or any(trunc.values()):
-                end_reason = infos[agents[0]].get("end_reason", "max_cycles")
+                end_reason = END_REASONS[infos[agents[0]]["end_reason"]]
     finally:
         if bar is not None:
             bar.close()

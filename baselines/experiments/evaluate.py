@@ -131,6 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference-accel", type=float, nargs=2, default=None,
                    metavar=("A_LIN", "A_ANG"),
                    help="limit the reference's acceleration [m/s^2, rad/s^2] (default: off)")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="controller parameters (JSON, controllers.cooperation.load_config)")
     p.add_argument("--no-arm-agreement", action="store_true",
                    help="Algorithm 2 exactly as the paper states it: each arm tracks the "
                         "cooperative velocity alone (default: the arm agreement)")
@@ -160,6 +162,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("coop-env evaluate: --n-agents must be >= 2", file=sys.stderr)
         return 2
     policy_kwargs = {"squeeze": args.squeeze} if args.squeeze else {}
+    if args.config is not None:
+        from controllers.cooperation import load_config
+
+        try:
+            policy_kwargs["config"] = load_config(args.config)
+        except ValueError as exc:
+            print(f"coop-env evaluate: {exc}", file=sys.stderr)
+            return 2
     if args.no_arm_agreement:
         if args.policy.startswith("residual:"):
             print("coop-env evaluate: --no-arm-agreement applies to the scripted policies",

@@ -29,13 +29,13 @@ MU_MIN = 0.003
 """The manipulability threshold of the policy's o3 (``ManipulabilityTask`` default)."""
 
 
-def make_policy(name: str, env, *, coordination: bool = True):
+def make_policy(name: str, env, *, coordination: bool = True, eta: float = 0.0):
     if name != "tpik":
         raise ValueError(f"unknown policy {name!r}; choose one of {POLICIES}")
     from controllers.youbot import ReachTPIKPolicy
 
     u = env.unwrapped
-    return ReachTPIKPolicy(u.obs_index, coordination=coordination)
+    return ReachTPIKPolicy(u.obs_index, coordination=coordination, eta=eta)
 
 
 def run_episode(env, policy, seed: int, *, trace: bool = False) -> tuple[dict, dict | None]:
@@ -148,7 +148,7 @@ def plot_episode(tr: dict, path: Path, title: str) -> Path:
 
 
 def evaluate(policy: str = "tpik", episodes: int = 50, seed: int = 0, *,
-             coordination: bool = True, base_time_constant: float = 0.05,
+             coordination: bool = True, eta: float = 0.0, base_time_constant: float = 0.05,
              base_noise: float = 0.0, plots: str | Path | None = None,
              progress: bool = True, env_kwargs: dict | None = None) -> dict:
     """Run ``episodes`` seeded episodes; returns ``{"config", "episodes", "summary",
@@ -161,7 +161,7 @@ def evaluate(policy: str = "tpik", episodes: int = 50, seed: int = 0, *,
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     env = YouBotReachEnv(base_time_constant=base_time_constant, base_noise=base_noise,
                          **(env_kwargs or {}))
-    pol = make_policy(policy, env, coordination=coordination)
+    pol = make_policy(policy, env, coordination=coordination, eta=eta)
     results, plot_paths = [], []
     for k in tqdm(range(int(episodes)), desc="reach episodes", disable=not progress):
         metrics, tr = run_episode(env, pol, seed + k, trace=plots is not None)
@@ -173,7 +173,7 @@ def evaluate(policy: str = "tpik", episodes: int = 50, seed: int = 0, *,
             plot_paths.append(str(plot_episode(tr, Path(plots) / name, title)))
     env.close()
     return {"config": {"policy": policy, "episodes": int(episodes), "seed": int(seed),
-                       "coordination": bool(coordination),
+                       "coordination": bool(coordination), "eta": float(eta),
                        "base_time_constant": float(base_time_constant),
                        "base_noise": float(base_noise)},
             "episodes": results, "summary": summarize(results), "plots": plot_paths}
@@ -191,6 +191,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write PNG plots (first episode, failed ones) into this folder")
     p.add_argument("--no-coordination", action="store_true",
                    help="send the plain TPIK output instead of Algorithm 1's")
+    p.add_argument("--eta", type=float, default=0.0,
+                   help="the solver's control-direction weight (default 0: docs/tpik.md, "
+                        "section 7)")
     p.add_argument("--base-time-constant", type=float, default=0.05,
                    help="base servo time constant [s] (larger: a lagging base)")
     p.add_argument("--base-noise", type=float, default=0.0,
@@ -206,7 +209,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         out = evaluate(args.policy, args.episodes, args.seed,
-                       coordination=not args.no_coordination,
+                       coordination=not args.no_coordination, eta=args.eta,
                        base_time_constant=args.base_time_constant, base_noise=args.base_noise,
                        plots=args.plots, progress=not args.no_progress)
     except ValueError as exc:

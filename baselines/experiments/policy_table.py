@@ -66,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--randomize", action="store_true")
     p.add_argument("--n-agents", type=int, default=2)
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="controller parameters (JSON, controllers.cooperation.load_config)")
     p.add_argument("--out", type=Path, default=None, help="write table.md and summaries.json here")
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -76,12 +78,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.episodes < 1:
         raise SystemExit("coop-env policies: --episodes must be >= 1")
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    kw = {}
+    if args.config is not None:
+        from controllers.cooperation import load_config
+
+        try:
+            kw["config"] = load_config(args.config)
+        except ValueError as exc:
+            raise SystemExit(f"coop-env policies: {exc}") from None
     summaries: dict[tuple[str, str], dict] = {}
     for scenario in args.scenario:
         for policy in policies:
             result = evaluate(scenario, policy, args.episodes, args.seed,
                               randomize=args.randomize, n_agents=args.n_agents,
-                              progress=not args.no_progress)
+                              progress=not args.no_progress, policy_kwargs=kw)
             summaries[(scenario, policy)] = result["summary"]
     table = markdown_table(summaries)
     print(table)

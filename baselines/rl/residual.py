@@ -29,7 +29,7 @@ for bit (``ScriptedPolicy.set_mu_correction`` with zeros falls back to the uncor
   is computed from the observation (the base box against the observed obstacle rows, the
   environment's own formula), so that a deployed policy (:func:`make_residual_policy`) sees the
   same features from observations alone.
-- **Reward** per learner step; each term is in ``info["reward_terms"]`` (per-cycle terms are
+- **Reward** per learner step; each term is in ``info["reward_<term>"]`` (per-cycle terms are
   averaged over the cycles of the step; weights in :data:`DEFAULT_REWARD_WEIGHTS`):
 
   - ``progress``: ``w 10 (d_prev - d)``, d = object distance to the goal in the plane
@@ -47,7 +47,8 @@ for bit (``ScriptedPolicy.set_mu_correction`` with zeros falls back to the uncor
 
 - **Episode** ends when the underlying ``CoopTransportEnv`` episode ends (goal, collision,
   overload: ``terminated``; ``max_cycles``: ``truncated``). ``info["is_success"]`` is set at the
-  episode's end (SB3's EvalCallback reads it), with ``info["end_reason"]``.
+  episode's end (SB3's EvalCallback reads it), with ``info["end_reason"]`` (an index into
+  ``coop_env.transport_env.END_REASONS``).
 
 Scenario seeds, train / held-out split (disjoint by construction)
 ------------------------------------------------------------------
@@ -86,6 +87,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+
+from coop_env.transport_env import END_REASONS
 
 __all__ = [
     "DEFAULT_IMPERFECTIONS",
@@ -492,17 +495,16 @@ class MuResidualEnv(gym.Env):
             self._obs = obs if obs else self._obs
             k += 1
             info0 = infos[self.agents[0]]
-            terms = info0["reward_terms"]
             clear = min(infos[ag]["clearance"] for ag in self.agents)
-            sums["progress"] += terms["progress"]
-            sums["tracking"] += terms["tracking"]
+            sums["progress"] += info0["reward_progress"]
+            sums["tracking"] += info0["reward_tracking"]
             sums["internal_force"] += float(np.mean(
                 [infos[ag]["internal_force"] for ag in self.agents])) / F_INTERNAL_REF
             sums["clearance"] += max(0.0, 1.0 - clear / CLEARANCE_SAFE)
             sums["manipulability"] += float(np.max(self.policy.diagnostics.act_manipulability))
             if term[self.agents[0]] or trunc[self.agents[0]]:
                 terminated, truncated = bool(term[self.agents[0]]), bool(trunc[self.agents[0]])
-                end_reason = info0.get("end_reason")
+                end_reason = END_REASONS[info0["end_reason"]]
                 break
         self._cycles += k
         reward_terms = {
@@ -531,13 +533,13 @@ class MuResidualEnv(gym.Env):
         reward = float(sum(reward_terms.values()))
         self._last_a = a
         self._done = done
-        info: dict[str, Any] = {"reward_terms": reward_terms, "cycles": self._cycles,
-                                "scenario_seed": self.scenario_seed,
-                                "time": infos[self.agents[0]]["time"],
-                                "mu": np.asarray(self.policy.diagnostics.mu, dtype=np.float64)}
+        info: dict[str, Any] = {f"reward_{k}": v for k, v in reward_terms.items()}
+        info.update(cycles=self._cycles, scenario_seed=self.scenario_seed,
+                    time=infos[self.agents[0]]["time"],
+                    mu=np.asarray(self.policy.diagnostics.mu, dtype=np.float64))
         if done:
             info["is_success"] = bool(success)
-            info["end_reason"] = end_reason
+            info["end_reason"] = END_REASONS.index(end_reason)
         return self._features(), reward, terminated, truncated, info
 
     def render(self):
@@ -714,8 +716,8 @@ def main(argv: list[str] | None = None) -> int:
         wall += time.perf_counter() - t0
         cycles += info["cycles"]
         print(f"episode {ep}: scenario seed {env.scenario_seed}, {info['cycles']} cycles, "
-              f"end {info['end_reason']}, success {info['is_success']}, return {ret:.2f}, "
-              f"conditions {env.conditions}")
+              f"end {END_REASONS[info['end_reason']]}, success {info['is_success']}, "
+              f"return {ret:.2f}, conditions {env.conditions}")
     print(f"MuResidualEnv {args.scenario} hold={args.hold}: {steps / wall:.1f} learner steps/s "
           f"({cycles / wall:.0f} control cycles/s) over {steps} steps, one process")
     return 0

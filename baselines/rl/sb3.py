@@ -1,4 +1,4 @@
-"""stable-baselines3 pieces for residual learning of the mu corrections (see LEARNING.md).
+"""stable-baselines3 pieces for residual learning of the mu corrections (``docs/learning.md``).
 
 Residual learning (Silver et al. 2018, arXiv 1812.06298) starts from the scripted policy: the
 learned action is a correction ``a`` with ``a = 0`` meaning "do what the rule does" (in the
@@ -141,7 +141,7 @@ class ResidualSAC(SAC):
         """Store ``n_steps`` vector steps of zero-correction transitions in the replay buffer.
 
         These are the scripted policy's own transitions: the critic sees the base controller
-        before any correction (LEARNING.md, "cold critic"). They do not count as timesteps.
+        before any correction (``docs/learning.md``, "cold critic"). They do not count as timesteps.
         Returns the number of transitions added (``n_steps * n_envs``).
         """
         if n_steps < 0:

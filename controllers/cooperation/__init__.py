@@ -19,7 +19,7 @@ from controllers.cooperation.arm_agreement import (
     arm_motion_constraint,
 )
 from controllers.cooperation.channel import Channel, LinkStats
-from controllers.cooperation.config import DEFAULT_CONFIG, ControllerConfig
+from controllers.cooperation.config import DEFAULT_CONFIG, ControllerConfig, load_config
 from controllers.cooperation.datagram import Datagram, DatagramError
 from controllers.cooperation.diagnostics import CycleDiagnostics, diagnose
 from controllers.cooperation.equations import (
@@ -95,6 +95,7 @@ __all__ = [
     "internal_wrench_projector",
     "internal_wrench_velocity",
     "leader_weights",
+    "load_config",
     "moore_penrose",
     "motion_space",
     "mu_weights",

@@ -11,14 +11,16 @@ parameters. ``ScriptedPolicy(env, ..., config=...)`` takes one; keyword argument
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from controllers.tpik import SolverSettings
 
-__all__ = ["DEFAULT_CONFIG", "ControllerConfig"]
+__all__ = ["DEFAULT_CONFIG", "ControllerConfig", "load_config"]
 
 
 def _frozen_params(params: Mapping[str, Mapping[str, Any]] | None) -> dict:
@@ -90,6 +92,93 @@ class ControllerConfig:
             raise ValueError(f"ControllerConfig has no field(s) {sorted(unknown)}")
         return dataclasses.replace(self, **changes)
 
+    # ------------------------------------------------------------------------- files
+    def to_dict(self) -> dict:
+        """Plain JSON-able values (the file format of :func:`load_config`)."""
+        out = dataclasses.asdict(self)
+        out["task_params"] = {k: dict(v) for k, v in self.task_params.items()}
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, where: str = "config") -> ControllerConfig:
+        """A config from plain values, on top of the defaults; ValueError names the key that is
+        unknown or wrong (``where`` prefixes it, e.g. the file name)."""
+        if not isinstance(data, Mapping):
+            raise ValueError(f"{where}: expected a mapping of settings, got "
+                             f"{type(data).__name__}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        kw: dict[str, Any] = {}
+        for key, value in data.items():
+            if key not in names:
+                raise ValueError(f"{where}: unknown key {key!r}; known: {sorted(names)}")
+            if key in ("am", "tpik1", "tpik2"):
+                kw[key] = _solver_settings(value, f"{where}: {key}",
+                                           getattr(DEFAULT_CONFIG, key))
+            elif key == "task_params":
+                kw[key] = _task_params(value, f"{where}: task_params")
+            else:
+                kw[key] = value
+        try:
+            return cls(**kw)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: {exc}") from None
+
 
 DEFAULT_CONFIG = ControllerConfig()
 """The defaults (``docs/cooperation.md``)."""
+
+
+def _solver_settings(value, where: str, default: SolverSettings) -> SolverSettings:
+    if isinstance(value, SolverSettings):
+        return value
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{where}: expected a mapping of lam, theta, eta, damping_level")
+    names = {f.name for f in dataclasses.fields(SolverSettings)}
+    unknown = set(value) - names
+    if unknown:
+        raise ValueError(f"{where}: unknown key {sorted(unknown)[0]!r}; known: {sorted(names)}")
+    try:
+        return dataclasses.replace(default, **value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: {exc}") from None
+
+
+def _task_params(value, where: str) -> dict:
+    """Check task parameter overrides by building the tasks once (unknown task or argument
+    names, bad values raise ValueError naming them)."""
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{where}: expected a mapping task name -> parameters")
+    from controllers.youbot.actions import youbot_tasks
+
+    for task, params in value.items():
+        if not isinstance(params, Mapping):
+            raise ValueError(f"{where}: {task!r} must map parameter names to values")
+        try:
+            youbot_tasks(1, {task: params})
+        except TypeError as exc:  # an unknown keyword argument
+            raise ValueError(f"{where}: {task!r}: {exc}") from None
+        except ValueError as exc:
+            raise ValueError(f"{where}: {task!r}: {exc}") from None
+    return _frozen_params(value)
+
+
+def load_config(source: str | Path | Mapping[str, Any] | ControllerConfig | None
+                ) -> ControllerConfig:
+    """A :class:`ControllerConfig` from a JSON file (path), a mapping, a config, or None (the
+    defaults). The file holds any subset of the fields, e.g.
+    ``{"mu0": 0.3, "tpik2": {"theta": 1e-3}, "task_params": {"obstacle_avoidance":
+    {"d_min": 0.15}}}``; unknown keys and bad values raise ValueError naming them."""
+    if source is None:
+        return DEFAULT_CONFIG
+    if isinstance(source, ControllerConfig):
+        return source
+    if isinstance(source, Mapping):
+        return ControllerConfig.from_dict(source)
+    path = Path(source)
+    if not path.is_file():
+        raise ValueError(f"config: no such file {str(path)!r}")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"config {path}: not valid JSON ({exc})") from None
+    return ControllerConfig.from_dict(data, where=f"config {path}")
