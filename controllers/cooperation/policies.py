@@ -122,12 +122,28 @@ class ScriptedPolicy:
         self._channel_kw = dict(loss=channel_loss, delay=channel_delay, jitter=channel_jitter,
                                 cycle=self.dt, seed=seed, serialize=serialize)
         self._correction = np.zeros(len(self.agents))
-        self.diagnostics = CycleDiagnostics.empty(len(self.agents))
+        self._clear_diagnostics()
         self._time = 0.0
         self._setup()
 
     def _setup(self) -> None:  # pragma: no cover - subclasses
         raise NotImplementedError
+
+    # ------------------------------------------------------------------------- diagnostics
+    @property
+    def diagnostics(self) -> CycleDiagnostics:
+        """What the last cycle computed (zeros before the first one). Built from the agents'
+        records on first access after a cycle: a caller that never reads it (a benchmark, a
+        training loop) does not pay for it."""
+        if self._pending is not None:
+            records, kind = self._pending
+            self._pending = None
+            self._diagnostics = diagnose(records, kind, self.mu0)
+        return self._diagnostics
+
+    def _clear_diagnostics(self) -> None:
+        self._pending: tuple[list, str] | None = None
+        self._diagnostics = CycleDiagnostics.empty(len(self.agents))
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(policy={self.policy!r}, agents={self.agents})"
@@ -140,7 +156,7 @@ class ScriptedPolicy:
         for t in self.tpiks:
             t.reset()
         self._time = 0.0
-        self.diagnostics = CycleDiagnostics.empty(len(self.agents))
+        self._clear_diagnostics()
         self._reset(seed)
         if observations is not None:
             for o in self._ordered(observations):
@@ -228,7 +244,7 @@ class CooperativePolicy(ScriptedPolicy):
             channel.send(ag.send(o, now), now)
         cmds = [ag.act(o, channel.receive(ag.name, now), now)  # phase 2
                 for ag, o in zip(agents, obs, strict=True)]
-        self.diagnostics = diagnose([ag.record for ag in agents], "cooperative", self.mu0)
+        self._pending = ([ag.record for ag in agents], "cooperative")
         return cmds
 
 
@@ -249,7 +265,7 @@ class NoncoopPolicy(ScriptedPolicy):
             rec.command = rec.ydot_noncoop
             records.append(rec)
             cmds.append(hold(rec.command, rec.view.q))
-        self.diagnostics = diagnose(records, "noncoop", self.mu0)
+        self._pending = (records, "noncoop")
         return cmds
 
 
@@ -330,5 +346,5 @@ class CentralizedPolicy(ScriptedPolicy):
         for i, (rec, hold) in enumerate(zip(records, self.holds, strict=True)):
             rec.command = ydot[8 * i: 8 * i + 8].copy()
             cmds.append(hold(rec.command, rec.view.q))
-        self.diagnostics = diagnose(records, "centralized", self.mu0)
+        self._pending = (records, "centralized")
         return cmds
