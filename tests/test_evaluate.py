@@ -54,6 +54,18 @@ def test_cli_writes_json_and_trace(tmp_path):
                                atol=1e-12)
     np.testing.assert_allclose(t["grasp_force"], np.linalg.norm(F, axis=2), atol=1e-12)
     assert np.isclose(t["clearance"][:, 1].min(), eps[0]["min_clearance_m"]["youbot_b"])
+    # the continuity metric, recomputed from the trace: the per-cycle change of the cooperative
+    # velocity's linear part beyond the reference's (the first cycle waits for the peers)
+    coop = t["cooperating"].all(axis=1)
+    dev = t["xdot_coop"][:, :3] - t["xdot_ref"][:, :3]
+    both = coop[1:] & coop[:-1]
+    jumps = np.linalg.norm(np.diff(dev, axis=0), axis=1)[both]
+    assert jumps.size > 30
+    assert np.isclose(eps[0]["xdot_coop_jump_max"], jumps.max(), rtol=0, atol=1e-12)
+    assert eps[0]["xdot_coop_jump_max"] > 0
+    k = int(np.flatnonzero(both)[np.argmax(jumps)]) + 1
+    assert np.isclose(eps[0]["xdot_coop_jump_time_s"], t["t"][k])
+    assert np.isclose(s["worst_xdot_coop_jump"], max(e["xdot_coop_jump_max"] for e in eps))
 
 
 def test_run_episode_is_deterministic_and_seeded():

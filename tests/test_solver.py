@@ -91,6 +91,39 @@ def test_regularized_pinv_fractional_activation_single_row():
         np.testing.assert_allclose(P[:, 0], a * x[0] / (x[0] @ x[0]), atol=1e-14)
 
 
+def _removed_fraction(a, g, lam, theta):
+    """c(a) of docs/tpik.md section 4.1: how much of direction g a one-row level with
+    activation a removes from the levels below (Q = I - P X along g)."""
+    P = regularized_pinv(g[None], [a], np.eye(N), lam=lam, theta=theta)
+    u = g / np.linalg.norm(g)
+    return float(u @ (P @ g[None]) @ u)
+
+
+def test_regularization_with_lam_theta_squared_enters_a_level_gently():
+    # the closed form a s^2 / (s^2 + p(s)), s = a |g|^2, against the pseudo-inverse, and the
+    # bound on dc/da that lam = theta^2 gives (2.3; lam = 100 theta^2 reaches 11.6): the
+    # manipulability level's parameters must keep the output from jumping as it fades
+    from controllers.youbot.actions import MANIPULABILITY_LAM, MANIPULABILITY_THETA
+
+    lam, theta = MANIPULABILITY_LAM, MANIPULABILITY_THETA
+    assert lam == pytest.approx(theta**2)
+    a_grid = np.linspace(1e-4, 1.0, 4001)
+    for g2 in (0.3 * theta, 3.2 * theta, 30 * theta):  # |g|^2 around the band
+        g = np.zeros(N)
+        g[:5] = np.sqrt(g2 / 5.0)
+        c = np.array([_removed_fraction(a, g, lam, theta) for a in a_grid])
+        s = a_grid * g2
+        p = np.where(s <= theta, lam * 0.5 * (1 + np.cos(np.pi * np.minimum(s / theta, 1))), 0)
+        np.testing.assert_allclose(c, a_grid * s**2 / (s**2 + p), rtol=1e-9, atol=1e-12)
+        assert np.diff(c).max() / np.diff(a_grid)[0] < 2.35
+        np.testing.assert_allclose(c[a_grid * g2 > theta], a_grid[a_grid * g2 > theta])
+    # the former lam = 1e-6 (100 theta^2) is what made the obstacle run's velocity jump
+    g = np.zeros(N)
+    g[:5] = np.sqrt(3.2 * theta / 5.0)
+    c_old = np.array([_removed_fraction(a, g, 1e-6, theta) for a in a_grid])
+    assert np.diff(c_old).max() / np.diff(a_grid)[0] > 10.0
+
+
 def test_regularized_pinv_eta_term_penalizes_used_directions():
     # Q = projector on the first 4 coordinates: (I - Q) marks the last 4 as used
     rng = np.random.default_rng(2)

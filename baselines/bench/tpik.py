@@ -4,7 +4,7 @@ coordinated control cycle of one YouBot.
 
 The hierarchy has the paper's action Am shape (section 2.4, ``docs/tpik.md`` section 5): n = 8
 and levels
-of 5 (arm joint limits), 1 (obstacle), 1 (manipulability, lam = 1e-6, theta = 1e-4), 3 (tool
+of 5 (arm joint limits), 1 (obstacle), 1 (manipulability, lam = 1e-8, theta = 1e-4), 3 (tool
 position), 3 (tool attitude) and 5 (preferred pose) rows, plus the damping level. Jacobians
 and references are random but seeded, with a few fractional activations (two joint limits in
 their band, the obstacle half active) as in a real control cycle.
@@ -28,7 +28,7 @@ from collections.abc import Callable  # noqa: E402
 import numpy as np  # noqa: E402
 
 AM_SIZES = (5, 1, 1, 3, 3, 5)
-AM_LAMS = (None, None, 1e-6, None, None, None)
+AM_LAMS = (None, None, 1e-8, None, None, None)
 AM_THETAS = (None, None, 1e-4, None, None, None)
 N = 8
 

@@ -20,7 +20,15 @@ Per episode:
 - ``tool_velocity_mismatch_max`` and ``_mean``: the largest difference between two agents'
   commanded tool twists (the kinematic constraint of eq. 7) [m/s, rad/s];
 - ``path_deviation_max_m``: the object's largest lateral distance from the straight start-goal
-  line (obstacle scenario).
+  line (obstacle scenario);
+- ``xdot_coop_jump_max`` [m/s per cycle] and ``xdot_coop_jump_time_s``: the largest change of
+  the cooperative velocity's linear part from one cycle to the next beyond the reference's own
+  change, ``||(xdot_coop - xdot_ref)(k) - (xdot_coop - xdot_ref)(k-1)||``, over the pairs of
+  cycles in which every agent cooperated (a safe stop's step to zero is not a jump of the
+  control law), and when it happened (the continuity of the control output; ``docs/tpik.md``);
+- ``fusion_age_mean_cycles``: how old, on average over the cooperating agents and cycles, the
+  oldest datagram an agent fused was (0 on an ideal channel; the delay-consistent fusion fuses
+  the newest cycle held from every agent, ``controllers.cooperation.agent``).
 """
 
 from __future__ import annotations
@@ -62,6 +70,11 @@ class EpisodeMetrics:
         self.internal_max = self.internal_sq = self.internal_sum = 0.0
         self.mismatch_max = self.mismatch_sum = 0.0
         self.dev_max = 0.0
+        self.jump_max = 0.0
+        self.jump_time: float | None = None
+        self._last_dev: np.ndarray | None = None  # xdot_coop - xdot_ref of the last cycle
+        self.age_sum = 0.0
+        self.age_count = 0
         self.cycles = 0
         self.collision = False
 
@@ -89,6 +102,18 @@ class EpisodeMetrics:
             L = self._line
             self.dev_max = max(self.dev_max, abs(L[0] * rel[1] - L[1] * rel[0]) / self._line_len)
         self.collision |= any(bool(infos[a]["collision"]) for a in self.agents)
+        coop = np.asarray(diagnostics.cooperating, dtype=bool)
+        self.age_sum += float(np.asarray(diagnostics.fusion_age)[coop].sum())
+        self.age_count += int(coop.sum())
+        if bool(np.all(coop)):
+            dev = diagnostics.xdot_coop[:3] - diagnostics.xdot_ref[:3]
+            if self._last_dev is not None:
+                jump = float(np.linalg.norm(dev - self._last_dev))
+                if jump > self.jump_max:
+                    self.jump_max, self.jump_time = jump, float(diagnostics.time)
+            self._last_dev = dev
+        else:
+            self._last_dev = None
         self.cycles += 1
 
     def finish(self, end_reason: str, cooperation_stopped: bool, seed: int) -> dict:
@@ -129,6 +154,9 @@ class EpisodeMetrics:
             "tool_velocity_mismatch_mean": self.mismatch_sum / cycles,
             "leader_share": by_agent(self.leader / cycles),
             "path_deviation_max_m": self.dev_max,
+            "xdot_coop_jump_max": self.jump_max,
+            "xdot_coop_jump_time_s": self.jump_time,
+            "fusion_age_mean_cycles": self.age_sum / max(self.age_count, 1),
         }
 
 
@@ -140,13 +168,14 @@ def _mean(values) -> float | None:
 #: The numeric per-episode metrics :func:`summarize` averages.
 MEAN_KEYS = ("duration_s", "grasp_force_max_N", "grasp_force_rms_N", "internal_force_max_N",
              "internal_force_rms_N", "internal_force_mean_N", "tool_velocity_mismatch_max",
-             "tool_velocity_mismatch_mean", "path_deviation_max_m")
+             "tool_velocity_mismatch_mean", "path_deviation_max_m", "xdot_coop_jump_max",
+             "fusion_age_mean_cycles")
 
 
 def summarize(episodes: Sequence[dict]) -> dict:
     """Means and rates over episode metrics: rates of the booleans, means of the numbers
     (``time_to_goal_s`` over the episodes that reached it), per-agent means of the dict
-    metrics, and the worst case of clearance and manipulability."""
+    metrics, and the worst case of clearance, manipulability and ``xdot_coop_jump_max``."""
     if not episodes:
         raise ValueError("summarize: no episodes")
     out: dict = {"episodes": len(episodes)}
@@ -163,4 +192,6 @@ def summarize(episodes: Sequence[dict]) -> dict:
     out["worst_clearance_m"] = float(min(min(e["min_clearance_m"].values()) for e in episodes))
     out["worst_manipulability"] = float(min(min(e["min_manipulability"].values())
                                             for e in episodes))
+    if "xdot_coop_jump_max" in episodes[0]:
+        out["worst_xdot_coop_jump"] = float(max(e["xdot_coop_jump_max"] for e in episodes))
     return out

@@ -20,6 +20,20 @@ What a receiver does with datagrams, as a UDP receiver with sequence numbers wou
 from an agent outside the team, from itself, or older than (or as old as) the latest one held
 from its sender is dropped and counted (:attr:`CooperativeAgent.dropped`).
 
+Delay-consistent fusion (``config.fusion = "consistent"``, the default): every datagram
+carries its sender's control-cycle stamp, and the agent keeps the last :data:`HISTORY` cycles
+of its own and its peers' datagrams (and of its own reference ``xbar_t``). It fuses (eqs.
+17-19) and projects (eq. 18) the datagrams of the newest cycle it holds from every agent, its
+own included, and holds that cooperative velocity. Property: two agents that fuse the same
+cycle hold the same datagrams for it, so they compute bitwise the same ``xtilde`` (and arm
+agreement twist), whatever each one's delays and losses, instead of each mixing its own fresh
+velocity with its peers' stale ones. On an ideal channel the newest common cycle is the
+current one and nothing changes; with a delay d the whole team reacts d later (the fused
+cycle's age is in :attr:`AgentRecord.fusion_age`). Held datagrams of no common cycle (cycle
+stamps that do not line up): the latest of each agent, counted in
+:attr:`CooperativeAgent.fusion_fallbacks`. ``"latest"`` is the paper's rule as stated: the
+agent's own current datagram with the latest one of each peer.
+
 Safe stop: before the agent has heard from every peer, and for good once any peer has been
 silent for longer than the time-out (the agent's own clock: since the latest datagram from that
 peer arrived, or since :meth:`CooperativeAgent.reset`) or announced its stop, :meth:`act`
@@ -44,10 +58,14 @@ from controllers.cooperation.config import DEFAULT_CONFIG, ControllerConfig
 from controllers.cooperation.datagram import Datagram
 from controllers.cooperation.view import AgentObservation, ObservationParser
 
-__all__ = ["HOLD_BAND", "AgentRecord", "CooperativeAgent", "JointHold", "solve_alone"]
+__all__ = ["HISTORY", "HOLD_BAND", "AgentRecord", "CooperativeAgent", "JointHold",
+           "solve_alone"]
 
 #: Largest |q_ref - q| [rad] kept by the joint-position hold (anti wind-up).
 HOLD_BAND = 0.05
+#: Control cycles of datagrams each agent keeps for the delay-consistent fusion: longer than
+#: any delay the default time-out (20 cycles) lets the team cooperate through.
+HISTORY = 64
 # Two times closer than this (s) are the same instant: control times are sums of float cycles.
 _TIME_EPS = 1e-9
 _N_ARM = 5
@@ -74,6 +92,8 @@ class AgentRecord:
     xdot_team: np.ndarray | None = None  # (N, 6) the fused agents' xdot, team order
     step: CooperativeStep | None = None
     xdot_arm: np.ndarray | None = None  # (6,) the arm agreement's twist (TPIK 2), if any
+    fusion_cycle: int | None = None  # the cycle fused by the consistent fusion (None: latest)
+    fusion_age: int = 0  # cycles between this one and the oldest datagram fused
 
 
 def solve_alone(now: float, view: AgentObservation, tpik) -> tuple[AgentRecord, np.ndarray]:
@@ -172,6 +192,10 @@ class CooperativeAgent:
         self._seq = 0
         self._cycle = 0
         self._own: tuple[object, AgentRecord, Datagram] | None = None
+        # cycle -> datagram per agent (own included), and cycle -> own xbar_t, oldest first
+        self.history: dict[str, dict[int, Datagram]] = {a: {} for a in self.team}
+        self._xref_history: dict[int, np.ndarray] = {}
+        self.fusion_fallbacks = 0
         self.hold.reset()
         self.record: AgentRecord | None = None
         self.tpik.reset()
@@ -203,7 +227,17 @@ class CooperativeAgent:
         dg = Datagram(self.name, self._seq, self._cycle, float(now), rec.xdot_noncoop,
                       _core.motion_space(J), self.correction, xw, not self.stopped, arm)
         self._own = (obs, rec, dg)
+        self._remember(self.name, dg)
+        self._xref_history[dg.cycle] = view.xdot_ref
+        if len(self._xref_history) > HISTORY:
+            del self._xref_history[next(iter(self._xref_history))]
         return dg
+
+    def _remember(self, agent: str, dg: Datagram) -> None:
+        h = self.history[agent]
+        h[dg.cycle] = dg
+        if len(h) > HISTORY:
+            del h[min(h)]
 
     # ------------------------------------------------------------------------- phase 2
     def receive(self, received: Iterable[Datagram], now: float) -> None:
@@ -220,6 +254,23 @@ class CooperativeAgent:
             else:
                 self.latest[s] = dg
                 self.arrival[s] = now
+                self._remember(s, dg)
+
+    def _fusion_set(self, own: Datagram, rec: AgentRecord) -> tuple[list[Datagram], np.ndarray]:
+        """The datagrams to fuse, in team order, and the reference ``xbar_t`` to weigh them
+        with (module docstring: delay-consistent fusion)."""
+        latest = self.latest
+        if self.config.fusion == "consistent":
+            hist = self.history
+            peers = [hist[p] for p in self.peers]
+            for c in reversed(hist[self.name]):  # own cycles, newest first
+                if all(c in h for h in peers):
+                    rec.fusion_cycle, rec.fusion_age = c, own.cycle - c
+                    return [hist[a][c] for a in self.team], self._xref_history[c]
+            self.fusion_fallbacks += 1  # e.g. the first cycles over a lossy link
+        team = [own if i == self.index else latest[a] for i, a in enumerate(self.team)]
+        rec.fusion_age = max(0, own.cycle - min(dg.cycle for dg in team))
+        return team, rec.view.xdot_ref
 
     def act(self, obs, received: Iterable[Datagram] | Mapping[str, Datagram],
             now: float) -> np.ndarray:
@@ -247,8 +298,7 @@ class CooperativeAgent:
         if self.stopped or missing:
             self.record = rec
             return np.zeros(8)
-        latest = self.latest
-        team = [own if i == self.index else latest[a] for i, a in enumerate(self.team)]
+        team, xref = self._fusion_set(own, rec)
         n = len(team)
         X = np.empty((n, 6))
         c = np.empty(n)
@@ -262,13 +312,12 @@ class CooperativeAgent:
         view = rec.view
         mu0 = self.config.mu0
         if identity and xw is None:  # the common case: eq. 18 returns the fused twist itself
-            e, mu, xhat = _core.fuse_and_weigh(view.xdot_ref, X, self._mode, mu0, self._leader,
-                                               c)
+            e, mu, xhat = _core.fuse_and_weigh(xref, X, self._mode, mu0, self._leader, c)
             refs = np.empty((n, 6))
             refs[:] = xhat
             step = CooperativeStep(e, mu, xhat, xhat.copy(), refs)
         else:
-            step = _core.cooperative_step(view.xdot_ref, X, [dg.motion_space for dg in team],
+            step = _core.cooperative_step(xref, X, [dg.motion_space for dg in team],
                                           self._mode, mu0, self._leader, c, xw)
         ref = step.references[self.index]
         rec.cooperating, rec.xdot_team, rec.step = True, X, step

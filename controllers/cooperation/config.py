@@ -20,7 +20,10 @@ from typing import Any
 
 from controllers.tpik import SolverSettings
 
-__all__ = ["DEFAULT_CONFIG", "ControllerConfig", "load_config"]
+__all__ = ["DEFAULT_CONFIG", "FUSIONS", "ControllerConfig", "load_config"]
+
+#: The fusion rules of :attr:`ControllerConfig.fusion`.
+FUSIONS = ("consistent", "latest")
 
 
 def _frozen_params(params: Mapping[str, Mapping[str, Any]] | None) -> dict:
@@ -38,6 +41,10 @@ class ControllerConfig:
         timeout: silence [s] after which an agent stops cooperating (section 4): 20 cycles.
         arm_agreement: Algorithm 1 across agents (:mod:`~controllers.cooperation.arm_agreement`;
             False: Algorithm 2 exactly as the paper states it).
+        fusion: ``"consistent"``: fuse the newest control cycle held from every agent, so
+            agents with the same data agree bitwise under delay and loss; ``"latest"``: the
+            agent's own current datagram with each peer's latest, the paper's rule as stated
+            (:mod:`~controllers.cooperation.agent`). Equal on an ideal channel.
         squeeze: eq. 20 request speed [m/s]: > 0 squeezes the object (from each grasp toward
             the object centre), < 0 stretches it, 0 no request.
         hold_gain: gain [1/s] of the optional arm joint-position hold below the kinematic
@@ -46,18 +53,23 @@ class ControllerConfig:
             and TPIK 2 (the arm against the measured base) of Algorithm 1 (line 12).
         task_params: per-task constructor overrides, e.g. ``{"obstacle_avoidance":
             {"d_min": 0.15}}`` (:func:`controllers.youbot.youbot_tasks`).
+        level_regularization: per-level ``lam``/``theta`` overrides of every solve, e.g.
+            ``{"manipulability": {"theta": 3e-4, "lam": 9e-8}}``
+            (:func:`controllers.youbot.level_regularization`; ``docs/tpik.md`` section 4.1).
         vehicle_period: Algorithm 1's multi-rate option.
     """
 
     mu0: float = 0.01
     timeout: float = 0.2
     arm_agreement: bool = True
+    fusion: str = "consistent"
     squeeze: float = 0.0
     hold_gain: float = 0.0
     am: SolverSettings = SolverSettings(theta=1e-2, eta=10.0)
     tpik1: SolverSettings = SolverSettings(theta=1e-2, eta=10.0)
     tpik2: SolverSettings = SolverSettings(theta=1e-3, eta=10.0)
     task_params: dict = field(default_factory=dict)
+    level_regularization: dict = field(default_factory=dict)
     vehicle_period: int = 1
 
     def __post_init__(self) -> None:
@@ -77,11 +89,17 @@ class ControllerConfig:
                                  f", got {getattr(self, key)!r}")
             put(self, key, v)
         put(self, "arm_agreement", bool(self.arm_agreement))
+        if self.fusion not in FUSIONS:
+            raise ValueError(f"fusion: expected one of {FUSIONS}, got {self.fusion!r}")
         for key in ("am", "tpik1", "tpik2"):
             if not isinstance(getattr(self, key), SolverSettings):
                 raise ValueError(f"{key}: expected a SolverSettings, got "
                                  f"{type(getattr(self, key)).__name__}")
         put(self, "task_params", _frozen_params(self.task_params))
+        from controllers.youbot.actions import level_regularization
+
+        level_regularization(self.level_regularization)  # ValueError naming what is wrong
+        put(self, "level_regularization", _frozen_params(self.level_regularization))
         if int(self.vehicle_period) != self.vehicle_period or self.vehicle_period < 1:
             raise ValueError(f"vehicle_period: a positive integer, got {self.vehicle_period!r}")
 
@@ -97,6 +115,7 @@ class ControllerConfig:
         """Plain JSON-able values (the file format of :func:`load_config`)."""
         out = dataclasses.asdict(self)
         out["task_params"] = {k: dict(v) for k, v in self.task_params.items()}
+        out["level_regularization"] = {k: dict(v) for k, v in self.level_regularization.items()}
         return out
 
     @classmethod

@@ -44,12 +44,14 @@ class CycleDiagnostics:
     tool_velocity_mismatch: float   # largest ||tool_twist_cmd_i - tool_twist_cmd_j||
     xdot_arm: np.ndarray            # (6,)   the twist the arms tracked (TPIK 2): the arm
     #                                        agreement's, else xdot_coop
+    fusion_age: np.ndarray          # (N,)   cycles between now and the oldest datagram each
+    #                                        agent fused (0 on an ideal channel)
 
     @classmethod
     def empty(cls, n: int) -> CycleDiagnostics:
         z = np.zeros
         return cls(0.0, z(6), z((n, 6)), z(6), z(n), z(n), z(n), z(n), z(n), z(n), z(n),
-                   z((n, 6)), np.zeros(n, dtype=bool), z((n, 6)), z(6), 0.0, z(6))
+                   z((n, 6)), np.zeros(n, dtype=bool), z((n, 6)), z(6), 0.0, z(6), z(n))
 
 
 def diagnose(records: Sequence[AgentRecord], kind: str, mu0: float) -> CycleDiagnostics:
@@ -69,6 +71,7 @@ def diagnose(records: Sequence[AgentRecord], kind: str, mu0: float) -> CycleDiag
     manip = np.empty(n)
     margin = np.empty(n)
     coop = np.zeros(n, dtype=bool)
+    age = np.zeros(n)
     y = np.empty(8)
     for i, r in enumerate(records):
         J, cmd = r.tool_jacobian, r.command
@@ -81,6 +84,7 @@ def diagnose(records: Sequence[AgentRecord], kind: str, mu0: float) -> CycleDiag
         manip[i] = r.manipulability
         margin[i] = r.joint_limit_margin
         coop[i] = r.cooperating if kind == "cooperative" else not r.stopped
+        age[i] = r.fusion_age
     mismatch = _core.tool_velocity_mismatch(T)
     step = next((r.step for r in records if r.cooperating and r.step is not None), None)
     if kind == "cooperative" and step is not None:
@@ -102,4 +106,4 @@ def diagnose(records: Sequence[AgentRecord], kind: str, mu0: float) -> CycleDiag
         xcoop, xarm = xhat.copy(), xhat.copy()
     return CycleDiagnostics(records[0].time, xref, X, xcoop, mu, e, act[0].copy(),
                             act[1].copy(), act[2].copy(), manip, margin, T, coop, S, xhat,
-                            mismatch, xarm)
+                            mismatch, xarm, age)

@@ -60,7 +60,7 @@ class LevelData(NamedTuple):
     """One priority level: stacked activations, Jacobian and reference rate of its tasks.
 
     ``lam``/``theta`` override the solver-wide regularization for this level (None: use the
-    solver's), e.g. the manipulability level uses ``lam=1e-6, theta=1e-4``."""
+    solver's), e.g. the manipulability level uses ``lam=1e-8, theta=1e-4``."""
 
     activation: np.ndarray  # (m,) diagonal of A_k, entries in [0, 1]
     jacobian: np.ndarray  # (m, n)
@@ -163,7 +163,7 @@ class TPIKSolver:
         damping_level: run the final ``(I, I, 0)`` level.
         velocity_limits: None or (n,) positive bounds: the ``Sat`` budget.
         level_lams, level_thetas: None or one value per level (None entries: use lam/theta),
-            e.g. the manipulability level's ``1e-6`` / ``1e-4``.
+            e.g. the manipulability level's ``1e-8`` / ``1e-4``.
         backend: ``"compiled"`` (numba kernel, default) or ``"reference"`` (numpy).
 
     :meth:`solve` takes the stacked activations ``a`` (R,), Jacobians ``J`` (R, n) and reference

@@ -10,6 +10,7 @@
 """
 
 from controllers.youbot.actions import (
+    level_regularization,
     make_action_ac,
     make_action_am,
     make_cooperative_hierarchy,
@@ -30,6 +31,7 @@ __all__ = [
     "ReachTPIKPolicy",
     "YouBotKinematics",
     "YouBotState",
+    "level_regularization",
     "make_action_ac",
     "make_action_am",
     "make_cooperative_hierarchy",

@@ -12,6 +12,7 @@ unified hierarchies of the YouBot tasks (``docs/tpik.md`` sections 5-6).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 from controllers.tpik import Action, Level, Task, TaskHierarchy
@@ -33,6 +34,7 @@ __all__ = [
     "MANIPULABILITY_LAM",
     "MANIPULABILITY_THETA",
     "UNIFIED_LEVELS",
+    "level_regularization",
     "make_action_ac",
     "make_action_am",
     "make_cooperative_hierarchy",
@@ -41,8 +43,10 @@ __all__ = [
 ]
 
 #: Regularization of the manipulability level (``docs/tpik.md`` section 4): its gradient row
-#: is small (mu ~ 0.01), so its singular values are far below the default theta.
-MANIPULABILITY_LAM = 1e-6
+#: is small (|dmu/dq|^2 ~ 1e-4), so its band is theta = 1e-4; lam = theta^2 as on every other
+#: level, since a larger lam switches the level on within the last few percent of its band
+#: (the output's jumps of ``docs/results/continuity.md``).
+MANIPULABILITY_LAM = 1e-8
 MANIPULABILITY_THETA = 1e-4
 
 # ---------------------------------------------------------------------------------------------
@@ -87,14 +91,38 @@ def youbot_tasks(max_obstacles: int = 1, task_params: Mapping[str, Mapping] | No
     return tasks
 
 
-def _levels_for(names: Sequence[str], tasks: Mapping[str, Task]) -> list[Level]:
-    out = []
-    for n in names:
-        if n == "manipulability":
-            out.append(Level(n, tasks[n], lam=MANIPULABILITY_LAM, theta=MANIPULABILITY_THETA))
-        else:
-            out.append(Level(n, tasks[n]))
+def level_regularization(overrides: Mapping[str, Mapping] | None = None
+                         ) -> dict[str, tuple[float | None, float | None]]:
+    """Per-level ``(lam, theta)`` of the YouBot hierarchies: the manipulability level's
+    (:data:`MANIPULABILITY_LAM`, :data:`MANIPULABILITY_THETA`), every other level the solver's
+    (None); ``overrides`` maps a level name to ``{"lam": ..., "theta": ...}`` (either key).
+    Unknown level names or keys and bad values raise ValueError naming them."""
+    out: dict[str, tuple[float | None, float | None]] = {n: (None, None) for n in UNIFIED_LEVELS
+                                                         + ("constrained_tool_velocity",)}
+    out["manipulability"] = (MANIPULABILITY_LAM, MANIPULABILITY_THETA)
+    for name, kw in (overrides or {}).items():
+        if name not in out:
+            raise ValueError(f"level_regularization: unknown level {name!r}; known: "
+                             f"{sorted(out)}")
+        lam0, theta0 = out[name]
+        need = {"lam", "theta"} if lam0 is None else set()
+        if not isinstance(kw, Mapping) or not kw or set(kw) - {"lam", "theta"} \
+                or need - set(kw):
+            raise ValueError(f"level_regularization[{name!r}]: expected a mapping with "
+                             f"{'both ' if need else ''}'lam' and{'' if need else '/or'} "
+                             f"'theta', got {kw!r}")
+        lam, theta = float(kw.get("lam", lam0)), float(kw.get("theta", theta0))
+        if not (math.isfinite(lam) and lam >= 0.0 and math.isfinite(theta) and theta > 0.0):
+            raise ValueError(f"level_regularization[{name!r}]: need lam >= 0 and theta > 0, "
+                             f"got {lam}, {theta}")
+        out[name] = (lam, theta)
     return out
+
+
+def _levels_for(names: Sequence[str], tasks: Mapping[str, Task],
+                regularization: Mapping[str, Mapping] | None = None) -> list[Level]:
+    reg = level_regularization(regularization)
+    return [Level(n, tasks[n], lam=reg[n][0], theta=reg[n][1]) for n in names]
 
 
 def make_youbot_hierarchy(max_obstacles: int = 1, initial: str = "Am",
@@ -117,13 +145,16 @@ two tool-velocity levels."""
 
 
 def make_cooperative_hierarchy(max_obstacles: int = 1,
-                               task_params: Mapping[str, Mapping] | None = None
+                               task_params: Mapping[str, Mapping] | None = None,
+                               level_regularization: Mapping[str, Mapping] | None = None
                                ) -> TaskHierarchy:
     """The unified hierarchy of one cooperating YouBot (section 3.2): actions ``Am_velocity``
-    (Algorithm 2 line 2) and ``Ac`` (line 12) over :data:`COOPERATIVE_LEVELS`."""
+    (Algorithm 2 line 2) and ``Ac`` (line 12) over :data:`COOPERATIVE_LEVELS`
+    (``level_regularization``: per-level ``lam``/``theta`` overrides,
+    :func:`level_regularization`)."""
     tasks = youbot_tasks(max_obstacles, task_params)
     tasks = {n: tasks[n] for n in COOPERATIVE_LEVELS}
-    return TaskHierarchy(_levels_for(COOPERATIVE_LEVELS, tasks),
+    return TaskHierarchy(_levels_for(COOPERATIVE_LEVELS, tasks, level_regularization),
                          [Action("Am_velocity", AM_VELOCITY_LEVELS), Action("Ac", AC_LEVELS)])
 
 

@@ -39,6 +39,8 @@ class CooperativeYouBotTPIK:
     Args:
         max_obstacles: K obstacle slots of the observation.
         task_params: per-task constructor overrides (:func:`controllers.youbot.youbot_tasks`).
+        level_regularization: per-level ``lam``/``theta`` overrides
+            (:func:`controllers.youbot.level_regularization`).
         am, tpik1, tpik2: the regularization of the Am solve, of TPIK 1 and of TPIK 2 of
             Algorithm 1 (:class:`controllers.tpik.SolverSettings`; None: its defaults).
         velocity_limits: None or the (8,) velocity budget of every solve.
@@ -50,6 +52,7 @@ class CooperativeYouBotTPIK:
     """
 
     def __init__(self, max_obstacles: int, *, task_params: Mapping[str, Mapping] | None = None,
+                 level_regularization: Mapping[str, Mapping] | None = None,
                  am: SolverSettings | None = None, tpik1: SolverSettings | None = None,
                  tpik2: SolverSettings | None = None, velocity_limits=None,
                  vehicle_period: int = 1) -> None:
@@ -57,7 +60,8 @@ class CooperativeYouBotTPIK:
         self.max_obstacles = int(max_obstacles)
         self.kinematics = YouBotKinematics()
         self.state = YouBotState(self.kinematics, max_obstacles=self.max_obstacles)
-        self.hierarchy = make_cooperative_hierarchy(self.max_obstacles, task_params=task_params)
+        self.hierarchy = make_cooperative_hierarchy(self.max_obstacles, task_params=task_params,
+                                                    level_regularization=level_regularization)
         limits = {"velocity_limits": velocity_limits}
         self.am_solver = self.hierarchy.make_solver("Am_velocity", **am.kwargs(), **limits)
         self.coordination = VehicleArmCoordination.for_action(

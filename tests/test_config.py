@@ -1,0 +1,67 @@
+"""ControllerConfig: the file format, the errors that name what is wrong, and the per-level
+regularization reaching the solvers."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from controllers import ControllerConfig
+from controllers.cooperation.config import DEFAULT_CONFIG, load_config
+from controllers.tpik import SolverSettings
+from controllers.youbot import CooperativeYouBotTPIK, level_regularization
+from controllers.youbot.actions import MANIPULABILITY_LAM, MANIPULABILITY_THETA
+
+
+def test_round_trip_through_a_file(tmp_path):
+    cfg = ControllerConfig(mu0=0.3, tpik2=SolverSettings(theta=1e-3, eta=0.0),
+                           task_params={"obstacle_avoidance": {"d_min": 0.15}},
+                           level_regularization={"manipulability": {"theta": 3e-4,
+                                                                    "lam": 9e-8}})
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(cfg.to_dict()))
+    assert load_config(path) == cfg
+    assert load_config(None) is DEFAULT_CONFIG
+    assert load_config({"mu0": 0.3}).mu0 == 0.3
+
+
+@pytest.mark.parametrize("data, match", [
+    ({"mu": 0.3}, "unknown key 'mu'"),
+    ({"mu0": -1}, "mu0"),
+    ({"tpik2": {"thetaa": 1}}, "tpik2: unknown key 'thetaa'"),
+    ({"task_params": {"obstacle": {}}}, "obstacle"),
+    ({"level_regularization": {"manip": {"lam": 1e-8}}}, "unknown level 'manip'"),
+    ({"level_regularization": {"joint_limits": {"lam": 1e-4}}}, "both 'lam' and 'theta'"),
+    ({"level_regularization": {"manipulability": {"theta": 0.0}}}, "theta > 0"),
+])
+def test_errors_name_the_key(data, match):
+    with pytest.raises(ValueError, match=match):
+        load_config(data)
+
+
+def test_missing_or_broken_file_is_a_clear_error(tmp_path):
+    with pytest.raises(ValueError, match="no such file"):
+        load_config(tmp_path / "nope.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{mu0: 1}")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        load_config(bad)
+
+
+def test_level_regularization_reaches_every_solve():
+    assert level_regularization()["manipulability"] == (MANIPULABILITY_LAM,
+                                                         MANIPULABILITY_THETA)
+    assert MANIPULABILITY_LAM == pytest.approx(MANIPULABILITY_THETA**2)  # docs/tpik.md 4.1
+    t = CooperativeYouBotTPIK(2, level_regularization={"manipulability": {"theta": 3e-4,
+                                                                          "lam": 9e-8},
+                                                       "joint_limits": {"lam": 0.0,
+                                                                        "theta": 0.05}})
+    for solver in (t.am_solver, t.coordination.tpik1, t.coordination.tpik2):
+        assert 9e-8 in solver.level_lams and 3e-4 in solver.level_thetas
+        assert 0.0 in solver.level_lams and 0.05 in solver.level_thetas
+    am = t.hierarchy.stack("Am_velocity")
+    names = list(am.level_names)
+    assert am.level_lams[names.index("manipulability")] == 9e-8
+    assert am.level_thetas[names.index("manipulability")] == 3e-4
+    assert am.level_lams[names.index("tool_velocity")] is None  # the solver's own
