@@ -218,23 +218,44 @@ of the base plus the radius) makes the ensemble deviate toward the object side, 
 paper's Fig. 8."""
 
 
+#: Smallest distance [m] at the start between the obstacle's surface and any base centre: the
+#: base's half diagonal (0.34 m) and more than the obstacle task's band (0.35 m), so that no robot
+#: starts inside its activation band.
+START_CLEARANCE = 0.8
+
+
 def default_obstacles(base_xy_near: np.ndarray, goal: np.ndarray,
                       radius: float = DEFAULT_OBSTACLE_RADIUS, fraction: float = 0.5,
                       lateral: float = 0.0,
-                      outward: float = DEFAULT_OBSTACLE_OUTWARD) -> np.ndarray:
+                      outward: float = DEFAULT_OBSTACLE_OUTWARD,
+                      bases_xy: np.ndarray | None = None) -> np.ndarray:
     """One cylinder on the straight path of the named agent's base toward the goal.
 
     The ensemble translating straight from the start to the goal moves every base by the same
     displacement, so the obstacle is put at ``fraction`` of that path, shifted ``lateral`` m
     sideways of it (along the path's left normal) and ``outward`` m away from the object's start
     (the origin), see :data:`DEFAULT_OBSTACLE_OUTWARD`.
+
+    ``bases_xy`` (N, 2): every base's start; the cylinder is then moved further along the path
+    until its surface is at least :data:`START_CLEARANCE` from each of them. With three or
+    more robots another base can stand on the named one's path (the radial layout puts two
+    bases on one line for N = 3), so the cylinder may lie on several robots' ways.
     """
     start = np.asarray(base_xy_near, dtype=np.float64)
     end = start + np.asarray(goal[:2], dtype=np.float64)  # object starts at the origin
     d = end - start
-    n = np.array([-d[1], d[0]]) / max(np.hypot(*d), 1e-9)
+    length = max(float(np.hypot(*d)), 1e-9)
+    n = np.array([-d[1], d[0]]) / length
     away = n if float(n @ start) >= 0.0 else -n
-    c = start + fraction * d + lateral * n + outward * away
+    offset = lateral * n + outward * away
+    f = float(fraction)
+    if bases_xy is not None:
+        others = np.asarray(bases_xy, dtype=np.float64).reshape(-1, 2)
+        step = 0.01 / length  # 1 cm along the path
+        while f < 1.0 and np.min(np.hypot(*(others - (start + f * d + offset)).T)) \
+                < radius + START_CLEARANCE:
+            f += step
+    c = start + f * d + offset
     return np.array([[c[0], c[1], radius]])
 
 

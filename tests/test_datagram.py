@@ -16,18 +16,20 @@ from controllers.cooperation._core import IDENTITY6
 from controllers.cooperation.datagram import HEADER, MAX_SIZE, VERSION
 
 
-def sample(k: int = 1, *, identity: bool = False, seed: int = 0) -> Datagram:
+def sample(k: int = 1, *, identity: bool = False, seed: int = 0, wrench: bool = True
+           ) -> Datagram:
     g = np.random.default_rng(seed)
     H = IDENTITY6 if identity else np.diag([1.0, 1, 1, 1, 1, 0])
     arm = None if k == 0 else (g.normal(size=(k, 6)), g.normal(size=k))
     return Datagram("youbot_b", 41, 40, 0.4, g.normal(size=6), H, -0.3, g.normal(size=6),
-                    True, arm)
+                    True, arm, g.normal(size=6) if wrench else None)
 
 
 @pytest.mark.parametrize("k", [0, 1, 3, 6])
 @pytest.mark.parametrize("identity", [True, False])
-def test_bytes_round_trip_is_exact(k, identity):
-    d = sample(k, identity=identity)
+@pytest.mark.parametrize("wrench", [True, False])
+def test_bytes_round_trip_is_exact(k, identity, wrench):
+    d = sample(k, identity=identity, wrench=wrench)
     b = d.to_bytes()
     assert len(b) == HEADER + 56 * k
     e = Datagram.from_bytes(b)
@@ -41,6 +43,10 @@ def test_bytes_round_trip_is_exact(k, identity):
             np.testing.assert_array_equal(x, y)
     else:
         assert e.arm_constraint is None
+    if wrench:
+        np.testing.assert_array_equal(e.wrench, d.wrench)
+    else:
+        assert e.wrench is None and d.wrench is None
     assert e.to_bytes() == b
     assert (e.motion_space is IDENTITY6) == identity
 
@@ -56,7 +62,10 @@ def test_the_layout_is_the_documented_one():
     np.testing.assert_array_equal(np.frombuffer(b, "<f8", 6, 44), d.xdot)
     np.testing.assert_array_equal(np.frombuffer(b, "<f8", 6, 92), d.wrench_request)
     np.testing.assert_array_equal(np.frombuffer(b, "<f8", 36, 140).reshape(6, 6), d.motion_space)
-    assert b[428] == 1
+    np.testing.assert_array_equal(np.frombuffer(b, "<f8", 6, 428), d.wrench)
+    assert b[3] == 1 | 4  # cooperating, a wrench reading
+    assert b[476] == 1 and HEADER == 477
+    np.testing.assert_array_equal(np.frombuffer(b, "<f8", 6, 477), d.arm_constraint[0][0])
 
 
 def test_a_message_cannot_change_in_flight():
@@ -82,6 +91,7 @@ def test_a_message_cannot_change_in_flight():
     ({"arm_constraint": (np.zeros((7, 6)), np.zeros(7))}, "arm_constraint"),
     ({"arm_constraint": (np.zeros((1, 6)), np.zeros(2))}, "arm_constraint"),
     ({"arm_constraint": np.zeros(6)}, "arm_constraint"),
+    ({"wrench": np.zeros(3)}, "wrench"), ({"wrench": [0, 0, 0, 0, np.inf, 0]}, "NaN"),
 ])
 def test_bad_fields_are_refused_by_name(kwargs, match):
     args = dict(sender="youbot_a", seq=1, cycle=1, send_time=0.0, xdot=np.zeros(6),
@@ -111,7 +121,7 @@ def test_corrupt_bytes_are_refused_with_a_reason():
     with pytest.raises(DatagramError, match="truncated"):
         Datagram.from_bytes(short)
     many = bytearray(b)
-    many[428] = 7
+    many[476] = 7
     with pytest.raises(DatagramError, match="rows"):
         Datagram.from_bytes(bytes(many))
     nan = bytearray(b)
@@ -126,6 +136,10 @@ def test_corrupt_bytes_are_refused_with_a_reason():
     noname[4:20] = b"\0" * 16
     with pytest.raises(DatagramError, match="name"):
         Datagram.from_bytes(bytes(noname))
+    hidden = bytearray(b)
+    hidden[3] &= ~4  # a wrench in the bytes but no flag for it
+    with pytest.raises(DatagramError, match="wrench"):
+        Datagram.from_bytes(bytes(hidden))
 
 
 def test_random_bytes_and_mutations_never_decode_silently_wrong():

@@ -16,6 +16,7 @@ from controllers.cooperation import (
     ObservationParser,
 )
 from controllers.cooperation._core import IDENTITY6
+from controllers.cooperation.monitor import FaultDetection
 from coop_env.layout import transport_layout
 
 DT = 0.01
@@ -55,8 +56,11 @@ class LinearTPIK:
 
 
 def make_team(names, Js, biases, **kw):
+    # the stand-in layer is fed one constant observation: the fault monitor would (rightly)
+    # call that a frozen sensor, so it is off here (tests/test_faults.py tests it)
     config = ControllerConfig(mu0=kw.pop("mu0", 0.1), arm_agreement=False,
-                              timeout=kw.pop("timeout", 0.2))
+                              timeout=kw.pop("timeout", 0.2),
+                              fault_detection=FaultDetection(enabled=False))
     return [CooperativeAgent(name, names, LinearTPIK(J, b), IX, config=config, **kw)
             for name, J, b in zip(names, Js, biases, strict=True)]
 

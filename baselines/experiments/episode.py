@@ -74,12 +74,14 @@ def make_env(scenario: str, *, n_agents: int = 2, randomize: bool = False,
 
 
 def run_episode(env, policy, *, seed: int, record_trace: bool = False, video=None,
-                progress: bool = False) -> tuple[dict, dict | None]:
+                progress: bool = False, faults=()) -> tuple[dict, dict | None]:
     """Run one episode of ``policy`` on ``env`` from ``env.reset(seed=seed)``.
 
     ``video``: an object with ``capture()`` (called after the reset and after every cycle),
-    e.g. :class:`baselines.experiments.video.VideoRecorder`. Returns ``(metrics, trace)``
-    (``trace`` is None unless ``record_trace``)."""
+    e.g. :class:`baselines.experiments.video.VideoRecorder`. ``faults``:
+    :class:`baselines.experiments.faults.Fault` to inject; the metrics then carry
+    ``"fault_reaction"`` (:meth:`~baselines.experiments.faults.FaultInjector.report`).
+    Returns ``(metrics, trace)`` (``trace`` is None unless ``record_trace``)."""
     u = env.unwrapped
     agents = list(u.possible_agents)
     ix = u.obs_index
@@ -91,6 +93,13 @@ def run_episode(env, policy, *, seed: int, record_trace: bool = False, video=Non
     metrics = EpisodeMetrics(agents, u.scenario, obs[agents[0]][ix["object_pos"]], goal,
                              1.0 / float(u.control_hz))
     trace = TraceRecorder(agents, ix) if record_trace else None
+    injector = None
+    if faults:
+        from baselines.experiments.faults import FaultInjector
+
+        injector = FaultInjector(faults, agents, policy)
+    dt = 1.0 / float(u.control_hz)
+    cycle = 0
     end_reason = "max_cycles"
     bar = None
     if progress:
@@ -101,9 +110,18 @@ def run_episode(env, policy, *, seed: int, record_trace: bool = False, video=Non
     try:
         while env.agents:
             o_prev = obs
-            actions = policy.act(obs)
+            t = cycle * dt
+            if injector is None:
+                actions = policy.act(obs)
+                executed = actions
+            else:
+                actions = policy.act(injector.observations(obs, t))
+                executed = injector.actions(actions, t)
             d = policy.diagnostics
-            obs, _, term, trunc, infos = env.step(actions)
+            obs, _, term, trunc, infos = env.step(executed)
+            cycle += 1
+            if injector is not None:
+                injector.observe(t, actions, infos)
             if video is not None:
                 video.capture()
             if bar is not None:
@@ -117,5 +135,7 @@ def run_episode(env, policy, *, seed: int, record_trace: bool = False, video=Non
         if bar is not None:
             bar.close()
     result = metrics.finish(end_reason, bool(getattr(policy, "stopped", False)), seed)
+    if injector is not None:
+        result["fault_reaction"] = injector.report()
     arrays = None if trace is None else trace.arrays(u.obstacles, goal)
     return result, arrays

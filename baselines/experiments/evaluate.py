@@ -42,12 +42,14 @@ def evaluate(scenario: str, policy_spec: str, episodes: int = 1, seed: int = 0, 
              base_time_constant: float | None = None, base_noise: float | None = None,
              max_cycles: int | None = None, record_trace: bool = False,
              video_path: str | Path | None = None, progress: bool = True,
-             env_kwargs: dict | None = None, policy_kwargs: dict | None = None) -> dict:
+             env_kwargs: dict | None = None, policy_kwargs: dict | None = None,
+             faults: Sequence[str] = ()) -> dict:
     """Evaluate ``policy_spec`` on ``episodes`` episodes of ``scenario`` (seeds ``seed + k``).
 
     Returns ``{"episodes": [metrics...], "summary": summarize(...)}``, plus ``"trace"`` (the
     first episode's) when ``record_trace``. ``video_path``: an MP4 of the first episode
-    (:class:`baselines.experiments.video.VideoRecorder`)."""
+    (:class:`baselines.experiments.video.VideoRecorder`). ``faults``: fault specs injected in
+    every episode (:mod:`baselines.experiments.faults`)."""
     if int(episodes) != episodes or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     env_kwargs = dict(env_kwargs or {})
@@ -74,6 +76,9 @@ def evaluate(scenario: str, policy_spec: str, episodes: int = 1, seed: int = 0, 
         kw["channel_timeout"] = channel_timeout
     kw.setdefault("seed", int(seed))
     policy = make_policy(policy_spec, env, **kw)
+    from baselines.experiments.faults import parse_fault
+
+    parsed = [parse_fault(f, list(env.unwrapped.possible_agents)) for f in faults]
     results = []
     trace = None
     it = range(int(episodes))
@@ -93,7 +98,7 @@ def evaluate(scenario: str, policy_spec: str, episodes: int = 1, seed: int = 0, 
             try:
                 metrics, tr = run_episode(env, policy, seed=int(seed) + k,
                                           record_trace=record_trace and k == 0, video=video,
-                                          progress=progress)
+                                          progress=progress, faults=parsed)
             finally:
                 if video is not None:
                     video.close()
@@ -140,6 +145,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trace", default=None, help="write the first episode's trace (.npz)")
     p.add_argument("--plots", default=None, help="draw Fig. 6 / Fig. 8 panels into this folder")
     p.add_argument("--video", default=None, help="MP4 of the first episode")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault, repeatable: base-stall:AGENT@T, "
+                        "arm-stall:AGENT:JOINT@T, link-down:AGENT@T[+D], "
+                        "sensor-freeze:AGENT@T[+D] (seconds); the JSON reports the reaction")
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -189,7 +198,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             base_time_constant=args.base_time_constant, base_noise=args.base_noise,
             max_cycles=args.max_cycles, record_trace=bool(args.trace or args.plots),
             video_path=args.video, progress=not args.no_progress,
-            policy_kwargs=policy_kwargs,
+            policy_kwargs=policy_kwargs, faults=args.fault,
             env_kwargs=({"reference_accel": tuple(args.reference_accel)}
                         if args.reference_accel else None))
     except ValueError as exc:

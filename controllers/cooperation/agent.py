@@ -36,8 +36,10 @@ agent's own current datagram with the latest one of each peer.
 
 Safe stop: before the agent has heard from every peer, and for good once any peer has been
 silent for longer than the time-out (the agent's own clock: since the latest datagram from that
-peer arrived, or since :meth:`CooperativeAgent.reset`) or announced its stop, :meth:`act`
-returns zero velocities; :attr:`CooperativeAgent.record` says why.
+peer arrived, or since :meth:`CooperativeAgent.reset`) or announced its stop, or once the
+agent's own fault monitor sees a base or arm joint not answering its commands or a frozen
+sensor (:mod:`~controllers.cooperation.monitor`), :meth:`act` returns zero velocities;
+:attr:`CooperativeAgent.record` says why.
 
 The robot's kinematic layer is injected (``tpik``): an object with ``observe(view)``,
 ``solve_am() -> ydot``, ``tool_jacobian``, ``solve_ac(xtilde, xtilde_arm=None) -> ydot``,
@@ -56,6 +58,8 @@ from controllers.cooperation import _core
 from controllers.cooperation._core import WEIGHTINGS, CooperativeStep
 from controllers.cooperation.config import DEFAULT_CONFIG, ControllerConfig
 from controllers.cooperation.datagram import Datagram
+from controllers.cooperation.force import ForceRegulator
+from controllers.cooperation.monitor import FaultMonitor
 from controllers.cooperation.view import AgentObservation, ObservationParser
 
 __all__ = ["HISTORY", "HOLD_BAND", "AgentRecord", "CooperativeAgent", "JointHold",
@@ -88,6 +92,7 @@ class AgentRecord:
     stopped: bool = False
     timed_out: tuple[str, ...] = ()
     peer_stopped: tuple[str, ...] = ()
+    fault: str | None = None  # what this agent's fault monitor saw (it then stopped)
     waiting_for: tuple[str, ...] = ()
     xdot_team: np.ndarray | None = None  # (N, 6) the fused agents' xdot, team order
     step: CooperativeStep | None = None
@@ -178,6 +183,8 @@ class CooperativeAgent:
             raise ValueError(f"dt: must be > 0, got {dt}")
         self.correction = 0.0
         self.hold = JointHold(config.hold_gain, self.dt)
+        self.regulator = ForceRegulator(config.force_regulation, self.dt)
+        self.monitor = FaultMonitor(config.fault_detection, self.dt)
         self.reset()
 
     # ------------------------------------------------------------------------- episode
@@ -197,6 +204,11 @@ class CooperativeAgent:
         self._xref_history: dict[int, np.ndarray] = {}
         self.fusion_fallbacks = 0
         self.hold.reset()
+        self.regulator.reset()
+        self.monitor.reset()
+        self.fault: str | None = None  # what the monitor saw, once it stopped the agent
+        self.fault_time: float | None = None
+        self._last_command = np.zeros(8)
         self.record: AgentRecord | None = None
         self.tpik.reset()
 
@@ -213,19 +225,24 @@ class CooperativeAgent:
         """Lines 1-5: the agent's own TPIK (Am), ``xdot_t,i = J_t,i ydot_i`` (eq. 16), ``H_i``
         (eq. 9), the eq. 20 request and the arm constraint; returns the datagram to send."""
         view = self.parser.parse(obs)
+        fault = self.monitor.check(view.qdot, view.base_vel, view.raw, self._last_command)
+        if fault is not None and not self.stopped:
+            self.stopped = True  # for good, as on a time-out; the datagram below says so
+            self.fault, self.fault_time = fault, float(now)
         rec, J = solve_alone(float(now), view, self.tpik)
         cfg = self.config
-        xw = np.zeros(6)
+        xw = self.regulator.request.copy()  # from the last fused cycle's sensor readings
         if cfg.squeeze != 0.0:
             d = view.object_pos - view.grasp_point()
             n = np.linalg.norm(d)
             if n > 1e-9:  # a grasp at the object centre has no squeeze direction
-                xw[:3] = cfg.squeeze * d / n
+                xw[:3] += cfg.squeeze * d / n
         arm = _core.arm_constraint(J, view.base_vel) if cfg.arm_agreement else None
         self._seq += 1
         self._cycle += 1
         dg = Datagram(self.name, self._seq, self._cycle, float(now), rec.xdot_noncoop,
-                      _core.motion_space(J), self.correction, xw, not self.stopped, arm)
+                      _core.motion_space(J), self.correction, xw, not self.stopped, arm,
+                      view.wrist_wrench_world())
         self._own = (obs, rec, dg)
         self._remember(self.name, dg)
         self._xref_history[dg.cycle] = view.xdot_ref
@@ -294,12 +311,18 @@ class CooperativeAgent:
             self.stopped = True  # the paper stops the cooperation; it does not resume
         missing = tuple(p for p in self.peers if p not in self.latest)
         rec.stopped = self.stopped
+        rec.fault = self.fault
         rec.timed_out, rec.peer_stopped, rec.waiting_for = lost, peer_stopped, missing
         if self.stopped or missing:
             self.record = rec
+            self._last_command = np.zeros(8)
             return np.zeros(8)
         team, xref = self._fusion_set(own, rec)
         n = len(team)
+        if self.config.force_regulation.enabled:
+            W = None if any(dg.wrench is None for dg in team) else \
+                np.array([dg.wrench for dg in team])
+            self.regulator.update(W, self.index)  # goes out in the next datagram
         X = np.empty((n, 6))
         c = np.empty(n)
         for i, dg in enumerate(team):
@@ -331,5 +354,7 @@ class CooperativeAgent:
             ydot = self.tpik.solve_ac(ref)
         rec.command = ydot
         self.record = rec
-        return self.hold(ydot, view.q)
+        cmd = self.hold(ydot, view.q)
+        self._last_command = cmd
+        return cmd
 

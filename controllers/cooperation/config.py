@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from controllers.cooperation.force import ForceRegulation
+from controllers.cooperation.monitor import FaultDetection
 from controllers.tpik import SolverSettings
 
 __all__ = ["DEFAULT_CONFIG", "FUSIONS", "ControllerConfig", "load_config"]
@@ -49,6 +51,10 @@ class ControllerConfig:
             the object centre), < 0 stretches it, 0 no request.
         hold_gain: gain [1/s] of the optional arm joint-position hold below the kinematic
             layer (0: off).
+        force_regulation: eq. 20 driven by the wrist force/torque sensors, when the
+            environment has them (:mod:`~controllers.cooperation.force`).
+        fault_detection: each agent's watch over its own actuators and sensors
+            (:mod:`~controllers.cooperation.monitor`).
         am, tpik1, tpik2: the regularization of the Am solve (line 2) and of TPIK 1 (the base)
             and TPIK 2 (the arm against the measured base) of Algorithm 1 (line 12).
         task_params: per-task constructor overrides, e.g. ``{"obstacle_avoidance":
@@ -65,6 +71,8 @@ class ControllerConfig:
     fusion: str = "consistent"
     squeeze: float = 0.0
     hold_gain: float = 0.0
+    force_regulation: ForceRegulation = ForceRegulation()
+    fault_detection: FaultDetection = FaultDetection()
     am: SolverSettings = SolverSettings(theta=1e-2, eta=10.0)
     tpik1: SolverSettings = SolverSettings(theta=1e-2, eta=10.0)
     tpik2: SolverSettings = SolverSettings(theta=1e-3, eta=10.0)
@@ -91,6 +99,11 @@ class ControllerConfig:
         put(self, "arm_agreement", bool(self.arm_agreement))
         if self.fusion not in FUSIONS:
             raise ValueError(f"fusion: expected one of {FUSIONS}, got {self.fusion!r}")
+        for key, kind in (("force_regulation", ForceRegulation),
+                          ("fault_detection", FaultDetection)):
+            if not isinstance(getattr(self, key), kind):
+                raise ValueError(f"{key}: expected a {kind.__name__}, got "
+                                 f"{type(getattr(self, key)).__name__}")
         for key in ("am", "tpik1", "tpik2"):
             if not isinstance(getattr(self, key), SolverSettings):
                 raise ValueError(f"{key}: expected a SolverSettings, got "
@@ -130,9 +143,8 @@ class ControllerConfig:
         for key, value in data.items():
             if key not in names:
                 raise ValueError(f"{where}: unknown key {key!r}; known: {sorted(names)}")
-            if key in ("am", "tpik1", "tpik2"):
-                kw[key] = _solver_settings(value, f"{where}: {key}",
-                                           getattr(DEFAULT_CONFIG, key))
+            if key in ("am", "tpik1", "tpik2", "force_regulation", "fault_detection"):
+                kw[key] = _settings(value, f"{where}: {key}", getattr(DEFAULT_CONFIG, key))
             elif key == "task_params":
                 kw[key] = _task_params(value, f"{where}: task_params")
             else:
@@ -147,12 +159,15 @@ DEFAULT_CONFIG = ControllerConfig()
 """The defaults (``docs/cooperation.md``)."""
 
 
-def _solver_settings(value, where: str, default: SolverSettings) -> SolverSettings:
-    if isinstance(value, SolverSettings):
+def _settings(value, where: str, default):
+    """A settings dataclass (SolverSettings, ForceRegulation) from a mapping of its fields,
+    on top of ``default``."""
+    kind = type(default)
+    if isinstance(value, kind):
         return value
+    names = {f.name for f in dataclasses.fields(kind)}
     if not isinstance(value, Mapping):
-        raise ValueError(f"{where}: expected a mapping of lam, theta, eta, damping_level")
-    names = {f.name for f in dataclasses.fields(SolverSettings)}
+        raise ValueError(f"{where}: expected a mapping of {', '.join(sorted(names))}")
     unknown = set(value) - names
     if unknown:
         raise ValueError(f"{where}: unknown key {sorted(unknown)[0]!r}; known: {sorted(names)}")

@@ -24,17 +24,22 @@ field                  type        meaning
 ``arm_constraint``     None or     ``(N_i (k, 6), c_i (k,))``: the tool twists the sender's arm
                        pair        can produce this cycle (``N_i x = c_i``), for the arm
                                    agreement (:mod:`~controllers.cooperation.arm_agreement`)
+``wrench``             None or     the sender's wrist force/torque reading ``[f; tau]``: what
+                       (6,)        its gripper applies to the object [N, N m], world frame;
+                                   None without a sensor (the internal-force regulation,
+                                   :mod:`~controllers.cooperation.force`)
 =====================  ==========  =============================================================
 
 Adding a field: add it here with a default, to :meth:`Datagram.to_bytes` and
 :meth:`Datagram.from_bytes` (this module only), and bump :data:`VERSION`.
 
-Byte layout, version 1 (little-endian; :data:`HEADER` is the fixed part)::
+Byte layout, version 2 (little-endian; :data:`HEADER` is the fixed part)::
 
     offset  size  field
     0       2     magic b"CM"
-    2       1     version (1)
-    3       1     flags: bit 0 cooperating, bit 1 motion_space is exactly the identity
+    2       1     version (2)
+    3       1     flags: bit 0 cooperating, bit 1 motion_space is exactly the identity,
+                  bit 2 a wrench reading is present
     4       16    sender, ASCII, NUL-padded
     20      4     seq (uint32)
     24      4     cycle (uint32)
@@ -43,8 +48,11 @@ Byte layout, version 1 (little-endian; :data:`HEADER` is the fixed part)::
     44      48    xdot (6 float64)
     92      48    wrench_request (6 float64)
     140     288   motion_space (36 float64, row-major)
-    428     1     k, rows of the arm constraint (0: none, at most 6)
-    429     56 k  N (k x 6 float64, row-major), then c (k float64)
+    428     48    wrench (6 float64; zeros when bit 2 is clear)
+    476     1     k, rows of the arm constraint (0: none, at most 6)
+    477     56 k  N (k x 6 float64, row-major), then c (k float64)
+
+Version 1 had no wrench (a 429-byte header); this decoder reads version 2 only and says so.
 
 Decoding checks everything (length, magic, version, flags, name, k, finiteness, the identity
 flag) and raises :class:`DatagramError` with a ``reason`` (for counting what was dropped).
@@ -63,18 +71,20 @@ from controllers.cooperation._core import IDENTITY6
 __all__ = ["HEADER", "MAX_SIZE", "VERSION", "Datagram", "DatagramError"]
 
 MAGIC = b"CM"
-VERSION = 1
+VERSION = 2
 NAME_BYTES = 16
 _IDS = struct.Struct("<2sBB16sII")  # magic, version, flags, sender, seq, cycle
-_FLOATS = 50  # send_time, log_correction, xdot (6), wrench_request (6), motion_space (36)
+# send_time, log_correction, xdot (6), wrench_request (6), motion_space (36), wrench (6)
+_FLOATS = 56
 _K_AT = _IDS.size + 8 * _FLOATS
 HEADER = _K_AT + 1
-"""Size of the fixed part (429 bytes); the arm constraint adds 56 bytes per row."""
+"""Size of the fixed part (477 bytes); the arm constraint adds 56 bytes per row."""
 MAX_ROWS = 6
 MAX_SIZE = HEADER + 56 * MAX_ROWS
 _FLAG_COOPERATING = 1
 _FLAG_IDENTITY = 2
-_KNOWN_FLAGS = _FLAG_COOPERATING | _FLAG_IDENTITY
+_FLAG_WRENCH = 4
+_KNOWN_FLAGS = _FLAG_COOPERATING | _FLAG_IDENTITY | _FLAG_WRENCH
 _U32 = 2**32
 
 
@@ -95,8 +105,9 @@ _NO_C = np.zeros(0)
 
 
 @njit(cache=True)
-def _fill_payload(out, send_time, log_correction, xdot, xw, H, N, c):
-    """Write ``[send_time, log_correction, xdot, xw, H (row-major), N (row-major), c]`` into
+def _fill_payload(out, send_time, log_correction, xdot, xw, H, wrench, N, c):
+    """Write ``[send_time, log_correction, xdot, xw, H (row-major), wrench, N (row-major), c]``
+    into
     ``out``; returns (every entry finite, xw not all zero)."""
     out[0] = send_time
     out[1] = log_correction
@@ -105,13 +116,14 @@ def _fill_payload(out, send_time, log_correction, xdot, xw, H, N, c):
         out[2 + i] = xdot[i]
         out[8 + i] = xw[i]
         any_xw = any_xw or xw[i] != 0.0
+        out[50 + i] = wrench[i]
         for j in range(6):
             out[14 + 6 * i + j] = H[i, j]
     k = N.shape[0]
     for r in range(k):
         for j in range(6):
-            out[50 + 6 * r + j] = N[r, j]
-        out[50 + 6 * k + r] = c[r]
+            out[56 + 6 * r + j] = N[r, j]
+        out[56 + 6 * k + r] = c[r]
     for v in out:
         if not math.isfinite(v):
             return False, any_xw
@@ -161,12 +173,12 @@ class Datagram:
     """
 
     __slots__ = ("sender", "seq", "cycle", "send_time", "xdot", "motion_space",
-                 "log_correction", "wrench_request", "cooperating", "arm_constraint",
+                 "log_correction", "wrench_request", "cooperating", "arm_constraint", "wrench",
                  "motion_space_is_identity", "has_wrench_request", "_payload")
 
     def __init__(self, sender: str, seq: int, cycle: int, send_time: float, xdot, motion_space,
                  log_correction: float = 0.0, wrench_request=None, cooperating: bool = True,
-                 arm_constraint: tuple | None = None) -> None:
+                 arm_constraint: tuple | None = None, wrench=None) -> None:
         put = object.__setattr__
         put(self, "sender", _check_name(sender))
         put(self, "seq", _check_u32("seq", seq))
@@ -175,6 +187,7 @@ class Datagram:
         H = _as_shaped("motion_space", motion_space, (6, 6))
         xw = _ZEROS6 if wrench_request is None else _as_shaped("wrench_request",
                                                                 wrench_request, (6,))
+        w = _ZEROS6 if wrench is None else _as_shaped("wrench", wrench, (6,))
         N, c = _NO_ROWS, _NO_C
         if arm_constraint is not None:
             try:
@@ -192,11 +205,11 @@ class Datagram:
         payload = np.empty(_FLOATS + 7 * k)
         try:
             finite, any_xw = _fill_payload(payload, float(send_time), float(log_correction),
-                                           xdot, xw, H, N, c)
+                                           xdot, xw, H, w, N, c)
         except TypeError:  # e.g. an integer array: convert once and retry
             finite, any_xw = _fill_payload(payload, float(send_time), float(log_correction),
                                            *(np.ascontiguousarray(v, dtype=np.float64)
-                                             for v in (xdot, xw, H, N, c)))
+                                             for v in (xdot, xw, H, w, N, c)))
         if not finite:
             raise ValueError("Datagram: a field contains NaN or inf")
         payload.setflags(write=False)
@@ -210,8 +223,9 @@ class Datagram:
         put(self, "motion_space", IDENTITY6 if identity else payload[14:50].reshape(6, 6))
         put(self, "motion_space_is_identity", identity)
         put(self, "cooperating", bool(cooperating))
+        put(self, "wrench", None if wrench is None else payload[50:56])
         put(self, "arm_constraint", None if not k else (
-            payload[50:50 + 6 * k].reshape(k, 6), payload[50 + 6 * k:]))
+            payload[56:56 + 6 * k].reshape(k, 6), payload[56 + 6 * k:]))
 
     def __setattr__(self, name, value):
         raise AttributeError(f"Datagram is immutable: cannot set {name!r}")
@@ -222,7 +236,7 @@ class Datagram:
     def __reduce__(self):
         return (Datagram, (self.sender, self.seq, self.cycle, self.send_time, self.xdot,
                            self.motion_space, self.log_correction, self.wrench_request,
-                           self.cooperating, self.arm_constraint))
+                           self.cooperating, self.arm_constraint, self.wrench))
 
     @property
     def payload(self) -> np.ndarray:
@@ -233,7 +247,8 @@ class Datagram:
     def to_bytes(self) -> bytes:
         """The version-1 byte layout (module docstring)."""
         flags = (_FLAG_COOPERATING if self.cooperating else 0) | (
-            _FLAG_IDENTITY if self.motion_space_is_identity else 0)
+            _FLAG_IDENTITY if self.motion_space_is_identity else 0) | (
+            _FLAG_WRENCH if self.wrench is not None else 0)
         arm = self.arm_constraint
         k = 0 if arm is None else arm[0].shape[0]
         p = self._payload.astype("<f8", copy=False)
@@ -278,9 +293,12 @@ class Datagram:
             tail = np.frombuffer(buf, dtype="<f8", offset=HEADER)
             arm = (tail[:6 * k].reshape(k, 6), tail[6 * k:])
         try:
+            if not flags & _FLAG_WRENCH and f[50:56].any():
+                raise DatagramError("malformed", "a wrench without the wrench flag")
             return cls(name.decode("ascii"), seq, cycle, f[0], f[2:8],
                        IDENTITY6 if identity else H, f[1], f[8:14] if f[8:14].any() else None,
-                       bool(flags & _FLAG_COOPERATING), arm)
+                       bool(flags & _FLAG_COOPERATING), arm,
+                       f[50:56] if flags & _FLAG_WRENCH else None)
         except ValueError as exc:  # e.g. NaN in a field
             raise DatagramError("malformed", str(exc)) from None
 

@@ -25,7 +25,15 @@ from controllers.tpik import SolverSettings, TaskRows, VehicleArmCoordination
 from controllers.youbot import _kernels as kn
 from controllers.youbot.actions import make_cooperative_hierarchy
 from controllers.youbot.kinematics import YouBotKinematics, YouBotState
-from controllers.youbot.params import BASE_COLUMNS, JOINT_LOWER, JOINT_UPPER
+from controllers.youbot.params import (
+    BASE_COLUMNS,
+    JOINT_LOWER,
+    JOINT_UPPER,
+    JOINT_VELOCITY_LIMIT,
+    N_ARM,
+    base_scale,
+    command_scale,
+)
 
 __all__ = ["CooperativeYouBotTPIK"]
 
@@ -102,8 +110,15 @@ class CooperativeYouBotTPIK:
         self.hierarchy.update(st)
 
     def solve_am(self) -> np.ndarray:
-        """Algorithm 2 line 2: ``ydot_i`` of action Am (velocity mode), a fresh (8,) array."""
-        return self.am_solver.solve(*self.hierarchy.stack("Am_velocity").arrays)
+        """Algorithm 2 line 2: ``ydot_i`` of action Am (velocity mode), a fresh (8,) array,
+        scaled as a whole into what the robot can do (joint rate limits, the mecanum wheels'
+        budget: :func:`controllers.youbot.params.command_scale`), so the tool twist it implies
+        (eq. 16) is one the robot can produce."""
+        ydot = self.am_solver.solve(*self.hierarchy.stack("Am_velocity").arrays)
+        s = command_scale(ydot)
+        if s < 1.0:
+            ydot *= s
+        return ydot
 
     @property
     def tool_jacobian(self) -> np.ndarray:
@@ -128,7 +143,16 @@ class CooperativeYouBotTPIK:
             rows = self._ctv.update(st, self._scratch)
             arm_reference = stack.reference_rate.copy()
             arm_reference[self._ctv_rows] = rows.reference_rate
-        return self.coordination.solve(stack, st.base_velocity, arm_reference).copy()
+        ydot = self.coordination.solve(stack, st.base_velocity, arm_reference).copy()
+        # what the drivers take: the arm's rates (TPIK 2, against the measured base) and the
+        # base set-point (TPIK 1) each scaled into their limits, directions kept
+        over = float(np.max(np.abs(ydot[:N_ARM]) / JOINT_VELOCITY_LIMIT))
+        if over > 1.0:
+            ydot[:N_ARM] /= over
+        sb = base_scale(ydot[N_ARM:])
+        if sb < 1.0:
+            ydot[N_ARM:] *= sb
+        return ydot
 
     def am_stack(self):
         """Action Am's stack of the last :meth:`observe` (the centralized reference policy

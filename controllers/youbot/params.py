@@ -18,6 +18,7 @@ __all__ = [
     "BASE_COLUMNS",
     "BASE_HEIGHT",
     "BASE_LINEAR_SPEED_LIMIT",
+    "BASE_WHEEL_BUDGET",
     "GEOMETRY",
     "JOINT_AXES",
     "JOINT_LOWER",
@@ -31,6 +32,8 @@ __all__ = [
     "WHEEL_HALF_DISTANCE",
     "WHEEL_RADIUS",
     "WHEEL_SPEED_LIMIT",
+    "base_scale",
+    "command_scale",
 ]
 
 N_ARM = yd.N_ARM
@@ -60,6 +63,38 @@ budget."""
 WHEEL_RADIUS = float(yd.WHEEL_RADIUS)
 WHEEL_HALF_DISTANCE = float(yd.WHEEL_HALF_DISTANCE)
 WHEEL_SPEED_LIMIT = float(yd.WHEEL_SPEED_LIMIT)
+
+#: The base's wheel budget: ``|vx| + |vy| + (l + w) |wz| <= BASE_WHEEL_BUDGET`` [m/s].
+BASE_WHEEL_BUDGET = WHEEL_RADIUS * WHEEL_SPEED_LIMIT
+
+
+def base_scale(v) -> float:
+    """The largest factor ``s <= 1`` with ``s v`` inside what the base can do: the per-axis
+    driver limits and the mecanum wheels' budget ``|vx| + |vy| + (l + w) |wz| <= r w_max``
+    (``docs/youbot.md``). Scaling keeps the direction of the base twist."""
+    vx, vy, wz = float(v[0]), float(v[1]), float(v[2])
+    s = 1.0
+    need = abs(vx) + abs(vy) + WHEEL_HALF_DISTANCE * abs(wz)
+    if need > BASE_WHEEL_BUDGET:
+        s = BASE_WHEEL_BUDGET / need
+    for x, lim in ((vx, BASE_LINEAR_SPEED_LIMIT), (vy, BASE_LINEAR_SPEED_LIMIT),
+                   (wz, BASE_ANGULAR_SPEED_LIMIT)):
+        if abs(x) * s > lim:
+            s = lim / abs(x)
+    return s
+
+
+def command_scale(ydot) -> float:
+    """The largest factor ``s <= 1`` with ``s ydot`` inside the joint rate limits and
+    :func:`base_scale`'s base limits: one factor for the whole vector keeps the direction of
+    the tool twist ``J ydot``."""
+    s = base_scale(ydot[N_ARM:N_DOF])
+    for j in range(N_ARM):
+        q = abs(float(ydot[j])) * s
+        if q > JOINT_VELOCITY_LIMIT[j]:
+            s = float(JOINT_VELOCITY_LIMIT[j]) / abs(float(ydot[j]))
+    return s
+
 
 GEOMETRY = np.vstack([ARM_BASE_OFFSET, LINK_OFFSETS, TOOL_SITE_OFFSET,
                       [BASE_HEIGHT, 0.0, 0.0]])

@@ -1,0 +1,126 @@
+"""Each agent watches its own robot: a base or arm joint that stops answering its commands, or
+a sensor that stops updating, stops the cooperation (the paper's safe stop, section 4).
+
+The paper stops the team when the channel goes silent (the time-out); a robot whose actuators
+or sensors fail keeps talking, so the others would keep fusing its velocity. The monitor
+compares, every cycle, what the agent measures with what it commanded in the previous cycle:
+
+- base (3 velocities, base frame) and arm joints (5 rates): a healthy velocity servo with a
+  time constant of at most ``tau`` answers a command ``u`` with a measured velocity between
+  ``u`` and the answer ``m`` of the slowest such servo, ``m <- m + dt/tau (u - m)``; the
+  residual is how far outside ``[min(u, m), max(u, m)]`` the measured velocity is. A residual
+  above its threshold for ``detect_time`` seconds is a fault. A stall shows only while the
+  command is larger than the threshold (a base stalled at rest is a base at rest).
+- sensor: ``freeze_cycles`` consecutive observations identical to the last bit (a real sensor
+  has noise; the simulation never repeats a state while anything moves).
+
+On a fault :class:`~controllers.cooperation.agent.CooperativeAgent` stops for good: it sends
+``cooperating = False`` (every peer that hears it stops too) and commands zero velocities.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["FaultDetection", "FaultMonitor"]
+
+
+@dataclass(frozen=True)
+class FaultDetection:
+    """Thresholds of the :class:`FaultMonitor` (module docstring).
+
+    Attributes:
+        enabled: False turns the monitor off.
+        base_tau, arm_tau: the slowest healthy servo [s] (the sloppiest base the project
+            simulates has 0.25 s).
+        base_threshold [m/s], yaw_threshold [rad/s], arm_threshold [rad/s]: residual that
+            counts (about 3 times the largest residual a healthy team shows over 0.15 s on
+            sloppy bases, three robots and a WiFi-like link: ``docs/results/faults.md``).
+        detect_time: how long [s] a residual must last.
+        freeze_cycles: identical observations in a row that mean a frozen sensor (0: off).
+    """
+
+    enabled: bool = True
+    base_tau: float = 0.3
+    arm_tau: float = 0.1
+    base_threshold: float = 0.12
+    yaw_threshold: float = 0.3
+    arm_threshold: float = 0.1
+    detect_time: float = 0.15
+    freeze_cycles: int = 5
+
+    def __post_init__(self) -> None:
+        for key in ("base_tau", "arm_tau", "base_threshold", "yaw_threshold", "arm_threshold",
+                    "detect_time"):
+            v = float(getattr(self, key))
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"fault_detection.{key}: must be finite and > 0, got "
+                                 f"{getattr(self, key)!r}")
+            object.__setattr__(self, key, v)
+        if int(self.freeze_cycles) != self.freeze_cycles or self.freeze_cycles < 0:
+            raise ValueError(f"fault_detection.freeze_cycles: an integer >= 0, got "
+                             f"{self.freeze_cycles!r}")
+        object.__setattr__(self, "enabled", bool(self.enabled))
+        object.__setattr__(self, "freeze_cycles", int(self.freeze_cycles))
+
+    def replace(self, **changes) -> FaultDetection:
+        return dataclasses.replace(self, **changes)
+
+
+class FaultMonitor:
+    """One agent's monitor; :meth:`check` once per cycle with the new measurements and the
+    command sent in the previous cycle."""
+
+    def __init__(self, settings: FaultDetection, dt: float) -> None:
+        if not isinstance(settings, FaultDetection):
+            raise ValueError(f"settings: expected a FaultDetection, got "
+                             f"{type(settings).__name__}")
+        self.settings = settings
+        self.dt = float(dt)
+        self.reset()
+
+    def reset(self) -> None:
+        s = self.settings
+        self._thresholds = np.array([s.arm_threshold] * 5 + [s.base_threshold] * 2
+                                    + [s.yaw_threshold])
+        self._taus = np.array([s.arm_tau] * 5 + [s.base_tau] * 3)
+        self._model = np.zeros(8)  # the slowest healthy servo's velocity, [qdot; v]
+        self._late = np.zeros(8)  # seconds each residual has been above its threshold
+        self._last_raw: np.ndarray | None = None
+        self._same = 0
+        self.residual = np.zeros(8)
+
+    def check(self, qdot: np.ndarray, base_vel: np.ndarray, raw: np.ndarray,
+              last_command: np.ndarray) -> str | None:
+        """The fault seen this cycle (``"base"``, ``"arm joint <j>"``, ``"sensor"``) or None.
+        ``last_command`` (8,): ``[qdot; v]`` sent in the previous cycle."""
+        s = self.settings
+        if not s.enabled:
+            return None
+        if s.freeze_cycles:
+            if self._last_raw is not None and np.array_equal(raw, self._last_raw):
+                self._same += 1
+            else:
+                self._same = 0
+            self._last_raw = raw
+            if self._same >= s.freeze_cycles:
+                return "sensor"
+        u = last_command
+        measured = np.concatenate([qdot, base_vel])
+        lo, hi = np.minimum(u, self._model), np.maximum(u, self._model)
+        r = np.maximum(lo - measured, measured - hi).clip(min=0.0)
+        self.residual = r
+        thr = self._thresholds
+        over = r > thr
+        self._late = np.where(over, self._late + self.dt, 0.0)
+        self._model += np.minimum(self.dt / self._taus, 1.0) * (u - self._model)
+        late = self._late >= s.detect_time - 1e-9
+        if late[5:].any():
+            return "base"
+        if late[:5].any():
+            return f"arm joint {int(np.argmax(late[:5]))}"
+        return None
