@@ -19,9 +19,16 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "policies": ("baselines.experiments.policy_table",
                  "the six scripted policies in one markdown table"),
     "bench": ("baselines.bench", "benchmarks: env | tpik | policy"),
-    "train": ("baselines.rl.train", "train the residual mu-correction with stable-baselines3"),
+    "train": ("baselines.rl.train", "train: the residual mu-correction with stable-baselines3, "
+              "or PPO with Ray RLlib (--engine rllib)"),
     "compare": ("baselines.experiments.compare",
                 "paired comparison of policies on held-out seeds"),
+    "tune": ("baselines.tune",
+             "automatic tuning of the control layer's parameters with Optuna"),
+    "stress": ("baselines.experiments.stress",
+               "campaign over channel, robot count, base sloppiness and faults; heat maps"),
+    "launch": ("baselines.launch",
+               "one process per agent over real UDP, a simulator process, fault drills"),
 }
 
 

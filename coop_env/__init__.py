@@ -8,6 +8,11 @@
   ``coop_env/CoopTransportCentral-Obstacle-v0`` (centralized single-agent view),
   ``coop_env/MuResidual-Teleop-v0``, ``coop_env/MuResidual-Obstacle-v0`` (residual learning
   of the mu weights, :mod:`baselines.rl.residual`).
+
+Every env takes ``obs_dtype`` (``"float32"`` or ``"float64"``), copies by pickle, cloudpickle
+and deepcopy (the copy continues bitwise like the original), and raises :class:`NoDisplayError`
+for ``render_mode="human"`` without a display instead of ending the process
+(``docs/architecture.md``, "Copies, dtypes, rendering").
 """
 
 from __future__ import annotations
@@ -15,7 +20,9 @@ from __future__ import annotations
 import gymnasium
 import pettingzoo
 
-__all__ = ["parallel_env", "env", "raw_env"]
+from coop_env._display import NoDisplayError, human_render_available
+
+__all__ = ["NoDisplayError", "env", "human_render_available", "parallel_env", "raw_env"]
 
 
 def parallel_env(scenario: str = "obstacle", **kwargs):

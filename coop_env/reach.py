@@ -20,6 +20,7 @@ from coop_env import _kernels as kn
 from coop_env import robot as rb
 from coop_env import scene as scn
 from coop_env.layout import reach_layout
+from coop_env.transport_env import check_obs_dtype
 
 AGENT = "youbot"
 PREFIX = AGENT + "/"
@@ -30,6 +31,8 @@ default threshold (0.003): such a target can be reached with the threshold respe
 TARGET_JOINT_MARGIN = 0.35
 """Target configurations keep this distance [rad] from every joint limit (beyond the
 controllers' 0.25 rad joint-limit band)."""
+END_REASONS = ("running", "success", "collision", "max_cycles")
+"""``info["end_reason"]`` is an index into this tuple: 0 while the episode runs."""
 
 
 def _wrap(a: float) -> float:
@@ -63,14 +66,16 @@ class YouBotReachEnv(gymnasium.Env):
     base (0.36 m wide) hits it if it drives straight. ``obstacles=[(x, y, r), ...]`` and
     ``target=(pos3, quat4)`` override the random draws (``obstacles=[]``: none).
 
-    **Action**: ``Box(8)``, float64, ``ydot = [qdot_1..qdot_5, vx, vy, wz]`` exactly as in the
-    transport environment: arm joint velocities (+-pi/2 rad/s, velocity servos), base velocity
-    in the base frame (+-0.8 m/s, +-2.0 rad/s), rotated into the world-frame slide joints with
-    the yaw at the start of the cycle and tracked with time constant ``base_time_constant``;
+    **Action**: ``Box(8)`` (dtype ``obs_dtype``), ``ydot = [qdot_1..qdot_5, vx, vy, wz]``
+    exactly as in the transport environment: arm joint velocities (+-pi/2 rad/s, velocity
+    servos), base velocity in the base frame (+-0.8 m/s, +-2.0 rad/s), rotated into the
+    world-frame slide joints with the yaw at the start of the cycle and tracked with time
+    constant ``base_time_constant``;
     ``base_noise`` > 0 adds seeded Gaussian noise (std, base frame) to the base command every
-    cycle. Out-of-bound values are clipped; NaN/inf or a wrong shape raise ``ValueError``.
+    cycle. Out-of-bound values are clipped; float32 and float64 arrays are accepted; NaN/inf or
+    a wrong shape raise ``ValueError``.
 
-    **Observation**: ``Box(23 + 4 K)``, float64, K = ``max_obstacles``; the layout
+    **Observation**: ``Box(23 + 4 K)``, K = ``max_obstacles``; the layout
     (:func:`coop_env.layout.reach_layout`) is ``env.unwrapped.obs_layout``, and
     ``env.unwrapped.obs_index`` maps each name to its slice. For the default K = 1:
 
@@ -87,22 +92,30 @@ class YouBotReachEnv(gymnasium.Env):
     ``obstacles``: obstacle centre minus base position (world axes), radius, 1.0, nearest
     surface first; unused rows are all zero (the transport environment's format).
 
+    ``obs_dtype``: ``"float64"`` (default: the scripted reach policy reads these observations and
+    the committed reach results are reproduced bit for bit from them) or ``"float32"`` (for a
+    learner); it is the dtype of the observations and of both spaces.
+
     **Success**: position error ``||p_target - p_tool|| < position_tolerance`` (default 0.01 m)
     and attitude error (angle of ``R_target R_tool^T``) ``< attitude_tolerance`` (default
     0.05 rad) held for ``success_hold`` seconds (default 0.5 s) without interruption.
 
-    **Infos**: ``position_error`` (m), ``attitude_error`` (rad), ``clearance`` (m: smallest
+    **Infos**, the same keys from ``reset`` to the last step, numbers and float arrays only:
+    ``position_error`` (m), ``attitude_error`` (rad), ``clearance`` (m: smallest
     horizontal distance from the base collision box to any obstacle surface, negative when
     penetrating, 100.0 with no obstacle), ``collision`` (bool: any robot geom, base or arm,
     touches an obstacle), ``success`` (bool, the criterion above), ``time`` (s),
-    ``tool_pos`` (3), ``tool_quat`` (4), ``base_cmd_world`` (3, servo set-points applied);
-    at the end ``end_reason`` ("success", "collision" or "max_cycles").
+    ``tool_pos`` (3), ``tool_quat`` (4), ``base_cmd_world`` (3, servo set-points applied),
+    ``end_reason`` (int: 0 while running, then an index into :data:`END_REASONS`: success,
+    collision or max_cycles).
 
     **Reward**, per cycle: ``-(position_error + 0.2 attitude_error)``, -10 on collision, +10 on
     success. **Termination** on success (unless ``terminate_on_success=False``: fixed-horizon
     experiments) or collision; **truncation** after ``max_cycles``.
 
     ``render_mode="rgb_array"``: a camera that keeps the robot and the target in view.
+    Copies (``pickle``, ``cloudpickle``, ``copy.deepcopy``) continue exactly like the original;
+    the renderer is recreated at the copy's first render.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
@@ -127,6 +140,7 @@ class YouBotReachEnv(gymnasium.Env):
         attitude_tolerance: float = 0.05,
         success_hold: float = 0.5,
         terminate_on_success: bool = True,
+        obs_dtype: str = "float64",
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or "
@@ -144,6 +158,7 @@ class YouBotReachEnv(gymnasium.Env):
         if not (np.isfinite(lo) and np.isfinite(hi) and 0.5 <= lo <= hi):
             raise ValueError(f"target_distance must be (low, high) with 0.5 <= low <= high, "
                              f"got {target_distance!r}")
+        self.obs_dtype = check_obs_dtype(obs_dtype)
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
         self.max_cycles = int(max_cycles)
@@ -190,9 +205,10 @@ class YouBotReachEnv(gymnasium.Env):
         self.obs_index = dict(self.obs_layout.slices)
         self.obs_dim = self.obs_layout.size
         self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.obs_dim,),
-                                                      np.float64)
-        self.action_space = gymnasium.spaces.Box(rb.ACTION_LOW.copy(), rb.ACTION_HIGH.copy(),
-                                                 (8,), np.float64)
+                                                      self.obs_dtype)
+        self.action_space = gymnasium.spaces.Box(rb.ACTION_LOW.astype(self.obs_dtype),
+                                                 rb.ACTION_HIGH.astype(self.obs_dtype), (8,),
+                                                 self.obs_dtype)
         self._act = np.zeros((1, 8))
         self._noise = np.zeros((1, 3))
         self._base_cmd = np.zeros((1, 3))
@@ -209,6 +225,15 @@ class YouBotReachEnv(gymnasium.Env):
         self._camera = None
         self._ever_reset = False
         self.np_random, self._seed = seeding.np_random(None)
+
+    def __getstate__(self) -> dict:
+        # the renderer holds a GL context (ctypes pointers) and MjvCamera does not pickle
+        return {k: v for k, v in self.__dict__.items() if k not in ("_renderer", "_camera")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._renderer = self._camera = None  # recreated at the first render
+        self.obs_dtype = check_obs_dtype(self.obs_dtype.name)  # numpy's own dtype object
 
     # -----------------------------------------------------------------------------------------
     def _build_model(self) -> mujoco.MjModel:
@@ -354,7 +379,7 @@ class YouBotReachEnv(gymnasium.Env):
         self._held = 0
         self._base_cmd[:] = 0.0
         obs = self._observe()
-        info = self._info(False, False)
+        info = self._info(False, False, end_reason=0)
         return obs, info
 
     def step(self, action):
@@ -383,10 +408,11 @@ class YouBotReachEnv(gymnasium.Env):
         reward = -(e_p + 0.2 * e_r) - (10.0 if collision else 0.0) + (10.0 if success else 0.0)
         terminated = bool((success and self.terminate_on_success) or collision)
         truncated = (not terminated) and self._cycle >= self.max_cycles
-        info = self._info(collision, success, e_p, e_r)
+        reason = 0
         if terminated or truncated:
-            info["end_reason"] = "collision" if collision else "success" if success else \
-                "max_cycles"
+            reason = END_REASONS.index("collision" if collision else "success" if success else
+                                       "max_cycles")
+        info = self._info(collision, success, e_p, e_r, end_reason=reason)
         return obs, reward, terminated, truncated, info
 
     # -----------------------------------------------------------------------------------------
@@ -411,7 +437,7 @@ class YouBotReachEnv(gymnasium.Env):
             ly = abs(-s * dx + c * dy) - hy
             out = math.hypot(max(lx, 0.0), max(ly, 0.0)) + min(max(lx, ly), 0.0) - r
             best = out if j == 0 else min(best, out)
-        return best
+        return float(best)  # a Python float in the infos (np.float64 from the obstacle rows)
 
     def _observe(self) -> np.ndarray:
         d, o, ix = self.data, self._obs, self.obs_index
@@ -431,10 +457,10 @@ class YouBotReachEnv(gymnasium.Env):
             order = np.argsort(np.hypot(rel[:, 0], rel[:, 1]) - self._obst[:, 2], kind="stable")
             for r, j in enumerate(order):
                 rows[r] = rel[j, 0], rel[j, 1], self._obst[j, 2], 1.0
-        return o.copy()
+        return o.astype(self.obs_dtype)  # a copy, also for float64
 
     def _info(self, collision: bool, success: bool, e_p: float | None = None,
-              e_r: float | None = None) -> dict[str, Any]:
+              e_r: float | None = None, *, end_reason: int) -> dict[str, Any]:
         if e_p is None:
             e_p, e_r = self._errors()
         d = self.data
@@ -442,7 +468,8 @@ class YouBotReachEnv(gymnasium.Env):
                 "collision": bool(collision), "success": bool(success),
                 "time": self._cycle / self.control_hz,
                 "tool_pos": d.site_xpos[self._tool_site].copy(),
-                "tool_quat": self._tool_quat.copy(), "base_cmd_world": self._base_cmd[0].copy()}
+                "tool_quat": self._tool_quat.copy(), "base_cmd_world": self._base_cmd[0].copy(),
+                "end_reason": end_reason}
 
     @property
     def obstacles(self) -> np.ndarray:

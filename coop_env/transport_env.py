@@ -12,6 +12,7 @@ import numpy as np
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
+from coop_env import _display
 from coop_env import _kernels as kn
 from coop_env import robot as rb
 from coop_env import scenarios as sc
@@ -26,6 +27,19 @@ REWARD_TERMS = ("tracking", "internal_force", "progress", "collision", "overload
 """The team reward's terms; ``infos[agent]["reward_<term>"]`` holds each (the reward is their
 sum)."""
 _RUNNING = 0
+OBS_DTYPES = ("float64", "float32")
+"""``obs_dtype`` choices of the environments (numpy dtype names)."""
+
+
+def check_obs_dtype(obs_dtype) -> np.dtype:
+    """``obs_dtype`` as a numpy dtype, float32 or float64; ValueError otherwise."""
+    try:  # np.dtype(None) is float64: None is refused, not taken for the default
+        dt = None if obs_dtype is None else np.dtype(obs_dtype)
+    except TypeError:
+        dt = None
+    if dt is None or dt.name not in OBS_DTYPES:
+        raise ValueError(f"obs_dtype must be one of {OBS_DTYPES}, got {obs_dtype!r}")
+    return dt
 
 
 class CoopTransportEnv(ParallelEnv):
@@ -61,7 +75,7 @@ class CoopTransportEnv(ParallelEnv):
       the desired twist may change (:class:`coop_env.scenarios.AccelerationLimited`), turning
       the reference's steps into ramps.
 
-    **Action** of each agent: ``Box(8)``, float64, the control vector ``ydot``:
+    **Action** of each agent: ``Box(8)`` (dtype ``obs_dtype``), the control vector ``ydot``:
 
     | index | meaning | unit | bounds |
     |---|---|---|---|
@@ -69,7 +83,8 @@ class CoopTransportEnv(ParallelEnv):
     | 5, 6 | base linear velocity vx, vy (base frame) | m/s | +-0.8 |
     | 7 | base yaw rate wz | rad/s | +-2.0 |
 
-    Out-of-bound values are clipped to the bounds. NaN/inf, a wrong shape, a missing or unknown
+    Out-of-bound values are clipped to the bounds; float32 and float64 arrays are both accepted
+    (the simulation runs in float64 either way). NaN/inf, a wrong shape, a missing or unknown
     agent raise ``ValueError`` naming the agent; the environment state is left untouched and it
     stays usable. The arm commands go to velocity servos (gain ``arm_kv``, force limited to the
     joint efforts, gravity compensated arm); the base command is rotated into the world-frame
@@ -77,7 +92,7 @@ class CoopTransportEnv(ParallelEnv):
     constant ``base_time_constant``; ``base_noise`` > 0 adds seeded Gaussian noise (std, in the
     base frame, m/s and rad/s) to the base command each control cycle (a sloppy base).
 
-    **Observation** of each agent: ``Box(39 + 4 K)``, float64, K = ``max_obstacles``; the layout
+    **Observation** of each agent: ``Box(39 + 4 K)``, K = ``max_obstacles``; the layout
     (:func:`coop_env.layout.transport_layout`) is ``env.unwrapped.obs_layout``, and
     ``env.unwrapped.obs_index`` maps each name to its slice. For the default K = 4:
 
@@ -101,6 +116,13 @@ class CoopTransportEnv(ParallelEnv):
     ``grasp_pos``/``grasp_quat`` are the nominal grasp transform of the episode (the weld's
     definition), which the agent knows; the weld is stiff, so the measured one differs by < 1 mm.
 
+    ``obs_dtype`` (``"float64"``, the default, or ``"float32"``) is the dtype of the observations
+    and of the observation and action spaces. The default is float64 because the scripted
+    controllers (``controllers.ScriptedPolicy``) read these observations and reproduce the
+    paper's figures and the committed results bit for bit only from the unrounded values; a
+    learner (TorchRL, RLlib, SuperSuit + SB3) takes ``obs_dtype="float32"``, so that no
+    ``DoubleToFloat`` transform is needed. The physics, the infos and ``state()`` stay float64.
+
     **Infos** ``infos[agent]``, the same keys from ``reset`` to the last step, numbers and
     float arrays only, no array shared between agents:
 
@@ -110,13 +132,17 @@ class CoopTransportEnv(ParallelEnv):
     | grasp_force | ``||f_i||``, the whole force of the grasp (``coop_env.metrics``) | N |
     | internal_force | ``||f_i - mean_j f_j||``: what squeezes or stretches the object | N |
     | clearance | base box to nearest obstacle surface, horizontal (< 0: inside; 100: none) | m |
-    | collision | a robot geom of this agent touches an obstacle (bool) | - |
+    | collision | a robot geom of this agent touches an obstacle (Python bool; batched as 0/1) | - |
     | time | simulated time | s |
     | object_twist | (6) the object's twist, world frame | m/s, rad/s |
     | goal_error | (3) [dx, dy, dyaw] from the object to the goal | m, rad |
     | base_cmd_world | (3) the base servo set-points applied, world frame | m/s, rad/s |
     | reward_<term> | the team reward's terms (:data:`REWARD_TERMS`, below) | - |
-    | end_reason | 0 while running, then why it ended: an index into :data:`END_REASONS` | - |
+    | end_reason | 0 while running, then why it ended: an index into :data:`END_REASONS` (int) | - |
+
+    Every value is a Python float, bool or int, or a float64 numpy array of its own, so that
+    clients that stack the infos of all agents into one tensor per key (TorchRL's
+    ``PettingZooWrapper``, which stores each as float32, RLlib) can do so from the first reset.
 
     **Reward** (team, the same for every agent), per control cycle:
     ``tracking = -|| object_twist - xdot_ref ||``; ``internal_force = -0.1 sum_i
@@ -136,7 +162,15 @@ class CoopTransportEnv(ParallelEnv):
     ``state()`` (``state_space``): ``[qpos, qvel, xdot_ref, goal, obstacles (K x [x, y, r,
     valid], world)]``. ``env.unwrapped.model``/``.data`` are the ``MjModel``/``MjData``.
     Render modes: ``rgb_array`` (``height`` x ``width``, default 480 x 640, a camera that
-    follows the object and keeps the robots in view), ``depth_array``, ``human``.
+    follows the object and keeps the robots in view), ``depth_array``, ``human`` (MuJoCo's
+    viewer). Without a usable display, ``human`` raises :class:`coop_env.NoDisplayError` (a
+    ``RuntimeError``) at the first render, i.e. at the first ``reset``, instead of letting GLFW end
+    the process; construction still works (checkers build a ``human`` env only to read its
+    ``metadata``) and the instance's ``metadata["render_modes"]`` then leaves ``human`` out.
+
+    **Copies**: ``pickle``, ``cloudpickle`` and ``copy.deepcopy`` give an environment that
+    continues exactly as the original would (bitwise-equal seeded rollouts), fresh or mid-episode;
+    the renderers and the viewer are not copied but recreated at the copy's first render.
     """
 
     metadata = {
@@ -171,6 +205,7 @@ class CoopTransportEnv(ParallelEnv):
         goal_tolerance: tuple[float, float] = (0.05, 0.05),
         position_loop: dict | None = None,
         reference_accel: tuple[float, float] | None = None,
+        obs_dtype: str = "float64",
     ):
         if scenario not in SCENARIOS:
             raise ValueError(f"unknown scenario {scenario!r}; choose one of {SCENARIOS}")
@@ -183,8 +218,12 @@ class CoopTransportEnv(ParallelEnv):
                              f"'keyboard', got {reference!r}")
         if reference == "keyboard" and render_mode != "human":
             raise ValueError("reference='keyboard' needs render_mode='human' (MuJoCo viewer)")
+        self.obs_dtype = check_obs_dtype(obs_dtype)
         self.scenario = scenario
         self.render_mode = render_mode
+        # what this instance can render here: checkers loop over these (class: all modes)
+        self.metadata = {**type(self).metadata,
+                         "render_modes": _display.render_modes_here(self.metadata["render_modes"])}
         self.width, self.height = int(width), int(height)
         self.max_cycles = int(max_cycles)
         self.control_hz, self.physics_hz = float(control_hz), float(physics_hz)
@@ -238,11 +277,11 @@ class CoopTransportEnv(ParallelEnv):
         self.obs_index = dict(self.obs_layout.slices)
         self.obs_dim = self.obs_layout.size
         self._obs_offsets = self.obs_layout.offsets(kn.OBS_FIELDS)
-        obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.obs_dim,), np.float64)
+        obs_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.obs_dim,), self.obs_dtype)
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {
-            a: gymnasium.spaces.Box(rb.ACTION_LOW.copy(), rb.ACTION_HIGH.copy(), (8,),
-                                    np.float64)
+            a: gymnasium.spaces.Box(rb.ACTION_LOW.astype(self.obs_dtype),
+                                    rb.ACTION_HIGH.astype(self.obs_dtype), (8,), self.obs_dtype)
             for a in self.possible_agents
         }
         self.state_dim = self.model.nq + self.model.nv + 6 + 3 + 4 * self.K
@@ -276,12 +315,7 @@ class CoopTransportEnv(ParallelEnv):
         self._qpos_yaw = np.ascontiguousarray(h.qpos_base[:, 2])
         self._no_hit = np.zeros(self.n, dtype=bool)
         self._no_hit.flags.writeable = False
-        # MjData's fixed-size arrays keep their buffers for its lifetime: cache the views
-        d = self.data
-        self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
-        self._xpos, self._xquat, self._xmat = d.xpos, d.xquat, d.xmat
-        self._obj_pos = d.xpos[h.object_body]
-        self._obj_mat = d.xmat[h.object_body].reshape(3, 3)
+        self._bind_data()
         self._nv = self.model.nv
         self._is_obstacle = self.scenario == "obstacle"
         # numpy scalars, not floats: the comparisons must keep giving np.bool_ as before
@@ -295,6 +329,36 @@ class CoopTransportEnv(ParallelEnv):
         self._cycle = 0
         self._prev_dist = 0.0
         self._ever_reset = False
+
+    # -----------------------------------------------------------------------------------------
+    # copies (pickle, cloudpickle, deepcopy)
+    # -----------------------------------------------------------------------------------------
+    _DATA_VIEWS = ("_qpos", "_qvel", "_ctrl", "_xpos", "_xquat", "_xmat", "_obj_pos", "_obj_mat")
+    _NOT_COPIED = ("_renderer", "_depth_renderer", "_viewer", "_camera")
+
+    def _bind_data(self) -> None:
+        """Cache views into ``self.data`` for the step path (MjData's fixed-size arrays keep
+        their buffers for its lifetime). A copy of a view is a detached array, so copies drop
+        them (``__getstate__``) and bind them again to their own ``MjData``."""
+        d, obj = self.data, self.scene.object_body
+        self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
+        self._xpos, self._xquat, self._xmat = d.xpos, d.xquat, d.xmat
+        self._obj_pos = d.xpos[obj]
+        self._obj_mat = d.xmat[obj].reshape(3, 3)
+
+    def __getstate__(self) -> dict:
+        # renderers hold GL contexts and ctypes pointers, the viewer a window: not copyable
+        skip = self._DATA_VIEWS + self._NOT_COPIED
+        return {k: v for k, v in self.__dict__.items() if k not in skip}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        for k in self._NOT_COPIED:
+            setattr(self, k, None)  # recreated at the first render
+        # numpy unpickles a dtype as a new object; the observations get numpy's own, which the
+        # controllers' fast paths test by identity
+        self.obs_dtype = check_obs_dtype(self.obs_dtype.name)
+        self._bind_data()
 
     # -----------------------------------------------------------------------------------------
     # spaces
@@ -346,9 +410,10 @@ class CoopTransportEnv(ParallelEnv):
             elif self.randomize:
                 obst = sc.default_obstacles(near_xy, goal, radius=rng.uniform(0.10, 0.20),
                                             fraction=rng.uniform(0.35, 0.65),
-                                            lateral=rng.uniform(-0.15, 0.15))
+                                            lateral=rng.uniform(-0.15, 0.15),
+                                            bases_xy=bases[:, :2])
             else:
-                obst = sc.default_obstacles(near_xy, goal)
+                obst = sc.default_obstacles(near_xy, goal, bases_xy=bases[:, :2])
             obst = obst[: self.K]
         else:
             goal = None
@@ -512,7 +577,7 @@ class CoopTransportEnv(ParallelEnv):
 
     def _copy_obs(self) -> dict[str, np.ndarray]:
         # one copy per cycle: callers may keep the returned arrays across steps
-        out = self._obs.copy()
+        out = self._obs.astype(self.obs_dtype)  # a copy, also for float64
         return {a: out[i] for i, a in enumerate(self.agents)}
 
     def _infos(self, collision, terms: tuple, goal_error: tuple, end_reason: int) -> dict:
@@ -580,6 +645,7 @@ class CoopTransportEnv(ParallelEnv):
             return None
         if self.render_mode == "human":
             if self._viewer is None:
+                _display.require_human_render()  # before GLFW, which would end the process
                 from mujoco import viewer as mj_viewer
 
                 cb = getattr(self.reference, "key_callback", None)

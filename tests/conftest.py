@@ -29,3 +29,18 @@ if not gl_available() and os.environ.get("CI"):
                        f"{os.environ.get('MUJOCO_GL')!r}); install EGL (libegl1) or set MUJOCO_GL")
 
 needs_gl = pytest.mark.skipif(not gl_available(), reason="no OpenGL context (set MUJOCO_GL)")
+
+
+def import_or_skip(name: str, extra: str):
+    """Import an optional client library: skip without it on a developer machine, but under CI
+    (``CI`` set) a missing one is an error, so its integration test never silently goes
+    unrun. Which step installs what: ``.ci/run``."""
+    import importlib
+
+    try:
+        return importlib.import_module(name)
+    except ImportError as exc:
+        if os.environ.get("CI"):
+            raise RuntimeError(f"CI: {name} is not installed (pip install -e '.[{extra}]')") \
+                from exc
+        pytest.skip(f"{name} not installed (pip install -e '.[{extra}]')")

@@ -60,6 +60,7 @@ def test_healthy_sloppy_teams_raise_no_false_alarm():
     policy = make_policy("tpik", env, seed=1, channel_delay=0.05, channel_jitter=0.01,
                          channel_loss=0.3)
     m, _ = run_episode(env, policy, seed=1)
+    assert m["cycles"] == 700 and not m["collision"]  # it ran: not ended at the start
     assert not m["cooperation_stopped"]
     assert all(ag.fault is None for ag in policy.cooperative_agents)
 

@@ -54,6 +54,9 @@ class LinearTPIK:
     def joint_limit_margin(self):
         return 1.0
 
+    def joints_at_limit(self, q):
+        return np.zeros(5, dtype=bool)
+
 
 def make_team(names, Js, biases, **kw):
     # the stand-in layer is fed one constant observation: the fault monitor would (rightly)

@@ -17,7 +17,7 @@ import coop_env  # noqa: F401  (registration)
 from baselines.experiments import evaluate_reach
 from controllers.youbot import ReachTPIKPolicy, YouBotKinematics, quat_to_rotation
 from controllers.youbot.params import JOINT_LOWER, JOINT_UPPER
-from coop_env.reach import TARGET_MIN_MANIPULABILITY, YouBotReachEnv
+from coop_env.reach import END_REASONS, TARGET_MIN_MANIPULABILITY, YouBotReachEnv
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +115,7 @@ def test_driving_into_the_obstacle_is_a_collision():
         _, reward, terminated, truncated, info = e.step(action)
         if terminated:
             break
-    assert terminated and info["collision"] and info["end_reason"] == "collision"
+    assert terminated and info["collision"] and END_REASONS[info["end_reason"]] == "collision"
     # the arm reaches 0.55 m ahead of the base: it touches first, the base box is still clear
     assert reward < -9 and 0.0 < info["clearance"] < 0.8 - 0.15 - 0.285
 

@@ -41,6 +41,7 @@ def make_policy(name: str, env, *, coordination: bool = True, eta: float = 0.0):
 def run_episode(env, policy, seed: int, *, trace: bool = False) -> tuple[dict, dict | None]:
     """One episode; returns (metrics, per-cycle trace or None)."""
     from controllers.youbot.params import JOINT_LOWER, JOINT_UPPER
+    from coop_env.reach import END_REASONS as REACH_END_REASONS
 
     obs, info = env.reset(seed=seed)
     policy.reset()
@@ -74,7 +75,8 @@ def run_episode(env, policy, seed: int, *, trace: bool = False) -> tuple[dict, d
         if terminated or truncated:
             break
     metrics = {
-        "seed": int(seed), "success": bool(info["success"]), "end_reason": info["end_reason"],
+        "seed": int(seed), "success": bool(info["success"]),
+        "end_reason": REACH_END_REASONS[info["end_reason"]],
         "final_position_error": float(info["position_error"]),
         "final_attitude_error": float(info["attitude_error"]),
         "mean_position_error": float(np.mean(pos_err)),

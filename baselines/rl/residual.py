@@ -16,7 +16,8 @@ for bit (``ScriptedPolicy.set_mu_correction`` with zeros falls back to the uncor
   shape raise ValueError. Only ratios of the mu matter (eq. 17), so one of the N directions is
   redundant; it is left in (a symmetric action space) and the ``correction`` penalty keeps it
   near zero.
-- **Observation** ``Box(-10, 10, (9 N + 9,))``, float32, every entry O(1) and finite
+- **Observation** ``Box(-10, 10, (9 N + 9,))``, float32 (``obs_dtype="float64"``: the same
+  values as float64), every entry O(1) and finite
   (:data:`FEATURE_NAMES`): per agent (agent-major blocks of 9) the tracking error norm
   ``||xbar_t - xdot_t,i||`` / 0.1 m/s, the activations of the manipulability, obstacle and
   joint-limit tasks (0..1), the arm manipulability / 0.005, the clearance of the base box to the
@@ -46,9 +47,16 @@ for bit (``ScriptedPolicy.set_mu_correction`` with zeros falls back to the uncor
   - ``failure``: ``-w`` (20) on a robot-obstacle collision or an overloaded grasp.
 
 - **Episode** ends when the underlying ``CoopTransportEnv`` episode ends (goal, collision,
-  overload: ``terminated``; ``max_cycles``: ``truncated``). ``info["is_success"]`` is set at the
-  episode's end (SB3's EvalCallback reads it), with ``info["end_reason"]`` (an index into
-  ``coop_env.transport_env.END_REASONS``).
+  overload: ``terminated``; ``max_cycles``: ``truncated``).
+- **Info**, the same keys from ``reset`` to the last step, numbers and float arrays only (so
+  that vector envs and TorchRL's info readers can stack it): ``reward_<term>`` (0 at reset),
+  ``cycles`` (control cycles so far), ``scenario_seed``, ``time`` (s), ``mu`` (N, the weights of
+  the last cycle; zeros before the first), ``base_time_constant`` and ``base_noise`` (the
+  episode's robot imperfections, also in ``env.conditions``), ``is_success`` (bool, False until
+  the episode's end; SB3's EvalCallback reads it at the end) and ``end_reason`` (0 while
+  running, then an index into ``coop_env.transport_env.END_REASONS``).
+- **Copies** (pickle, cloudpickle, deepcopy; fresh or mid-episode) continue bitwise like the
+  original, the scripted policy's state included.
 
 Scenario seeds, train / held-out split (disjoint by construction)
 ------------------------------------------------------------------
@@ -149,6 +157,9 @@ F_INTERNAL_REF = 10.0  # N
 CLEARANCE_SAFE = 0.15  # m
 OBS_BOUND = 10.0
 
+_REWARD_TERMS = ("progress", "tracking", "internal_force", "clearance", "manipulability",
+                 "correction", "correction_change", "success", "failure")
+"""The reward terms, in ``info`` as ``reward_<term>`` (module docstring)."""
 _PER_AGENT = ("error_norm", "act_manipulability", "act_obstacle", "act_joint_limits",
               "manipulability", "clearance", "joint_limit_margin", "cooperating", "last_action")
 _GLOBAL = ("xdot_ref_vx", "xdot_ref_vy", "xdot_ref_vz", "xdot_ref_wx", "xdot_ref_wy",
@@ -278,9 +289,11 @@ def observation_features(
     obs_index: Mapping[str, slice],
     diagnostics,
     last_action: np.ndarray,
+    dtype=np.float32,
 ) -> np.ndarray:
     """The learner's observation (module docstring) from the agents' observations and the
-    scripted policy's diagnostics of its last cycle (``None``: no cycle yet, zeros).
+    scripted policy's diagnostics of its last cycle (``None``: no cycle yet, zeros), as
+    ``dtype`` (rounded to float32 first, so that both dtypes carry the same values).
 
     Raises ValueError when an input is not finite (nothing is silently replaced).
     """
@@ -325,7 +338,7 @@ def observation_features(
                            [(goal[0] - pos[0]) / POS_SCALE, (goal[1] - pos[1]) / POS_SCALE,
                             dyaw / YAW_SCALE]])
     feat = np.concatenate([per.ravel(), glob])
-    return np.clip(feat, -OBS_BOUND, OBS_BOUND).astype(np.float32)
+    return np.clip(feat, -OBS_BOUND, OBS_BOUND).astype(np.float32).astype(dtype, copy=False)
 
 
 def _check_action(a, n: int) -> np.ndarray:
@@ -370,6 +383,8 @@ class MuResidualEnv(gym.Env):
         channel_loss, channel_delay, channel_jitter: the scripted policy's channel.
         reward_weights: overrides of :data:`DEFAULT_REWARD_WEIGHTS`.
         policy_kwargs: extra keyword arguments of ``ScriptedPolicy``.
+        obs_dtype: ``"float32"`` (default) or ``"float64"``: the dtype of the observation (and
+            of the action space); actions of either dtype are accepted.
         **env_kwargs: passed to ``CoopTransportEnv`` (e.g. ``max_cycles``, default
             :data:`DEFAULT_MAX_CYCLES`).
     """
@@ -392,9 +407,10 @@ class MuResidualEnv(gym.Env):
         reward_weights: Mapping[str, float] | None = None,
         policy_kwargs: Mapping[str, Any] | None = None,
         render_mode: str | None = None,
+        obs_dtype: str = "float32",
         **env_kwargs: Any,
     ) -> None:
-        from coop_env.transport_env import CoopTransportEnv
+        from coop_env.transport_env import CoopTransportEnv, check_obs_dtype
 
         _check_split(seed_split)
         if not isinstance(hold, int | np.integer) or hold < 1:
@@ -410,6 +426,7 @@ class MuResidualEnv(gym.Env):
             weights[k] = float(v)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
+        self.obs_dtype = check_obs_dtype(obs_dtype)
         self.scenario = scenario
         self.hold = int(hold)
         self.beta = float(beta)
@@ -426,9 +443,9 @@ class MuResidualEnv(gym.Env):
         pk.update(channel_loss=channel_loss, channel_delay=channel_delay,
                   channel_jitter=channel_jitter)
         self.policy = _make_scripted(self.par, mu0, pk)
-        self.action_space = spaces.Box(-1.0, 1.0, (self.n,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (self.n,), self.obs_dtype)
         dim = len(_PER_AGENT) * self.n + len(_GLOBAL)
-        self.observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (dim,), np.float32)
+        self.observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (dim,), self.obs_dtype)
         self.feature_names = feature_names(self.agents)
         self._seed_rng = np.random.default_rng()
         self._last_a = np.zeros(self.n)
@@ -447,7 +464,18 @@ class MuResidualEnv(gym.Env):
     def _features(self) -> np.ndarray:
         diag = self.policy.diagnostics if self._acted else None
         return observation_features(self._obs, self.agents, self.par.obs_index, diag,
-                                    self._last_a)
+                                    self._last_a, self.obs_dtype)
+
+    def _info(self, reward_terms: Mapping[str, float], time: float, is_success: bool,
+              end_reason: int) -> dict[str, Any]:
+        """The info dict: the same keys at reset and every step (module docstring)."""
+        info: dict[str, Any] = {f"reward_{k}": float(v) for k, v in reward_terms.items()}
+        info.update(cycles=self._cycles, scenario_seed=self.scenario_seed, time=float(time),
+                    mu=np.array(self.policy.diagnostics.mu, dtype=np.float64),
+                    base_time_constant=self.conditions["base_time_constant"],
+                    base_noise=self.conditions["base_noise"],
+                    is_success=bool(is_success), end_reason=int(end_reason))
+        return info
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -474,7 +502,7 @@ class MuResidualEnv(gym.Env):
         self._acted = False
         self._done = False
         self._cycles = 0
-        return self._features(), {"scenario_seed": s, "conditions": dict(self.conditions)}
+        return self._features(), self._info(dict.fromkeys(_REWARD_TERMS, 0.0), 0.0, False, 0)
 
     def step(self, action):
         if self._done:
@@ -533,14 +561,10 @@ class MuResidualEnv(gym.Env):
         reward = float(sum(reward_terms.values()))
         self._last_a = a
         self._done = done
-        info: dict[str, Any] = {f"reward_{k}": v for k, v in reward_terms.items()}
-        info.update(cycles=self._cycles, scenario_seed=self.scenario_seed,
-                    time=infos[self.agents[0]]["time"],
-                    mu=np.asarray(self.policy.diagnostics.mu, dtype=np.float64))
-        if done:
-            info["is_success"] = bool(success)
-            info["end_reason"] = END_REASONS.index(end_reason)
+        info = self._info(reward_terms, infos[self.agents[0]]["time"], success,
+                          END_REASONS.index(end_reason) if done else 0)
         return self._features(), reward, terminated, truncated, info
+
 
     def render(self):
         return self.par.render()

@@ -1,5 +1,9 @@
 """``coop-env train``: train a residual correction policy with stable-baselines3.
 
+``--engine sb3`` (the default) is this module; ``--engine rllib`` trains PPO on a PettingZoo
+parallel env with Ray RLlib, one policy shared by all agents, on one machine or a Ray cluster
+(:mod:`baselines.rl.rllib`, options ``coop-env train --engine rllib --help``).
+
 Read top to bottom (CleanRL style): one dataclass of arguments with defaults and help strings,
 seeding, environments, model, callbacks, ``learn``, save, throughput. Any Gymnasium id with a
 ``Box`` action space works; the residual environments are ``coop_env/MuResidual-Obstacle-v0`` and
@@ -141,14 +145,17 @@ def _json_dict(text: str) -> dict:
     return value
 
 
-def build_parser() -> argparse.ArgumentParser:
+ENGINES = ("sb3", "rllib")
+
+
+def dataclass_parser(cls: type, prog: str, description: str) -> argparse.ArgumentParser:
+    """An argparse parser with one ``--kebab-case`` option per field of the dataclass ``cls``
+    (help and choices from the field metadata; bool: ``--x/--no-x``; dict: JSON; list: ints)."""
     parser = argparse.ArgumentParser(
-        prog="coop-env train",
-        description="Train a residual correction policy (SAC or PPO, stable-baselines3).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
-    hints = get_type_hints(TrainArgs)
-    for f in dataclasses.fields(TrainArgs):
+    hints = get_type_hints(cls)
+    for f in dataclasses.fields(cls):
         flag = "--" + f.name.replace("_", "-")
         default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
         kw: dict[str, Any] = {"default": default, "help": f.metadata.get("help", "")}
@@ -171,8 +178,39 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def build_parser() -> argparse.ArgumentParser:
+    parser = dataclass_parser(
+        TrainArgs, "coop-env train",
+        "Train a residual correction policy (SAC or PPO, stable-baselines3). With --engine "
+        "rllib: PPO on a PettingZoo env with Ray RLlib (coop-env train --engine rllib --help).")
+    parser.add_argument("--engine", choices=ENGINES, default="sb3",
+                        help="sb3: this command; rllib: baselines.rl.rllib (its own options)")
+    return parser
+
+
+def _split_engine(argv: list[str]) -> tuple[str, list[str]]:
+    """``--engine X`` / ``--engine=X`` out of ``argv`` (the engines parse different options)."""
+    pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    pre.add_argument("--engine", choices=ENGINES, default="sb3")
+    known, _ = pre.parse_known_args(argv)
+    rest, skip = [], False
+    for i, a in enumerate(argv):
+        if skip:
+            skip = False
+            continue
+        if a == "--engine" and i + 1 < len(argv):
+            skip = True
+            continue
+        if a.startswith("--engine="):
+            continue
+        rest.append(a)
+    return known.engine, rest
+
+
 def parse_args(argv: list[str]) -> TrainArgs:
-    return TrainArgs(**vars(build_parser().parse_args(argv)))
+    ns = vars(build_parser().parse_args(argv))
+    ns.pop("engine")
+    return TrainArgs(**ns)
 
 
 def validate(args: TrainArgs) -> None:
@@ -376,7 +414,12 @@ def load_config(path: str | Path) -> TrainArgs:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parse_args(list(argv or []))
+    engine, rest = _split_engine(list(argv or []))
+    if engine == "rllib":
+        from baselines.rl.rllib import main as rllib_main
+
+        return rllib_main(rest)
+    args = parse_args(rest)
     try:
         facts = train(args)
     except ValueError as exc:

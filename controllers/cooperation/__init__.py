@@ -5,11 +5,14 @@
 - :mod:`~controllers.cooperation.datagram`: :class:`Datagram`, what agents exchange, with its
   versioned byte layout.
 - :mod:`~controllers.cooperation.channel`: :class:`Channel`, a simulated lossy, delayed network.
+- :mod:`~controllers.cooperation.wire`: :class:`UdpEndpoint`, the real network: datagrams over
+  UDP in an envelope with an optional HMAC-SHA256 tag.
 - :mod:`~controllers.cooperation.view`: one agent's observation as a typed view.
 - :mod:`~controllers.cooperation.agent`: :class:`CooperativeAgent` (``send`` / ``act``).
 - :mod:`~controllers.cooperation.config`: :class:`ControllerConfig`.
 - :mod:`~controllers.cooperation.diagnostics`: :class:`CycleDiagnostics`.
-- :mod:`~controllers.cooperation.policies`: :class:`ScriptedPolicy` and the policies it builds.
+- :mod:`~controllers.cooperation.policies`: :class:`ScriptedPolicy` and the policies it builds;
+  :func:`make_agent`, one agent of a policy (what one process per robot runs).
 """
 
 from controllers.cooperation.agent import AgentRecord, CooperativeAgent, JointHold, solve_alone
@@ -51,11 +54,15 @@ from controllers.cooperation.policies import (
     POLICIES,
     CentralizedPolicy,
     CooperativePolicy,
+    NoncoopAgent,
     NoncoopPolicy,
     ScriptedPolicy,
+    agent_tpik,
+    make_agent,
     parse_policy,
 )
 from controllers.cooperation.view import AgentObservation, ObservationParser
+from controllers.cooperation.wire import UdpEndpoint, WireError
 
 __all__ = [
     "ARM_AGREEMENT_RTOL",
@@ -77,9 +84,13 @@ __all__ = [
     "DatagramError",
     "JointHold",
     "LinkStats",
+    "NoncoopAgent",
     "NoncoopPolicy",
     "ObservationParser",
     "ScriptedPolicy",
+    "UdpEndpoint",
+    "WireError",
+    "agent_tpik",
     "agree_on_arm_motion",
     "arm_motion_constraint",
     "blkdiag",
@@ -96,6 +107,7 @@ __all__ = [
     "internal_wrench_velocity",
     "leader_weights",
     "load_config",
+    "make_agent",
     "moore_penrose",
     "motion_space",
     "mu_weights",

@@ -43,7 +43,8 @@ sensor (:mod:`~controllers.cooperation.monitor`), :meth:`act` returns zero veloc
 
 The robot's kinematic layer is injected (``tpik``): an object with ``observe(view)``,
 ``solve_am() -> ydot``, ``tool_jacobian``, ``solve_ac(xtilde, xtilde_arm=None) -> ydot``,
-``activations()``, ``joint_limit_margin()``, ``state.mu`` and ``reset()``
+``activations()``, ``joint_limit_margin()``, ``joints_at_limit(q)``, ``state.mu`` and
+``reset()``
 (:class:`controllers.youbot.CooperativeYouBotTPIK`).
 """
 
@@ -92,13 +93,13 @@ class AgentRecord:
     stopped: bool = False
     timed_out: tuple[str, ...] = ()
     peer_stopped: tuple[str, ...] = ()
-    fault: str | None = None  # what this agent's fault monitor saw (it then stopped)
     waiting_for: tuple[str, ...] = ()
     xdot_team: np.ndarray | None = None  # (N, 6) the fused agents' xdot, team order
     step: CooperativeStep | None = None
     xdot_arm: np.ndarray | None = None  # (6,) the arm agreement's twist (TPIK 2), if any
     fusion_cycle: int | None = None  # the cycle fused by the consistent fusion (None: latest)
     fusion_age: int = 0  # cycles between this one and the oldest datagram fused
+    fault: str | None = None  # what this agent's fault monitor saw (it then stopped)
 
 
 def solve_alone(now: float, view: AgentObservation, tpik) -> tuple[AgentRecord, np.ndarray]:
@@ -225,7 +226,12 @@ class CooperativeAgent:
         """Lines 1-5: the agent's own TPIK (Am), ``xdot_t,i = J_t,i ydot_i`` (eq. 16), ``H_i``
         (eq. 9), the eq. 20 request and the arm constraint; returns the datagram to send."""
         view = self.parser.parse(obs)
-        fault = self.monitor.check(view.qdot, view.base_vel, view.raw, self._last_command)
+        # the arm's joints cannot be checked while a joint is on its end stop, nor while the
+        # team requests internal wrenches (eq. 20 pushes the welded arms without moving them)
+        arm_blocked = bool(np.any(self.tpik.joints_at_limit(view.q))) or \
+            self.config.squeeze != 0.0 or bool(np.any(self.regulator.request))
+        fault = self.monitor.check(view.qdot, view.base_vel, view.raw, self._last_command,
+                                   arm_blocked)
         if fault is not None and not self.stopped:
             self.stopped = True  # for good, as on a time-out; the datagram below says so
             self.fault, self.fault_time = fault, float(now)

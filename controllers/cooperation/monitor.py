@@ -9,7 +9,9 @@ compares, every cycle, what the agent measures with what it commanded in the pre
   time constant of at most ``tau`` answers a command ``u`` with a measured velocity between
   ``u`` and the answer ``m`` of the slowest such servo, ``m <- m + dt/tau (u - m)``; the
   residual is how far outside ``[min(u, m), max(u, m)]`` the measured velocity is. A residual
-  above its threshold for ``detect_time`` seconds is a fault. A stall shows only while the
+  above its threshold, on an axis that does less than half of what the slowest healthy servo
+  would (or moves the other way: a stall, not a servo at its effort limit), for
+  ``detect_time`` seconds is a fault. A stall shows only while the
   command is larger than the threshold (a base stalled at rest is a base at rest).
 - sensor: ``freeze_cycles`` consecutive observations identical to the last bit (a real sensor
   has noise; the simulation never repeats a state while anything moves).
@@ -95,9 +97,12 @@ class FaultMonitor:
         self.residual = np.zeros(8)
 
     def check(self, qdot: np.ndarray, base_vel: np.ndarray, raw: np.ndarray,
-              last_command: np.ndarray) -> str | None:
+              last_command: np.ndarray, arm_blocked: bool = False) -> str | None:
         """The fault seen this cycle (``"base"``, ``"arm joint <j>"``, ``"sensor"``) or None.
-        ``last_command`` (8,): ``[qdot; v]`` sent in the previous cycle."""
+        ``last_command`` (8,): ``[qdot; v]`` sent in the previous cycle; ``arm_blocked``: the
+        arm's joints are not expected to follow their commands this cycle, and are not checked
+        (a joint on its end stop stops the other joints of an arm welded to the object too;
+        eq. 20's internal-wrench requests push against the weld)."""
         s = self.settings
         if not s.enabled:
             return None
@@ -114,8 +119,13 @@ class FaultMonitor:
         lo, hi = np.minimum(u, self._model), np.maximum(u, self._model)
         r = np.maximum(lo - measured, measured - hi).clip(min=0.0)
         self.residual = r
-        thr = self._thresholds
-        over = r > thr
+        # a stall, not a servo at its effort limit: the axis does less than half of what the
+        # slowest healthy servo would, or moves the other way
+        small = np.minimum(np.abs(u), np.abs(self._model))
+        stalled = (np.abs(measured) < 0.5 * small) | (measured * u < 0.0)
+        over = (r > self._thresholds) & stalled
+        if arm_blocked:
+            over[:5] = False
         self._late = np.where(over, self._late + self.dt, 0.0)
         self._model += np.minimum(self.dt / self._taus, 1.0) * (u - self._model)
         late = self._late >= s.detect_time - 1e-9

@@ -33,8 +33,8 @@ from controllers.cooperation.view import ObservationParser
 from controllers.tpik import TPIKSolver
 from controllers.youbot import CooperativeYouBotTPIK
 
-__all__ = ["POLICIES", "CentralizedPolicy", "CooperativePolicy", "NoncoopPolicy",
-           "ScriptedPolicy", "parse_policy"]
+__all__ = ["POLICIES", "CentralizedPolicy", "CooperativePolicy", "NoncoopAgent",
+           "NoncoopPolicy", "ScriptedPolicy", "agent_tpik", "make_agent", "parse_policy"]
 
 POLICIES = ("tpik", "paper", "equal", "leader-<agent>", "noncoop", "centralized")
 _N_ARM = 5
@@ -57,6 +57,79 @@ def parse_policy(policy: str, agents: Sequence[str]) -> tuple[str, str, str | No
         return "cooperative", "leader", leader
     raise ValueError(f"unknown policy {policy!r}; choose one of tpik, equal, "
                      + ", ".join(f"leader-{a}" for a in agents) + ", noncoop, centralized")
+
+
+def agent_tpik(max_obstacles: int, config: ControllerConfig = DEFAULT_CONFIG
+               ) -> CooperativeYouBotTPIK:
+    """One agent's kinematic layer (its Am solve and Algorithm 1's TPIK 1 and 2) as ``config``
+    sets it up, for ``max_obstacles`` obstacle rows of the observation."""
+    c = config
+    return CooperativeYouBotTPIK(max_obstacles, task_params=c.task_params,
+                                 level_regularization=c.level_regularization, am=c.am,
+                                 tpik1=c.tpik1, tpik2=c.tpik2, vehicle_period=c.vehicle_period)
+
+
+class NoncoopAgent:
+    """One robot executing its own action-Am solution, without coordination: the ``noncoop``
+    reference as one agent with :class:`~controllers.cooperation.agent.CooperativeAgent`'s
+    two-phase interface (``send`` returns None: there is nothing to exchange)."""
+
+    def __init__(self, name: str, team: Sequence[str], tpik, obs_index: Mapping[str, slice], *,
+                 config: ControllerConfig = DEFAULT_CONFIG, dt: float = 0.01) -> None:
+        self.name = str(name)
+        self.team = tuple(str(a) for a in team)
+        if self.name not in self.team:
+            raise ValueError(f"name: {name!r} is not one of the team {list(self.team)}")
+        self.peers = tuple(a for a in self.team if a != self.name)
+        self.tpik = tpik
+        self.parser = ObservationParser(obs_index)
+        self.config = config
+        self.dt = float(dt)
+        self.hold = JointHold(config.hold_gain, self.dt)
+        self.reset()
+
+    def reset(self, now: float = 0.0) -> None:
+        """Start an episode (``now`` is unused: there is no time-out without exchange)."""
+        self.stopped = False
+        self.dropped = {"foreign": 0, "own": 0, "stale": 0}
+        self.record = None
+        self.hold.reset()
+        self.tpik.reset()
+
+    def send(self, obs, now: float) -> None:
+        """Nothing to send."""
+        return None
+
+    def act(self, obs, received=(), now: float = 0.0) -> np.ndarray:
+        """The agent's own Am solution (Algorithm 2 line 2 alone), through the joint hold."""
+        rec, _ = solve_alone(float(now), self.parser.parse(obs), self.tpik)
+        rec.command = rec.ydot_noncoop
+        self.record = rec
+        return self.hold(rec.command, rec.view.q)
+
+
+def make_agent(name: str, team: Sequence[str], obs_index: Mapping[str, slice],
+               policy: str = "tpik", *, config: ControllerConfig | None = None,
+               dt: float = 0.01) -> CooperativeAgent | NoncoopAgent:
+    """One agent of ``policy`` built from what the environment publishes (the team's names in
+    fusion order, the observation layout, the control period) and the controller's
+    parameters: a :class:`~controllers.cooperation.agent.CooperativeAgent` for ``tpik``,
+    ``paper``, ``equal`` and ``leader-<agent>``, a :class:`NoncoopAgent` for ``noncoop``. The
+    in-process policies build the same agents; this is what one process per robot calls.
+    ``centralized`` reads every robot's observation and has no per-agent form (ValueError)."""
+    team = [str(a) for a in team]
+    kind, weighting, leader = parse_policy(policy, team)
+    if kind == "centralized":
+        raise ValueError("policy 'centralized' solves one TPIK over every robot's observation: "
+                         "it cannot run as one agent per robot")
+    cfg = DEFAULT_CONFIG if config is None else config
+    if not isinstance(cfg, ControllerConfig):
+        raise ValueError(f"config: expected a ControllerConfig, got {type(cfg).__name__}")
+    tpik = agent_tpik(ObservationParser(obs_index).max_obstacles, cfg)
+    if kind == "noncoop":
+        return NoncoopAgent(name, team, tpik, obs_index, config=cfg, dt=dt)
+    return CooperativeAgent(name, team, tpik, obs_index, config=cfg, weighting=weighting,
+                            leader=leader, dt=dt)
 
 
 class ScriptedPolicy:
@@ -114,11 +187,7 @@ class ScriptedPolicy:
         self.mu0 = self.config.mu0
         self.parser = ObservationParser(self.obs_index)
         self.max_obstacles = self.parser.max_obstacles
-        c = self.config
-        self.tpiks = [CooperativeYouBotTPIK(self.max_obstacles, task_params=c.task_params,
-                                            am=c.am, tpik1=c.tpik1, tpik2=c.tpik2,
-                                            vehicle_period=c.vehicle_period)
-                      for _ in self.agents]
+        self.tpiks = [agent_tpik(self.max_obstacles, self.config) for _ in self.agents]
         self._channel_kw = dict(loss=channel_loss, delay=channel_delay, jitter=channel_jitter,
                                 cycle=self.dt, seed=seed, serialize=serialize)
         self._correction = np.zeros(len(self.agents))

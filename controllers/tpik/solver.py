@@ -247,7 +247,7 @@ class TPIKSolver:
             raise ValueError(f"reference_rate must have shape ({R},), got {xbar.shape}")
         if out is None:
             out = np.empty(self.n)
-        elif not (type(out) is np.ndarray and out.shape == (self.n,) and out.dtype is _F64
+        elif not (type(out) is np.ndarray and out.shape == (self.n,) and out.dtype == _F64
                   and out.flags.c_contiguous and out.flags.writeable):
             raise ValueError(f"out must be a writeable contiguous float64 array of shape "
                              f"({self.n},)")

@@ -167,6 +167,10 @@ class CooperativeYouBotTPIK:
         # max of a few Python floats: cheaper than three numpy reductions every cycle
         return am[0], max(ao.tolist(), default=0.0), max(aj.tolist())
 
+    def joints_at_limit(self, q: np.ndarray, margin: float = 0.02) -> np.ndarray:
+        """(5,) bool: arm joints within ``margin`` [rad] of (or beyond) a mechanical limit."""
+        return (q <= JOINT_LOWER + margin) | (q >= JOINT_UPPER - margin)
+
     def joint_limit_margin(self) -> float:
         """Smallest distance [rad] of any arm joint to its limit at the last update."""
         return min(min(q - lo, hi - q) for q, lo, hi in

@@ -1,0 +1,112 @@
+"""The declared search space of ``coop-env tune``: every tunable parameter of the control
+layer, its range and where it goes in a :class:`controllers.ControllerConfig`.
+
+The paper's conclusions name "possible automatic tuning procedures for the KCL gains" as future
+work. What is tuned here is the kinematic control layer the robots run: eq. 19's weight floor,
+the task gains and activation bands, the regularization thresholds of the three solves, the
+arm agreement and the fusion rule. Not tuned: the scenario's goal-reaching position loop (the
+operator's stand-in in the obstacle scenario: a faster loop would buy time to goal by changing
+the task, not the controller) and eta (``docs/results/eta_per_tpik.md``).
+
+Each :class:`Param` names a path into ``ControllerConfig.to_dict()``: ``"mu0"``,
+``"task_params.obstacle_avoidance.d_min"``, ``"tpik2.theta"``. :data:`SPACES` holds the full
+space and a small one (``mu0`` and the obstacle band, for quick studies and the tests).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from controllers.cooperation.config import DEFAULT_CONFIG, ControllerConfig
+
+__all__ = ["FULL", "SMALL", "SPACES", "Param", "config_from_params", "default_params"]
+
+
+@dataclass(frozen=True)
+class Param:
+    """One tunable parameter: ``name`` (Optuna's), ``path`` into the config dict, ``kind``
+    (``"float"``, ``"bool"``, ``"choice"``), a range (``low``, ``high``, ``log``) or
+    ``choices``."""
+
+    name: str
+    path: str
+    kind: str = "float"
+    low: float = 0.0
+    high: float = 1.0
+    log: bool = False
+    choices: tuple = ()
+
+    def suggest(self, trial) -> Any:
+        if self.kind == "float":
+            return trial.suggest_float(self.name, self.low, self.high, log=self.log)
+        if self.kind == "bool":
+            return trial.suggest_categorical(self.name, [True, False])
+        return trial.suggest_categorical(self.name, list(self.choices))
+
+
+FULL: tuple[Param, ...] = (
+    Param("mu0", "mu0", low=1e-3, high=1.0, log=True),
+    Param("obstacle_d_min", "task_params.obstacle_avoidance.d_min", low=0.05, high=0.25),
+    Param("obstacle_delta", "task_params.obstacle_avoidance.delta", low=0.15, high=0.5),
+    Param("obstacle_gain", "task_params.obstacle_avoidance.gain", low=0.3, high=3.0, log=True),
+    Param("manipulability_mu_min", "task_params.manipulability.mu_min", low=0.002, high=0.005),
+    Param("manipulability_delta", "task_params.manipulability.delta", low=0.002, high=0.008),
+    Param("manipulability_gain", "task_params.manipulability.gain", low=0.3, high=3.0,
+          log=True),
+    Param("joint_limits_delta", "task_params.joint_limits.delta", low=0.15, high=0.4),
+    Param("joint_limits_gain", "task_params.joint_limits.gain", low=0.3, high=3.0, log=True),
+    Param("preferred_pose_gain", "task_params.preferred_pose.gain", low=0.1, high=2.0,
+          log=True),
+    Param("am_theta", "am.theta", low=1e-3, high=3e-2, log=True),
+    Param("tpik1_theta", "tpik1.theta", low=1e-3, high=3e-2, log=True),
+    Param("tpik2_theta", "tpik2.theta", low=1e-4, high=1e-2, log=True),
+    Param("arm_agreement", "arm_agreement", kind="bool"),
+    Param("fusion", "fusion", kind="choice", choices=("consistent", "latest")),
+)
+SMALL: tuple[Param, ...] = (FULL[0], FULL[1], FULL[2])
+SPACES: dict[str, tuple[Param, ...]] = {"full": FULL, "small": SMALL}
+
+
+def _get(d: Mapping, path: str):
+    for key in path.split("."):
+        if not isinstance(d, Mapping) or key not in d:
+            return None
+        d = d[key]
+    return d
+
+
+def default_params(space: Sequence[Param], base: ControllerConfig = DEFAULT_CONFIG) -> dict:
+    """The values ``base`` gives the parameters of ``space`` (the defaults' trial); a task
+    parameter ``base`` leaves at the task's own default gets that default."""
+    from controllers.youbot.actions import youbot_tasks
+
+    d = base.to_dict()
+    tasks = youbot_tasks(1, base.task_params)
+    out = {}
+    for p in space:
+        v = _get(d, p.path)
+        if v is None and p.path.startswith("task_params."):
+            _, task, attr = p.path.split(".")
+            v = getattr(tasks[task], attr)
+        if hasattr(v, "tolist"):  # e.g. one band per joint, all equal by default
+            v = v.tolist()
+            v = v[0] if isinstance(v, list) and len(set(v)) == 1 else v
+        out[p.name] = v
+    return out
+
+
+def config_from_params(params: Mapping[str, Any], space: Sequence[Param],
+                       base: ControllerConfig = DEFAULT_CONFIG) -> ControllerConfig:
+    """``base`` with the parameters of ``space`` set to ``params`` (by name)."""
+    d = base.to_dict()
+    for p in space:
+        if p.name not in params:
+            continue
+        keys = p.path.split(".")
+        node = d
+        for k in keys[:-1]:
+            node = node.setdefault(k, {})
+        node[keys[-1]] = params[p.name]
+    return ControllerConfig.from_dict(d, where="tuned parameters")
