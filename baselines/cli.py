@@ -32,24 +32,56 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def version() -> str:
+    """The installed distribution's version (``pyproject.toml``)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("coop-mobile-manipulation")
+    except PackageNotFoundError:  # running from a source tree that is not installed
+        from controllers import __version__
+
+        return __version__
+
+
 def _usage() -> str:
-    lines = ["usage: coop-env COMMAND [options]", "", "commands:"]
+    lines = ["usage: coop-env COMMAND [options]   (coop-env --version)", "", "commands:"]
     lines += [f"  {name:<10} {doc}" for name, (_, doc) in COMMANDS.items()]
     lines += ["", "coop-env COMMAND --help shows the options of one command."]
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Dispatch to a subcommand; a user mistake it raises becomes one line on stderr and exit
+    status 2 (:mod:`baselines._cli`)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0
+    if argv[0] in ("-V", "--version"):
+        print(f"coop-env {version()}")
+        return 0
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
-        print(f"coop-env: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        print(f"coop-env: error: unknown command {name!r}; choose one of "
+              f"{', '.join(COMMANDS)} (see coop-env --help)", file=sys.stderr)
         return 2
-    module = importlib.import_module(COMMANDS[name][0])
-    return int(module.main(rest) or 0)
+    from baselines._cli import error_line
+
+    prog = f"coop-env {name}"
+    try:
+        module = importlib.import_module(COMMANDS[name][0])
+        return int(module.main(rest) or 0)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a user mistake gets one line; anything else is a bug
+        line = error_line(prog, exc)
+        if line is None:
+            raise
+        print(line, file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -14,6 +14,13 @@ import math
 import numpy as np
 from numba import njit
 
+import youbot_description as yd
+
+#: The mecanum base's wheel budget (``youbot_description``): every base command must satisfy
+#: ``|vx| + |vy| + (l + w) |wz| <= r w_max``; compile-time constants of :func:`apply_actions`.
+WHEEL_HALF_DISTANCE = float(yd.WHEEL_HALF_DISTANCE)
+WHEEL_BUDGET = float(yd.WHEEL_RADIUS * yd.WHEEL_SPEED_LIMIT)
+
 #: The order of the observation fields whose offsets :func:`observe` takes.
 OBS_FIELDS = ("q", "qdot", "base_pose", "base_vel", "object_pos", "object_quat", "grasp_pos",
               "grasp_quat", "xdot_ref", "goal", "obstacles")
@@ -24,8 +31,10 @@ def apply_actions(act, low, high, noise, qpos, qpos_yaw, ctrl, act_base, act_arm
     """Check, clip and apply the (N, 8) actions; returns the first agent with a non-finite
     value, or -1 (then nothing was written).
 
-    Base commands are rotated from the base frame into the world-frame slide joints with the
-    yaw at the start of the cycle; ``noise`` (N, 3) is added in the base frame first.
+    Each base command is then scaled, direction kept, into what the four mecanum wheels can
+    do (``|vx| + |vy| + (l + w) |wz| <= r w_max``; the clipped values are written back into
+    ``act``), rotated from the base frame into the world-frame slide joints with the yaw at the
+    start of the cycle; ``noise`` (N, 3) is added in the base frame first.
     """
     n = act.shape[0]
     for i in range(n):
@@ -40,6 +49,11 @@ def apply_actions(act, low, high, noise, qpos, qpos_yaw, ctrl, act_base, act_arm
             elif v > high[k]:
                 v = high[k]
             act[i, k] = v
+        need = abs(act[i, 5]) + abs(act[i, 6]) + WHEEL_HALF_DISTANCE * abs(act[i, 7])
+        if need > WHEEL_BUDGET:
+            f = WHEEL_BUDGET / need
+            for k in range(5, 8):
+                act[i, k] *= f
         psi = qpos[qpos_yaw[i]]
         c, s = math.cos(psi), math.sin(psi)
         vx = act[i, 5] + noise[i, 0]

@@ -70,8 +70,15 @@ def _obstacles(max_obstacles: int) -> Field:
                  "m")
 
 
-def transport_layout(max_obstacles: int) -> ObservationLayout:
-    """One agent's observation in the cooperative transport environment."""
+#: The optional wrist force/torque sensor's entry (``ft_sensor``), after the obstacles.
+WRIST_WRENCH = Field("wrist_wrench", 6,
+                     "wrist force/torque sensor (ft_sensor option): what the gripper applies to "
+                     "the object [f; tau about the tool point], tool frame", "N, N m")
+
+
+def transport_layout(max_obstacles: int, wrist_wrench: bool = False) -> ObservationLayout:
+    """One agent's observation in the cooperative transport environment (``wrist_wrench``:
+    with the wrist force/torque sensor's entry at the end)."""
     return ObservationLayout([
         Field("q", 5, "arm joint positions", "rad"),
         Field("qdot", 5, "arm joint velocities", "rad/s"),
@@ -87,7 +94,7 @@ def transport_layout(max_obstacles: int) -> ObservationLayout:
         Field("goal", 3, "object goal [x, y, yaw] (teleop: the object's start pose)",
               "m, rad"),
         _obstacles(max_obstacles),
-    ])
+    ] + ([WRIST_WRENCH] if wrist_wrench else []))
 
 
 def reach_layout(max_obstacles: int) -> ObservationLayout:

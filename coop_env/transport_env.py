@@ -42,6 +42,30 @@ def check_obs_dtype(obs_dtype) -> np.dtype:
     return dt
 
 
+def _check_ft_sensor(ft_sensor) -> dict | None:
+    """None (no sensor), or the sensor's options ``{"noise": (N, N m), "bias": (N, N m)}``
+    (standard deviations) from True or a dict with either key."""
+    if ft_sensor is None or ft_sensor is False:
+        return None
+    out = {"noise": (0.0, 0.0), "bias": (0.0, 0.0)}
+    if ft_sensor is True:
+        return out
+    if not isinstance(ft_sensor, dict) or set(ft_sensor) - set(out):
+        raise ValueError(f"ft_sensor: expected None, True or a dict with 'noise' and/or 'bias' "
+                         f"(force std [N], torque std [N m]), got {ft_sensor!r}")
+    for key, value in ft_sensor.items():
+        try:
+            a, b = (float(v) for v in value)
+        except (TypeError, ValueError):
+            raise ValueError(f"ft_sensor[{key!r}]: expected (force std [N], torque std [N m]), "
+                             f"got {value!r}") from None
+        if not (np.isfinite(a) and np.isfinite(b) and a >= 0 and b >= 0):
+            raise ValueError(f"ft_sensor[{key!r}]: standard deviations must be finite and >= 0, "
+                             f"got {value!r}")
+        out[key] = (a, b)
+    return out
+
+
 class CoopTransportEnv(ParallelEnv):
     """N KUKA YouBots carrying one rigid object, welded to their grippers (PettingZoo parallel).
 
@@ -74,6 +98,13 @@ class CoopTransportEnv(ParallelEnv):
     - ``reference_accel=(a_lin, a_ang)`` (m/s^2, rad/s^2; default None: off) limits how fast
       the desired twist may change (:class:`coop_env.scenarios.AccelerationLimited`), turning
       the reference's steps into ramps.
+    - ``ft_sensor`` (default None: off, as on the paper's robots): a wrist force/torque sensor
+      per agent; its reading is the last entry of the observation, ``wrist_wrench`` (6): what
+      the gripper applies to the object, ``[f; tau]`` with tau about the tool point, in the
+      tool frame. ``True`` gives exact readings; ``{"noise": (sf, st), "bias": (bf, bt)}`` adds
+      per-cycle Gaussian noise (std sf [N], st [N m]) and a per-episode offset drawn at reset
+      (std bf, bt), both seeded by the reset seed. The cooperative policy's internal-force
+      regulation reads it (``controllers.cooperation.force``).
 
     **Action** of each agent: ``Box(8)`` (dtype ``obs_dtype``), the control vector ``ydot``:
 
@@ -83,7 +114,10 @@ class CoopTransportEnv(ParallelEnv):
     | 5, 6 | base linear velocity vx, vy (base frame) | m/s | +-0.8 |
     | 7 | base yaw rate wz | rad/s | +-2.0 |
 
-    Out-of-bound values are clipped to the bounds; float32 and float64 arrays are both accepted
+    Out-of-bound values are clipped to the bounds, and a base command that would need more
+    than the mecanum wheels can turn (``|vx| + |vy| + 0.386 |wz| <= 0.8`` m/s: wheel radius
+    0.05 m, half wheelbase plus half track 0.386 m, 16 rad/s per wheel) is scaled down as a whole,
+    its direction kept; float32 and float64 arrays are both accepted
     (the simulation runs in float64 either way). NaN/inf, a wrong shape, a missing or unknown
     agent raise ``ValueError`` naming the agent; the environment state is left untouched and it
     stays usable. The arm commands go to velocity servos (gain ``arm_kv``, force limited to the
@@ -206,6 +240,7 @@ class CoopTransportEnv(ParallelEnv):
         position_loop: dict | None = None,
         reference_accel: tuple[float, float] | None = None,
         obs_dtype: str = "float64",
+        ft_sensor: bool | dict | None = None,
     ):
         if scenario not in SCENARIOS:
             raise ValueError(f"unknown scenario {scenario!r}; choose one of {SCENARIOS}")
@@ -273,7 +308,8 @@ class CoopTransportEnv(ParallelEnv):
             self.reference = sc.AccelerationLimited(self.reference, float(a_lin), float(a_ang),
                                                     1.0 / control_hz)
 
-        self.obs_layout = transport_layout(self.K)
+        self.ft_sensor = _check_ft_sensor(ft_sensor)
+        self.obs_layout = transport_layout(self.K, wrist_wrench=self.ft_sensor is not None)
         self.obs_index = dict(self.obs_layout.slices)
         self.obs_dim = self.obs_layout.size
         self._obs_offsets = self.obs_layout.offsets(kn.OBS_FIELDS)
@@ -307,6 +343,7 @@ class CoopTransportEnv(ParallelEnv):
         self._index = np.ascontiguousarray(np.concatenate(  # packed for kn.after_step
             [h.qpos_arm, h.dof_arm, h.qpos_base, h.dof_base], axis=1), dtype=np.int64)
         self._wrench = np.zeros((self.n, 6))
+        self._ft_bias = np.zeros((self.n, 6))
         self._forces = np.zeros((2, self.n))  # grasp force, internal force (coop_env.metrics)
         self._base_cmd = np.zeros((self.n, 3))
         self._twist = np.zeros(6)
@@ -443,6 +480,9 @@ class CoopTransportEnv(ParallelEnv):
         self._base_cmd[:] = 0.0
         self._obs[:] = 0.0
         self.agents = list(self.possible_agents)
+        if self.ft_sensor is not None:  # the sensors' offsets of this episode
+            bf, bt = self.ft_sensor["bias"]
+            self._ft_bias = self.np_random.normal(0.0, 1.0, (self.n, 6)) * np.repeat([bf, bt], 3)
         obs = self._observe()
         e = goal[:2] - d.xpos[obj, :2]
         yaw_err = (goal[2] - sc.object_yaw(d.xmat[obj].reshape(3, 3)) + np.pi) % (2 * np.pi) \
@@ -575,8 +615,29 @@ class CoopTransportEnv(ParallelEnv):
                    self._obs_offsets, self._obs, self._clear)
         return self._copy_obs()
 
+    def _wrist_readings(self) -> None:
+        """The wrist sensors' readings into the observation (``ft_sensor``): each weld's
+        force on the object and its torque about the tool point, in the tool frame, plus the
+        episode's bias and this cycle's noise."""
+        d, h = self.data, self.scene
+        R_obj = self._xmat[h.object_body].reshape(3, 3)
+        p_obj = self._xpos[h.object_body]
+        sl = self.obs_index["wrist_wrench"]
+        noise_f, noise_t = self.ft_sensor["noise"]
+        for i in range(self.n):
+            f = self._wrench[i, :3]
+            p_tool = d.site_xpos[h.tool_site[i]]
+            tau = R_obj @ self._wrench[i, 3:] - np.cross(p_tool - p_obj, f)
+            R_tool = d.site_xmat[h.tool_site[i]].reshape(3, 3)
+            r = np.concatenate([R_tool.T @ f, R_tool.T @ tau]) + self._ft_bias[i]
+            if noise_f or noise_t:
+                r += self.np_random.normal(0.0, 1.0, 6) * np.repeat([noise_f, noise_t], 3)
+            self._obs[i, sl] = r
+
     def _copy_obs(self) -> dict[str, np.ndarray]:
         # one copy per cycle: callers may keep the returned arrays across steps
+        if self.ft_sensor is not None:
+            self._wrist_readings()
         out = self._obs.astype(self.obs_dtype)  # a copy, also for float64
         return {a: out[i] for i, a in enumerate(self.agents)}
 

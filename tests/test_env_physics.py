@@ -128,3 +128,21 @@ def test_base_noise_makes_base_sloppy_but_seeded():
     quiet = run(0.0, 1)
     np.testing.assert_allclose(run(0.05, 1), run(0.05, 1))
     assert np.linalg.norm(run(0.05, 1) - quiet) > 1e-3
+
+
+@pytest.mark.parametrize("cmd", [(0.8, 0.8, 2.0), (0.8, 0.0, 0.0), (0.4, -0.3, 1.0)])
+def test_base_commands_are_scaled_into_the_mecanum_wheel_budget(cmd):
+    """A free YouBot (the reach env) commanded a corner twist moves at the largest multiple of
+    it the wheels can turn (|vx| + |vy| + 0.386 |wz| <= 0.8 m/s), direction kept."""
+    from coop_env.reach import YouBotReachEnv
+
+    env = YouBotReachEnv(max_cycles=200, terminate_on_success=False)
+    obs, _ = env.reset(seed=0)
+    ix = env.obs_index["base_vel"]
+    v = np.array(cmd)
+    for _ in range(60):  # 0.6 s, many base time constants
+        obs, *_ = env.step(np.r_[np.zeros(5), v])
+    measured = obs[ix]
+    need = abs(v[0]) + abs(v[1]) + 0.386 * abs(v[2])
+    expected = v * min(1.0, 0.8 / need)
+    np.testing.assert_allclose(measured, expected, atol=0.02)

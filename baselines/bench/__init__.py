@@ -41,10 +41,14 @@ BENCHMARKS = {
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if not argv or argv[0] in ("-h", "--help") or argv[0] not in BENCHMARKS:
+    if argv and argv[0] not in BENCHMARKS and argv[0] not in ("-h", "--help"):
+        print(f"coop-env bench: error: unknown benchmark {argv[0]!r}; choose one of "
+              f"{', '.join(BENCHMARKS)} (see coop-env bench --help)", file=sys.stderr)
+        return 2
+    if not argv or argv[0] in ("-h", "--help"):
         print("usage: coop-env bench {" + ",".join(BENCHMARKS) + "} [options]")
         for name, (_, doc) in BENCHMARKS.items():
             print(f"  {name:<8} {doc}")
-        return 0 if argv and argv[0] in ("-h", "--help") else 2
+        return 0 if argv else 2
     module = importlib.import_module(BENCHMARKS[argv[0]][0])
     return int(module.main(argv[1:]) or 0)

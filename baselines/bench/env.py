@@ -13,11 +13,12 @@ from baselines.bench import pin_one_core, single_thread
 
 single_thread()  # before numpy/numba load their thread pools
 
-import argparse  # noqa: E402
 import time  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
+
+from baselines._cli import ArgumentParser, check_ranges  # noqa: E402
 
 
 def _bench_env(env, cycles: int) -> float:
@@ -41,13 +42,16 @@ def _bench_raw(env, cycles: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="coop-env bench env", description=__doc__.split("\n")[0])
-    parser.add_argument("--scenario", default="obstacle", choices=["teleop", "obstacle"])
-    parser.add_argument("--n-agents", type=int, default=2)
+    parser = ArgumentParser(prog="coop-env bench env", description=__doc__.split("\n")[0])
+    parser.add_argument("--scenario", default="obstacle", choices=["teleop", "obstacle"],
+                        help="the scene (its physics: teleop has no obstacle)")
+    parser.add_argument("--n-agents", type=int, default=2, help="robots (>= 2)")
     parser.add_argument("--cycles", type=int, default=3000, help="control cycles per repeat")
     parser.add_argument("--repeats", type=int, default=12,
                         help="best of this many interleaved repeats (noisy on a shared box)")
     args = parser.parse_args(argv)
+    check_ranges(args, {"n_agents": (2, None, False), "cycles": (10, None, False),
+                        "repeats": (1, None, False)})
     pin = pin_one_core()
 
     import coop_env

@@ -19,8 +19,9 @@ from baselines.bench import pin_one_core, single_thread
 
 single_thread()  # before numpy/numba load their thread pools
 
-import argparse  # noqa: E402
 import time  # noqa: E402
+
+from baselines._cli import ArgumentParser, check_ranges  # noqa: E402
 
 POLICIES = ("tpik", "equal", "noncoop", "centralized")
 #: The target of ``docs/architecture.md``: a full cycle of 2 agents at most 4x its physics.
@@ -65,7 +66,7 @@ def run_cycles(env, policy, cycles: int, obs, *, seed: int, scratch=None):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="coop-env bench policy",
+    parser = ArgumentParser(prog="coop-env bench policy",
                                      description=__doc__.split("\n")[0])
     parser.add_argument("--scenario", default="obstacle", choices=["teleop", "obstacle"],
                         help="the scenario (default: obstacle)")
@@ -83,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-arm-agreement", action="store_true",
                         help="the paper's Algorithm 2 as stated (default: the arm agreement)")
     args = parser.parse_args(argv)
+    check_ranges(args, {"n_agents": (2, None, False), "cycles": (1, None, False),
+                        "warmup": (0, None, False), "repeats": (1, None, False)})
     if args.n_agents < 2:
         parser.error("--n-agents must be >= 2")
     if args.cycles < 1 or args.repeats < 1 or args.warmup < 0:

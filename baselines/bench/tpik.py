@@ -19,13 +19,14 @@ from baselines.bench import pin_one_core, single_thread
 
 single_thread()  # before numpy/numba load their thread pools
 
-import argparse  # noqa: E402
 import os  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
+
+from baselines._cli import ArgumentParser, check_ranges  # noqa: E402
 
 AM_SIZES = (5, 1, 1, 3, 3, 5)
 AM_LAMS = (None, None, 1e-8, None, None, None)
@@ -129,11 +130,12 @@ def coordinated_cycle(seed: int = 0) -> Callable[[], object]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="coop-env bench tpik", description=__doc__.split("\n")[0])
+    parser = ArgumentParser(prog="coop-env bench tpik", description=__doc__.split("\n")[0])
     parser.add_argument("--reps", type=int, default=2000, help="timed repetitions per figure")
     parser.add_argument("--warmup", type=int, default=200, help="untimed calls before timing")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random hierarchy")
     args = parser.parse_args(argv)
+    check_ranges(args, {"reps": (1, None, False), "warmup": (0, None, False)})
     if args.reps < 1 or args.warmup < 0:
         parser.error("--reps must be >= 1 and --warmup >= 0")
 

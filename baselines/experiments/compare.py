@@ -8,9 +8,15 @@ scenario and the statistics are paired (:mod:`baselines.experiments.stats`): the
 the baseline with a 95 % paired bootstrap confidence interval, the interquartile mean (IQM) and the
 probability of improvement (Agarwal et al. 2021).
 
+``--hard``: the per-seed conditions of ``coop-env tune``'s hard distribution instead
+(:func:`baselines.tune.scenes.hard_conditions`: the sluggish noisy base and a lossy delayed
+channel for every policy).
+
 Policies (``--policies``, comma separated; the first is the baseline unless ``--baseline``):
 any spec of ``baselines.experiments.evaluate.make_policy`` (``tpik``, ``equal``, ``residual:PATH``,
-``residual:zero``, ...) plus ``tuned-mu0``: the paper's rule (eq. 19) with the ``mu0`` that a grid
+``residual:zero``, ...), ``tpik@FILE`` (the rule with the controller parameters of FILE),
+``tuned`` (the rule with the shipped tuned parameters, ``baselines/pretrained/kcl_tuned.json``)
+and ``tuned-mu0``: the paper's rule (eq. 19) with the ``mu0`` that a grid
 search on *training* scenarios picked (``--tune-grid``, default 0.003 0.01 0.03 0.1 0.3 1.0:
 steps of about x3 around the controller's default ``mu0`` = 0.01; over ``--tune-episodes``
 even training seeds ``2 k`` with their imperfections; criterion: highest success rate, then
@@ -36,7 +42,9 @@ from typing import Any
 
 import numpy as np
 
+from baselines._cli import ArgumentParser, check_ranges, output_path
 from baselines.experiments import stats
+from baselines.experiments.episode import config_file
 from baselines.rl import residual as res
 
 DEFAULT_GRID = (0.003, 0.01, 0.03, 0.1, 0.3, 1.0)
@@ -120,20 +128,29 @@ def run_policies(
     runner: Runner = _default_runner,
     factory: Callable[..., Any] = _default_factory,
     progress: bool = False,
+    conditions: Callable[[int], Mapping[str, float]] | None = None,
 ) -> dict[str, list[dict[str, Any]]]:
     """Every policy on every seed (same env, same conditions per seed); per-episode metrics.
 
     ``factory(spec, env, **policy_kwargs[spec])`` builds each policy once; ``runner(env,
     policy, seed)`` plays one episode and returns its metrics (default:
-    ``baselines.experiments.evaluate.run_episode``)."""
+    ``baselines.experiments.evaluate.run_episode``). ``conditions(seed)`` replaces the base
+    imperfections by other per-seed conditions (``--hard``:
+    :func:`baselines.tune.scenes.hard_conditions`, whose channel draws go to every policy's
+    channel)."""
     env = make_env()
     policies = {s: factory(s, env, **dict((policy_kwargs or {}).get(s, {}))) for s in specs}
     out: dict[str, list[dict[str, Any]]] = {s: [] for s in specs}
     try:
         for k, seed in enumerate(seeds):
-            cond = res.episode_conditions(seed, imperfections)
+            cond = conditions(seed) if conditions is not None else \
+                res.episode_conditions(seed, imperfections)
             for spec, pol in policies.items():
                 res.apply_conditions(env, cond)
+                channel = getattr(pol, "channel", None)
+                if channel is not None and "channel_loss" in cond:
+                    channel.configure(loss=cond["channel_loss"], delay=cond["channel_delay"],
+                                      jitter=cond["channel_jitter"])
                 m = dict(runner(env, pol, int(seed)))
                 m["seed"], m["conditions"] = int(seed), cond
                 out[spec].append(m)
@@ -344,8 +361,7 @@ def plot_comparison(results: Mapping[str, Mapping[str, np.ndarray]], baseline: s
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="coop-env compare", description=__doc__.split("\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = ArgumentParser(prog="coop-env compare", description=__doc__.split("\n")[0])
     p.add_argument("--scenario", default="obstacle", choices=("obstacle", "teleop"))
     p.add_argument("--randomize", action=argparse.BooleanOptionalAction, default=True,
                    help="scene randomization of CoopTransportEnv")
@@ -368,21 +384,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-cycles", type=int, default=None,
                    help="episode length limit (default: the learning env's, "
                         "baselines.rl.residual.DEFAULT_MAX_CYCLES)")
-    p.add_argument("--n-agents", type=int, default=2)
-    p.add_argument("--channel-loss", type=float, default=0.0)
+    p.add_argument("--n-agents", type=int, default=2, help="robots (>= 2)")
+    p.add_argument("--channel-loss", type=float, default=0.0,
+                   help="datagram loss probability in [0, 1] of every policy's channel")
+    p.add_argument("--hard", action="store_true",
+                   help="the hard distribution of coop-env tune: per held-out seed a sluggish "
+                        "noisy base and a lossy delayed channel (baselines.tune.scenes)")
     p.add_argument("--config", default=None, metavar="FILE",
                    help="controller parameters of every policy (JSON, "
-                        "controllers.cooperation.load_config)")
+                        "controllers.cooperation.load_config; 'tuned': "
+                        "baselines/pretrained/kcl_tuned.json)")
     p.add_argument("--env-kwargs", type=json.loads, default={},
                    help="JSON dict of further CoopTransportEnv keyword arguments")
     p.add_argument("--n-resamples", type=int, default=10_000, help="bootstrap resamples")
-    p.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True)
+    p.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True,
+                   help="paired-difference and box plots")
     return p
+
+
+#: ranges of the numeric flags (baselines._cli.check_ranges)
+RANGES = {"episodes": (1, None, False), "tune_episodes": (1, None, False),
+          "n_agents": (2, None, False), "channel_loss": (0.0, 1.0, False),
+          "max_cycles": (1, None, False), "n_resamples": (100, None, False),
+          "tune_grid": (0.0, None, True), "seed": (0, None, False)}
 
 
 def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
          factory: Callable[..., Any] = _default_factory) -> int:
     args = build_parser().parse_args(argv)
+    check_ranges(args, RANGES)
     specs = [s.strip() for s in args.policies.split(",") if s.strip()]
     try:
         if len(specs) < 2 or len(set(specs)) != len(specs):
@@ -399,10 +429,9 @@ def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
             raise ValueError(f"tune-episodes: must be >= 1, got {args.tune_episodes}")
         seeds = res.heldout_seeds(args.episodes, args.seed)
     except ValueError as exc:
-        print(f"coop-env compare: {exc}", file=sys.stderr)
+        print(f"coop-env compare: error: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_path(args.out, "coop-env compare", directory=True)
     env_kw = dict(args.env_kwargs)
     env_kw.update(n_agents=args.n_agents, randomize=args.randomize)
     env_kw["max_cycles"] = (args.max_cycles if args.max_cycles is not None
@@ -419,11 +448,26 @@ def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
         from controllers.cooperation import load_config
 
         try:
-            base_kw["config"] = load_config(args.config)
+            base_kw["config"] = load_config(config_file(args.config))
         except ValueError as exc:
-            print(f"coop-env compare: {exc}", file=sys.stderr)
+            print(f"coop-env compare: error: {exc}", file=sys.stderr)
             return 2
     policy_kwargs = {s: dict(base_kw) for s in specs}
+    for spec in specs:  # tpik@FILE and tuned: the rule with other parameters
+        if spec == "tuned" or spec.startswith("tpik@"):
+            from controllers.cooperation import load_config
+
+            path = config_file("tuned" if spec == "tuned" else spec[len("tpik@"):])
+            try:
+                policy_kwargs[spec]["config"] = load_config(path)
+            except ValueError as exc:
+                print(f"coop-env compare: error: {spec}: {exc}", file=sys.stderr)
+                return 2
+    conditions = None
+    if args.hard:
+        from baselines.tune.scenes import hard_conditions
+
+        conditions = hard_conditions
     t0 = time.perf_counter()
     tuned = None
     if "tuned-mu0" in specs:
@@ -440,23 +484,28 @@ def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
         policy_kwargs["tuned-mu0"]["mu0"] = tuned["mu0"]
 
     def spec_factory(spec, env, **kw):
-        return factory("tpik" if spec == "tuned-mu0" else spec, env, **kw)
+        rule = spec in ("tuned-mu0", "tuned") or spec.startswith("tpik@")
+        return factory("tpik" if rule else spec, env, **kw)
 
     episodes = run_policies(make_env, specs, seeds, imperfections=imperfections,
-                            policy_kwargs=policy_kwargs, runner=runner, factory=spec_factory)
+                            policy_kwargs=policy_kwargs, runner=runner, factory=spec_factory,
+                            conditions=conditions)
     wall = time.perf_counter() - t0
     results = {display[s]: per_metric(episodes[s]) for s in specs}
     try:
         table, summary = comparison(results, display[baseline], n_resamples=args.n_resamples)
     except ValueError as exc:
-        print(f"coop-env compare: {exc}", file=sys.stderr)
+        print(f"coop-env compare: error: {exc}", file=sys.stderr)
         return 2
     summary.update(seeds=seeds, episodes=args.episodes, policies=specs, names=names,
                    tuned_mu0=tuned["mu0"] if tuned else None, wall_s=wall,
                    command="coop-env compare " + " ".join(argv or []))
     header = (f"Paired comparison on {len(seeds)} held-out {args.scenario} scenarios "
               f"(seeds 2k+1, k = {args.seed}..{args.seed + len(seeds) - 1}; randomize="
-              f"{args.randomize}, imperfect={args.imperfect}); differences are policy - "
+              f"{args.randomize}, "
+              + ("hard: sluggish noisy bases and lossy delayed channels" if args.hard else
+                 f"imperfect={args.imperfect}")
+              + f"; {args.n_agents} robots); differences are policy - "
               f"{display[baseline]}, 95% paired bootstrap CIs"
               + (f"; tuned-mu0: mu0 = {tuned['mu0']}" if tuned else "") + ".\n\n")
     (out / "table.md").write_text(header + table + "\n")

@@ -15,13 +15,14 @@ table: means, and the paired difference (coordinated - plain) with a 95 % paired
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+
+from baselines._cli import ArgumentParser, output_path
 
 METRICS = ("mean_position_error", "final_position_error", "mean_attitude_error",
            "final_attitude_error")
@@ -107,7 +108,7 @@ def format_table(rows: dict[str, dict[str, dict]]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m baselines.experiments.coordination_experiment",
+    p = ArgumentParser(prog="python -m baselines.experiments.coordination_experiment",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
@@ -140,8 +141,8 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"episodes from seed {args.seed}, horizon {args.horizon:g} s")
     print(format_table(rows))
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"table": rows, "episodes": raw}, indent=2))
+        output_path(args.json, "coordination_experiment").write_text(
+            json.dumps({"table": rows, "episodes": raw}, indent=2))
         print(f"wrote {args.json}")
     return 0
 

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from baselines._cli import ArgumentParser, check_ranges, output_path
 from baselines.experiments.video import (
     DEFAULT_FPS,
     VIDEO_HEIGHT,
@@ -116,7 +117,7 @@ def _summary_lines(m: dict, checks: dict, files: dict[str, Path],
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="coop-env demo", description=__doc__.split("\n")[0])
+    parser = ArgumentParser(prog="coop-env demo", description=__doc__.split("\n")[0])
     parser.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     parser.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
     parser.add_argument("--n-agents", type=int, default=2, help="number of YouBots (>= 2)")
@@ -131,10 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.n_agents < 2:
-        raise SystemExit("coop-env demo: --n-agents must be >= 2")
-    if args.max_cycles is not None and args.max_cycles < 2:
-        raise SystemExit("coop-env demo: --max-cycles must be >= 2")
+    check_ranges(args, {"n_agents": (2, None, False), "max_cycles": (2, None, False),
+                        "fps": (0.0, None, True)})
     headless_gl()
 
     from baselines.experiments.episode import make_env, run_episode
@@ -142,8 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     from baselines.experiments.plots import plot_trace
     from controllers import ScriptedPolicy
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_path(args.out, "coop-env demo", directory=True)
     env_kw = {}
     if not args.no_video:
         env_kw.update(render_mode="rgb_array", width=VIDEO_WIDTH, height=VIDEO_HEIGHT)

@@ -10,16 +10,33 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from baselines.experiments.metrics import EpisodeMetrics
 from baselines.experiments.trace import TraceRecorder
 from coop_env.transport_env import END_REASONS
 
-__all__ = ["POLICY_CHOICES", "make_env", "make_policy", "run_episode", "teleop_cycles"]
+__all__ = ["POLICY_CHOICES", "PROFILES", "config_file", "make_env", "make_policy", "run_episode",
+           "teleop_cycles"]
 
 POLICY_CHOICES = ("tpik", "equal", "leader-youbot_a", "leader-youbot_b", "noncoop",
                   "centralized", "residual:PATH")
+
+
+#: named parameter profiles of ``--config`` and of the ``tuned`` policy spec
+PROFILES = {"tuned": Path(__file__).resolve().parents[1] / "pretrained" / "kcl_tuned.json"}
+
+
+def config_file(name: str) -> str:
+    """A ``--config`` value: a profile name of :data:`PROFILES` or a file path."""
+    path = PROFILES.get(name)
+    if path is not None:
+        if not path.is_file():
+            raise ValueError(f"config profile {name!r}: {path} is not shipped in this tree")
+        return str(path)
+    return name
 
 
 def make_policy(spec: str, env, **kw):

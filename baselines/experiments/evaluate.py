@@ -27,7 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.experiments.episode import POLICY_CHOICES, make_env, make_policy, run_episode
+from baselines._cli import ArgumentParser, check_ranges, output_path
+from baselines.experiments.episode import (
+    POLICY_CHOICES,
+    config_file,
+    make_env,
+    make_policy,
+    run_episode,
+)
 from baselines.experiments.metrics import summarize
 
 __all__ = ["POLICY_CHOICES", "SCENARIOS", "build_parser", "evaluate", "main"]
@@ -113,44 +120,87 @@ def evaluate(scenario: str, policy_spec: str, episodes: int = 1, seed: int = 0, 
     return out
 
 
+#: ranges of the numeric flags (baselines._cli.check_ranges)
+RANGES = {"episodes": (1, None, False), "n_agents": (2, None, False), "mu0": (0.0, None, True),
+          "channel_loss": (0.0, 1.0, False), "channel_delay": (0.0, None, False),
+          "channel_jitter": (0.0, None, False), "channel_timeout": (0.0, None, True),
+          "base_time_constant": (0.0, None, True), "base_noise": (0.0, None, False),
+          "max_cycles": (1, None, False), "reference_accel": (0.0, None, True),
+          "ft_noise": (0.0, None, False), "ft_bias": (0.0, None, False)}
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="coop-env evaluate", description=__doc__.split("\n")[0])
-    p.add_argument("--scenario", choices=SCENARIOS, default="obstacle")
+    p = ArgumentParser(prog="coop-env evaluate", description=__doc__.split("\n")[0])
+    p.add_argument("--scenario", choices=SCENARIOS, default="obstacle",
+                   help="teleop (Fig. 6), obstacle (Fig. 8) or reach (one robot; its own "
+                        "options: coop-env evaluate --scenario reach --help)")
     p.add_argument("--policy", default="tpik",
                    help="tpik | equal | leader-<agent> | noncoop | centralized | residual:PATH")
-    p.add_argument("--episodes", type=int, default=1)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--randomize", action="store_true")
-    p.add_argument("--n-agents", type=int, default=2)
-    p.add_argument("--obstacle-near", default=None)
-    p.add_argument("--mu0", type=float, default=None)
+    p.add_argument("--episodes", type=int, default=1, help="episodes; episode k uses seed S + k")
+    p.add_argument("--seed", type=int, default=0, help="seed S of the first episode")
+    p.add_argument("--randomize", action="store_true",
+                   help="draw the goal, the obstacle and the arm poses from the seed")
+    p.add_argument("--n-agents", type=int, default=2, help="robots (>= 2)")
+    p.add_argument("--obstacle-near", default=None, metavar="AGENT",
+                   help="the robot whose path the cylinder blocks (default: youbot_b)")
+    p.add_argument("--mu0", type=float, default=None,
+                   help="eq. 19's weight floor mu0 > 0 (default: the config's, 0.01)")
     p.add_argument("--squeeze", type=float, default=0.0,
                    help="eq. 20 internal-wrench request speed [m/s] (> 0 squeeze, < 0 stretch)")
-    p.add_argument("--channel-loss", type=float, default=0.0)
-    p.add_argument("--channel-delay", type=float, default=0.0)
-    p.add_argument("--channel-jitter", type=float, default=0.0)
-    p.add_argument("--channel-timeout", type=float, default=None)
-    p.add_argument("--base-time-constant", type=float, default=None)
-    p.add_argument("--base-noise", type=float, default=None)
-    p.add_argument("--max-cycles", type=int, default=None)
+    p.add_argument("--channel-loss", type=float, default=0.0,
+                   help="probability in [0, 1] that a datagram is lost, per link")
+    p.add_argument("--channel-delay", type=float, default=0.0,
+                   help="datagram latency [s]")
+    p.add_argument("--channel-jitter", type=float, default=0.0,
+                   help="extra latency drawn uniformly in [0, jitter] [s]")
+    p.add_argument("--channel-timeout", type=float, default=None,
+                   help="silence [s] after which the agents stop cooperating (default 0.2)")
+    p.add_argument("--base-time-constant", type=float, default=None,
+                   help="base velocity servo time constant [s] (default 0.05; sluggish: 0.25)")
+    p.add_argument("--base-noise", type=float, default=None,
+                   help="std of the noise added to every base command [m/s, rad/s] "
+                        "(default 0)")
+    p.add_argument("--max-cycles", type=int, default=None,
+                   help="episode length limit [control cycles] (default: the scenario's)")
     p.add_argument("--reference-accel", type=float, nargs=2, default=None,
                    metavar=("A_LIN", "A_ANG"),
                    help="limit the reference's acceleration [m/s^2, rad/s^2] (default: off)")
+    p.add_argument("--ft-sensor", action="store_true",
+                   help="wrist force/torque sensors in the observation (the env's ft_sensor)")
+    p.add_argument("--ft-noise", type=float, nargs=2, default=None, metavar=("SF", "ST"),
+                   help="sensor noise std [N, N m] per cycle (implies --ft-sensor)")
+    p.add_argument("--ft-bias", type=float, nargs=2, default=None, metavar=("BF", "BT"),
+                   help="std [N, N m] of the sensor's per-episode offset (implies --ft-sensor)")
     p.add_argument("--config", default=None, metavar="FILE",
                    help="controller parameters (JSON, controllers.cooperation.load_config)")
     p.add_argument("--no-arm-agreement", action="store_true",
                    help="Algorithm 2 exactly as the paper states it: each arm tracks the "
                         "cooperative velocity alone (default: the arm agreement)")
-    p.add_argument("--json", default=None, help="write episodes + summary here")
-    p.add_argument("--trace", default=None, help="write the first episode's trace (.npz)")
-    p.add_argument("--plots", default=None, help="draw Fig. 6 / Fig. 8 panels into this folder")
-    p.add_argument("--video", default=None, help="MP4 of the first episode")
+    p.add_argument("--json", default=None, metavar="FILE",
+                   help="write every episode's metrics and the summary here")
+    p.add_argument("--trace", default=None, metavar="FILE",
+                   help="write the first episode's trace (.npz)")
+    p.add_argument("--plots", default=None, metavar="DIR",
+                   help="draw Fig. 6 / Fig. 8 panels of the first episode into this folder")
+    p.add_argument("--video", default=None, metavar="FILE", help="MP4 of the first episode")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault, repeatable: base-stall:AGENT@T, "
                         "arm-stall:AGENT:JOINT@T, link-down:AGENT@T[+D], "
                         "sensor-freeze:AGENT@T[+D] (seconds); the JSON reports the reaction")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
+
+
+def _env_kwargs(args) -> dict:
+    kw: dict = {}
+    if args.reference_accel:
+        kw["reference_accel"] = tuple(args.reference_accel)
+    if args.ft_noise or args.ft_bias:
+        kw["ft_sensor"] = {k: tuple(v) for k, v in (("noise", args.ft_noise),
+                                                   ("bias", args.ft_bias)) if v}
+    elif args.ft_sensor:
+        kw["ft_sensor"] = True
+    return kw
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -164,24 +214,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                     (i > 0 and argv[i - 1] == "--scenario"))]
         return int(reach_main(rest) or 0)
     args = build_parser().parse_args(argv)
-    if args.episodes < 1:
-        print("coop-env evaluate: --episodes must be >= 1", file=sys.stderr)
-        return 2
-    if args.n_agents < 2:
-        print("coop-env evaluate: --n-agents must be >= 2", file=sys.stderr)
-        return 2
+    check_ranges(args, RANGES)
     policy_kwargs = {"squeeze": args.squeeze} if args.squeeze else {}
     if args.config is not None:
         from controllers.cooperation import load_config
 
         try:
-            policy_kwargs["config"] = load_config(args.config)
+            policy_kwargs["config"] = load_config(config_file(args.config))
         except ValueError as exc:
-            print(f"coop-env evaluate: {exc}", file=sys.stderr)
+            print(f"coop-env evaluate: error: {exc}", file=sys.stderr)
             return 2
     if args.no_arm_agreement:
         if args.policy.startswith("residual:"):
-            print("coop-env evaluate: --no-arm-agreement applies to the scripted policies",
+            print("coop-env evaluate: error: --no-arm-agreement applies to the scripted policies",
                   file=sys.stderr)
             return 2
         policy_kwargs["arm_agreement"] = False
@@ -199,24 +244,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_cycles=args.max_cycles, record_trace=bool(args.trace or args.plots),
             video_path=args.video, progress=not args.no_progress,
             policy_kwargs=policy_kwargs, faults=args.fault,
-            env_kwargs=({"reference_accel": tuple(args.reference_accel)}
-                        if args.reference_accel else None))
+            env_kwargs=_env_kwargs(args))
     except ValueError as exc:
-        print(f"coop-env evaluate: {exc}", file=sys.stderr)
+        print(f"coop-env evaluate: error: {exc}", file=sys.stderr)
         return 2
     trace = result.pop("trace", None)
     print(json.dumps(result["summary"], indent=2))
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=2))
+        output_path(args.json, "coop-env evaluate").write_text(json.dumps(result, indent=2))
     if args.trace and trace is not None:
-        Path(args.trace).parent.mkdir(parents=True, exist_ok=True)
+        output_path(args.trace, "coop-env evaluate")
         np.savez_compressed(args.trace, **trace)
     if args.plots and trace is not None:
         try:
             from baselines.experiments.plots import plot_trace
         except ImportError as exc:
             raise ImportError("--plots needs baselines.experiments.plots.plot_trace") from exc
+        output_path(args.plots, "coop-env evaluate", directory=True)
         for path in plot_trace(trace, args.plots, args.scenario):
             print(f"wrote {path}")
     return 0

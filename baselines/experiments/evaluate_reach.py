@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from baselines._cli import ArgumentParser, output_path
+
 POLICIES = ("tpik",)
 MU_MIN = 0.003
 """The manipulability threshold of the policy's o3 (``ManipulabilityTask`` default)."""
@@ -182,7 +184,7 @@ def evaluate(policy: str = "tpik", episodes: int = 50, seed: int = 0, *,
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="coop-env evaluate --scenario reach",
+    p = ArgumentParser(prog="coop-env evaluate --scenario reach",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", default="reach", choices=["reach"], help=argparse.SUPPRESS)
     p.add_argument("--policy", default="tpik", choices=POLICIES)
@@ -223,8 +225,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for k, v in s.items():
         print(f"  {k:32s} {v:.4g}" if isinstance(v, float) else f"  {k:32s} {v}")
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(out, indent=2))
+        output_path(args.json, "coop-env evaluate").write_text(json.dumps(out, indent=2))
         print(f"wrote {args.json}")
     for p in out["plots"]:
         print(f"wrote {p}")

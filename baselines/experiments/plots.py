@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from baselines._cli import ArgumentParser
+
 __all__ = ["REQUIRED_KEYS", "TWIST_LABELS", "check_trace", "plot_trace"]
 
 #: Keys every trace must hold, with their shape in terms of T (cycles) and N (agents).
@@ -322,9 +324,8 @@ def _synthetic_trace(T: int = 200, N: int = 2, dt: float = 0.01, seed: int = 0) 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m baselines.experiments.plots TRACE.npz OUT_DIR {teleop,obstacle}``."""
-    import argparse
 
-    parser = argparse.ArgumentParser(description="plot a saved trace (paper Fig. 6 / Fig. 8)")
+    parser = ArgumentParser(description="plot a saved trace (paper Fig. 6 / Fig. 8)")
     parser.add_argument("trace")
     parser.add_argument("out_dir")
     parser.add_argument("scenario", choices=sorted(_SCENARIOS))

@@ -17,6 +17,8 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
+from baselines._cli import ArgumentParser, check_ranges, output_path
+from baselines.experiments.episode import config_file
 from baselines.experiments.evaluate import evaluate
 
 POLICIES = ("tpik", "equal", "leader-youbot_a", "leader-youbot_b", "noncoop", "centralized")
@@ -57,33 +59,33 @@ def markdown_table(summaries: dict[tuple[str, str], dict]) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="coop-env policies", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="coop-env policies", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", nargs="+", default=["teleop", "obstacle"],
-                   choices=["teleop", "obstacle"])
+                   choices=["teleop", "obstacle"], help="scenarios, one block of rows each")
     p.add_argument("--policies", default=",".join(POLICIES),
                    help="comma-separated policy specs (default: the six scripted policies)")
-    p.add_argument("--episodes", type=int, default=1)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--randomize", action="store_true")
-    p.add_argument("--n-agents", type=int, default=2)
+    p.add_argument("--episodes", type=int, default=1, help="episodes per scenario and policy")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    p.add_argument("--randomize", action="store_true",
+                   help="randomized scenes (goal, obstacle, arm poses drawn from the seed)")
+    p.add_argument("--n-agents", type=int, default=2, help="robots (>= 2)")
     p.add_argument("--config", default=None, metavar="FILE",
                    help="controller parameters (JSON, controllers.cooperation.load_config)")
     p.add_argument("--out", type=Path, default=None, help="write table.md and summaries.json here")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.episodes < 1:
-        raise SystemExit("coop-env policies: --episodes must be >= 1")
+    check_ranges(args, {"episodes": (1, None, False), "n_agents": (2, None, False)})
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
     kw = {}
     if args.config is not None:
         from controllers.cooperation import load_config
 
         try:
-            kw["config"] = load_config(args.config)
+            kw["config"] = load_config(config_file(args.config))
         except ValueError as exc:
             raise SystemExit(f"coop-env policies: {exc}") from None
     summaries: dict[tuple[str, str], dict] = {}
@@ -96,7 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     table = markdown_table(summaries)
     print(table)
     if args.out is not None:
-        args.out.mkdir(parents=True, exist_ok=True)
+        output_path(args.out, "coop-env policies", directory=True)
         (args.out / "table.md").write_text(table + "\n")
         (args.out / "summaries.json").write_text(json.dumps(
             {f"{s}/{p}": v for (s, p), v in summaries.items()}, indent=2))

@@ -38,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+from baselines._cli import ArgumentParser, output_path
+
 __all__ = ["GROUPS", "build_cells", "main", "run_cell", "stress"]
 
 GROUPS = ("channel", "wifi", "agents", "bases", "faults")
@@ -287,8 +289,7 @@ def stress(groups: Sequence[str] = GROUPS, episodes: int = 5, seed: int = 300, *
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="coop-env stress", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ArgumentParser(prog="coop-env stress", description=__doc__.split("\n\n")[0])
     p.add_argument("--groups", nargs="+", choices=GROUPS, default=list(GROUPS),
                    help="which grids to run (default: all)")
     p.add_argument("--episodes", type=int, default=5, help="episodes per cell (default: 5)")
@@ -309,7 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.episodes < 1 or args.jobs < 1:
-        print("coop-env stress: --episodes and --jobs must be >= 1", file=sys.stderr)
+        print("coop-env stress: error: --episodes and --jobs must be >= 1", file=sys.stderr)
         return 2
     cells = stress(args.groups, args.episodes, args.seed, fusions=args.fusion,
                    quick=args.quick, jobs=args.jobs, max_cycles=args.max_cycles,
@@ -317,12 +318,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     text = markdown(cells)
     print(text)
     if args.markdown:
-        Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.markdown).write_text(text + "\n")
+        output_path(args.markdown, "coop-env stress").write_text(text + "\n")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(cells, indent=1, default=str))
+        output_path(args.json, "coop-env stress").write_text(json.dumps(cells, indent=1,
+                                                                        default=str))
     if args.plots:
+        output_path(args.plots, "coop-env stress", directory=True)
         for path in plot(cells, args.plots):
             print(f"wrote {path}")
     return 0

@@ -53,6 +53,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from baselines._cli import ArgumentParser, output_path
 from baselines.launch._util import child_env, free_ports
 from baselines.launch.config import (
     LOOPBACK,
@@ -187,7 +188,7 @@ class _Child:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    p = ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     p.add_argument("--scenario", choices=("obstacle", "teleop"), default="obstacle")
     p.add_argument("--n-agents", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
@@ -701,15 +702,13 @@ class Launch:
 
 def _write_outputs(args, out: dict, run_dir: Path) -> None:
     if args.json:
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
+        path = output_path(args.json, PROG)
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text(json.dumps(out, indent=2))
         os.replace(tmp, path)
     src = run_dir / "trace.npz"
     if args.trace and src.is_file():
-        path = Path(args.trace)
-        path.parent.mkdir(parents=True, exist_ok=True)
+        path = output_path(args.trace, PROG)
         tmp = path.with_name(path.name + ".tmp")
         shutil.copyfile(src, tmp)
         os.replace(tmp, path)
@@ -785,7 +784,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         _check_args(args)
     except UsageError as exc:
-        print(f"{PROG}: {exc}", file=sys.stderr)
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     temp = args.run_dir is None
     run_dir = Path(tempfile.mkdtemp(prefix="coop-launch-") if temp else args.run_dir)

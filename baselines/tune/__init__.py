@@ -45,6 +45,8 @@ from pathlib import Path
 
 import numpy as np
 
+from baselines._cli import ArgumentParser, output_path
+
 __all__ = ["build_parser", "evaluate_config", "main", "objective_value", "run_study"]
 
 #: objective weights (module docstring)
@@ -212,8 +214,7 @@ def _write_outputs(study, args, argv: Sequence[str]) -> Path:
     space = SPACES[args.space]
     params = {p.name: best.params[p.name] for p in space if p.name in best.params}
     config = config_from_params(params, space)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out = output_path(args.out, "coop-env tune")
     out.write_text(json.dumps(config.to_dict(), indent=2) + "\n")
     defaults = study.trials[0]
     n_pruned = sum(t.state.name == "PRUNED" for t in study.trials)
@@ -242,8 +243,7 @@ def _write_outputs(study, args, argv: Sequence[str]) -> Path:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="coop-env tune", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = ArgumentParser(prog="coop-env tune", description=__doc__.split("\n\n")[0])
     p.add_argument("--trials", type=int, default=40, help="trials to add to the study")
     p.add_argument("--scenes", type=int, default=12, help="training scenes per trial")
     p.add_argument("--seed", type=int, default=0,
@@ -274,18 +274,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     for flag, v in (("--trials", args.trials), ("--scenes", args.scenes),
                     ("--jobs", args.jobs), ("--max-cycles", args.max_cycles)):
         if v < 1:
-            print(f"coop-env tune: {flag} must be >= 1, got {v}", file=sys.stderr)
+            print(f"coop-env tune: error: {flag} must be >= 1, got {v}", file=sys.stderr)
             return 2
     if any(n < 2 for n in args.n_agents):
-        print("coop-env tune: --n-agents values must be >= 2", file=sys.stderr)
+        print("coop-env tune: error: --n-agents values must be >= 2", file=sys.stderr)
         return 2
     try:
         import optuna  # noqa: F401
     except ImportError:
-        print("coop-env tune: needs Optuna: pip install -e \".[tune]\"", file=sys.stderr)
+        print("coop-env tune: error: needs Optuna: pip install -e \".[tune]\"", file=sys.stderr)
         return 2
     if args.storage.startswith("sqlite:///"):
-        Path(args.storage[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
+        output_path(args.storage[len("sqlite:///"):], "coop-env tune")
     t0 = time.perf_counter()
     study = run_study(args)
     out = _write_outputs(study, args, argv)

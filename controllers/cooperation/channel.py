@@ -127,6 +127,19 @@ class Channel:
         self._to = {r: [self._links[(s, r)] for s in self.agents if s != r]
                     for r in self.agents}
 
+    def configure(self, *, loss: float | None = None, delay: float | None = None,
+                  jitter: float | None = None) -> None:
+        """Change the channel's parameters between episodes (None keeps one); every link's
+        loss returns to ``loss``. Datagrams in flight keep their arrival times."""
+        if loss is not None:
+            self.loss = _check_probability("loss", loss)
+            for link in self._links.values():
+                link.loss = self.loss
+        if delay is not None:
+            self.delay = _check_nonneg("delay", delay)
+        if jitter is not None:
+            self.jitter = _check_nonneg("jitter", jitter)
+
     def set_loss(self, loss: float, *, sender: str | None = None,
                  receiver: str | None = None) -> None:
         """Change the loss probability of the links from ``sender`` to ``receiver`` (None:

@@ -42,14 +42,16 @@ class ForceRegulation:
     """Settings of the internal-force regulation (module docstring).
 
     Attributes:
-        gain: admittance [m/s per N]; 0 turns the regulation off.
+        gain: admittance [m/s per N]; 0 turns the regulation off. The default acts only
+            where the environment has the sensors (off by default, as on the paper's robots);
+            twice the default already makes the loop oscillate (``docs/results/ft_sensor.md``).
         deadband: internal force [N] below which nothing is requested (sensor noise, the
             residual a sensor bias leaves).
         max_speed: largest request [m/s].
         rate: largest change of the request [m/s^2].
     """
 
-    gain: float = 0.0
+    gain: float = 0.002
     deadband: float = 1.0
     max_speed: float = 0.05
     rate: float = 1.0
