@@ -119,3 +119,23 @@ def check_ranges(args, ranges: dict[str, tuple[float | None, float | None, bool]
                 hi = "" if high is None else f"<= {high:g}"
                 raise UserError(f"{flag} must be {' and '.join(x for x in (lo, hi) if x)}, "
                                 f"got {v:g}")
+
+
+def one_line_errors(prog: str):
+    """Decorator of a subcommand's ``main``: a user mistake it raises (:func:`error_line`)
+    becomes one line on stderr and exit status 2, called from ``coop-env`` or directly."""
+    import functools
+
+    def wrap(main):
+        @functools.wraps(main)
+        def run(*args, **kwargs):
+            try:
+                return main(*args, **kwargs)
+            except Exception as exc:
+                line = error_line(prog, exc)
+                if line is None:
+                    raise
+                print(line, file=sys.stderr)
+                return 2
+        return run
+    return wrap

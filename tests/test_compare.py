@@ -123,7 +123,7 @@ def test_compare_command_writes_table_summary_and_plots(tmp_path):
 @pytest.mark.parametrize("argv, msg", [
     (["--policies", "tpik"], "at least two"),
     (["--policies", "tpik,better", "--baseline", "equal"], "baseline"),
-    (["--policies", "tpik,better", "--episodes", "0"], "n, start"),
+    (["--policies", "tpik,better", "--episodes", "0"], "--episodes must be >= 1"),
     (["--policies", "tpik,better", "--names", "rule"], "names"),
     (["--policies", "tpik,better", "--names", "a,a"], "names"),
 ])

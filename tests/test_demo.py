@@ -61,10 +61,8 @@ def test_short_demo_with_video(tmp_path):
 def test_demo_rejects_bad_arguments(tmp_path):
     from baselines.experiments.demo import main
 
-    with pytest.raises(SystemExit):
-        main(["--out", str(tmp_path), "--n-agents", "1"])
-    with pytest.raises(SystemExit):
-        main(["--out", str(tmp_path), "--max-cycles", "1"])
+    assert main(["--out", str(tmp_path), "--n-agents", "1"]) == 2
+    assert main(["--out", str(tmp_path), "--max-cycles", "1"]) == 2
 
 
 def test_bench_policy_prints_figures(capsys):

@@ -1,6 +1,5 @@
 """``coop-env policies``: the README's six-policy table is produced by a command."""
 
-import pytest
 
 from baselines.experiments import policy_table
 
@@ -37,6 +36,6 @@ def test_cli_runs_one_short_scenario(tmp_path, capsys):
     assert (tmp_path / "table.md").read_text().strip() == out.strip()
 
 
-def test_rejects_zero_episodes():
-    with pytest.raises(SystemExit):
-        policy_table.main(["--episodes", "0"])
+def test_rejects_zero_episodes(capsys):
+    assert policy_table.main(["--episodes", "0"]) == 2
+    assert "--episodes must be >= 1" in capsys.readouterr().err

@@ -18,7 +18,7 @@ import time  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from baselines._cli import ArgumentParser, check_ranges  # noqa: E402
+from baselines._cli import ArgumentParser, check_ranges, one_line_errors  # noqa: E402
 
 
 def _bench_env(env, cycles: int) -> float:
@@ -41,6 +41,7 @@ def _bench_raw(env, cycles: int) -> float:
     return time.perf_counter() - t0
 
 
+@one_line_errors("coop-env bench env")
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="coop-env bench env", description=__doc__.split("\n")[0])
     parser.add_argument("--scenario", default="obstacle", choices=["teleop", "obstacle"],

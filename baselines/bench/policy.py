@@ -21,7 +21,7 @@ single_thread()  # before numpy/numba load their thread pools
 
 import time  # noqa: E402
 
-from baselines._cli import ArgumentParser, check_ranges  # noqa: E402
+from baselines._cli import ArgumentParser, check_ranges, one_line_errors  # noqa: E402
 
 POLICIES = ("tpik", "equal", "noncoop", "centralized")
 #: The target of ``docs/architecture.md``: a full cycle of 2 agents at most 4x its physics.
@@ -65,6 +65,7 @@ def run_cycles(env, policy, cycles: int, obs, *, seed: int, scratch=None):
     return t_pol, t_env, t_raw, ended, obs
 
 
+@one_line_errors("coop-env bench policy")
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="coop-env bench policy",
                                      description=__doc__.split("\n")[0])

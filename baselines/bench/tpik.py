@@ -26,7 +26,7 @@ from collections.abc import Callable  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from baselines._cli import ArgumentParser, check_ranges  # noqa: E402
+from baselines._cli import ArgumentParser, check_ranges, one_line_errors  # noqa: E402
 
 AM_SIZES = (5, 1, 1, 3, 3, 5)
 AM_LAMS = (None, None, 1e-8, None, None, None)
@@ -129,6 +129,7 @@ def coordinated_cycle(seed: int = 0) -> Callable[[], object]:
     return cycle
 
 
+@one_line_errors("coop-env bench tpik")
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="coop-env bench tpik", description=__doc__.split("\n")[0])
     parser.add_argument("--reps", type=int, default=2000, help="timed repetitions per figure")

@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, check_ranges, output_path
+from baselines._cli import ArgumentParser, UserError, check_ranges, one_line_errors, output_path
 from baselines.experiments import stats
 from baselines.experiments.episode import config_file
 from baselines.rl import residual as res
@@ -409,12 +409,29 @@ RANGES = {"episodes": (1, None, False), "tune_episodes": (1, None, False),
           "tune_grid": (0.0, None, True), "seed": (0, None, False)}
 
 
+def _check_specs(specs: Sequence[str], n_agents: int) -> None:
+    """ValueError naming the first policy spec that cannot be built (before any work)."""
+    from controllers.cooperation.policies import parse_policy
+
+    agents = [f"youbot_{chr(ord('a') + i)}" for i in range(n_agents)]
+    for spec in specs:
+        if spec in ("tuned-mu0", "tuned") or spec.startswith(("tpik@", "mu-learned:")):
+            continue
+        if spec.startswith("residual:"):
+            path = spec[len("residual:"):]
+            if path != "zero" and not (Path(path).is_file() or Path(path + ".zip").is_file()):
+                raise ValueError(f"{spec}: no model at {path}")
+            continue
+        parse_policy(spec, agents)
+
+
+@one_line_errors("coop-env compare")
 def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
          factory: Callable[..., Any] = _default_factory) -> int:
     args = build_parser().parse_args(argv)
-    check_ranges(args, RANGES)
     specs = [s.strip() for s in args.policies.split(",") if s.strip()]
     try:
+        check_ranges(args, RANGES)
         if len(specs) < 2 or len(set(specs)) != len(specs):
             raise ValueError(f"policies: need at least two distinct policies, got {specs}")
         baseline = args.baseline or specs[0]
@@ -428,10 +445,15 @@ def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
         if args.tune_episodes < 1:
             raise ValueError(f"tune-episodes: must be >= 1, got {args.tune_episodes}")
         seeds = res.heldout_seeds(args.episodes, args.seed)
+    except (ValueError, UserError) as exc:
+        print(f"coop-env compare: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        if factory is _default_factory:  # an injected factory knows its own specs
+            _check_specs(specs, args.n_agents)
     except ValueError as exc:
         print(f"coop-env compare: error: {exc}", file=sys.stderr)
         return 2
-    out = output_path(args.out, "coop-env compare", directory=True)
     env_kw = dict(args.env_kwargs)
     env_kw.update(n_agents=args.n_agents, randomize=args.randomize)
     env_kw["max_cycles"] = (args.max_cycles if args.max_cycles is not None
@@ -463,6 +485,7 @@ def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
             except ValueError as exc:
                 print(f"coop-env compare: error: {spec}: {exc}", file=sys.stderr)
                 return 2
+    out = output_path(args.out, "coop-env compare", directory=True)
     conditions = None
     if args.hard:
         from baselines.tune.scenes import hard_conditions

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, check_ranges, output_path
+from baselines._cli import ArgumentParser, check_ranges, one_line_errors, output_path
 from baselines.experiments.video import (
     DEFAULT_FPS,
     VIDEO_HEIGHT,
@@ -130,6 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@one_line_errors("coop-env demo")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     check_ranges(args, {"n_agents": (2, None, False), "max_cycles": (2, None, False),

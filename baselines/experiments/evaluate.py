@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, check_ranges, output_path
+from baselines._cli import ArgumentParser, check_ranges, one_line_errors, output_path
 from baselines.experiments.episode import (
     POLICY_CHOICES,
     config_file,
@@ -203,6 +203,7 @@ def _env_kwargs(args) -> dict:
     return kw
 
 
+@one_line_errors("coop-env evaluate")
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--scenario" in argv and argv.index("--scenario") + 1 < len(argv) and \

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, output_path
+from baselines._cli import ArgumentParser, check_ranges, one_line_errors, output_path
 
 POLICIES = ("tpik",)
 MU_MIN = 0.003
@@ -185,11 +185,11 @@ def evaluate(policy: str = "tpik", episodes: int = 50, seed: int = 0, *,
 
 def build_parser() -> argparse.ArgumentParser:
     p = ArgumentParser(prog="coop-env evaluate --scenario reach",
-                                description=__doc__.split("\n\n")[0])
+                       description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", default="reach", choices=["reach"], help=argparse.SUPPRESS)
-    p.add_argument("--policy", default="tpik", choices=POLICIES)
-    p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--policy", default="tpik", choices=POLICIES, help="the reach policy")
+    p.add_argument("--episodes", type=int, default=50, help="episodes (seeds S, S + 1, ...)")
+    p.add_argument("--seed", type=int, default=0, help="seed S of the first episode")
     p.add_argument("--json", type=Path, default=None, help="write metrics and summary here")
     p.add_argument("--plots", type=Path, default=None,
                    help="write PNG plots (first episode, failed ones) into this folder")
@@ -206,18 +206,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@one_line_errors("coop-env evaluate")
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    if args.episodes < 1:
-        print("--episodes must be >= 1", file=sys.stderr)
-        return 2
+    check_ranges(args, {"episodes": (1, None, False), "eta": (0.0, None, False),
+                        "base_time_constant": (0.0, None, True),
+                        "base_noise": (0.0, None, False)})
     try:
         out = evaluate(args.policy, args.episodes, args.seed,
                        coordination=not args.no_coordination, eta=args.eta,
                        base_time_constant=args.base_time_constant, base_noise=args.base_noise,
                        plots=args.plots, progress=not args.no_progress)
     except ValueError as exc:
-        print(f"evaluate_reach: {exc}", file=sys.stderr)
+        print(f"coop-env evaluate: error: {exc}", file=sys.stderr)
         return 2
     s = out["summary"]
     print(f"reach / {args.policy} ({'coordinated' if not args.no_coordination else 'plain'}), "

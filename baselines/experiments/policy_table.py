@@ -17,7 +17,7 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-from baselines._cli import ArgumentParser, check_ranges, output_path
+from baselines._cli import ArgumentParser, check_ranges, one_line_errors, output_path
 from baselines.experiments.episode import config_file
 from baselines.experiments.evaluate import evaluate
 
@@ -76,6 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@one_line_errors("coop-env policies")
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     check_ranges(args, {"episodes": (1, None, False), "n_agents": (2, None, False)})

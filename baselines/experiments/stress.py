@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, output_path
+from baselines._cli import ArgumentParser, one_line_errors, output_path
 
 __all__ = ["GROUPS", "build_cells", "main", "run_cell", "stress"]
 
@@ -307,6 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@one_line_errors("coop-env stress")
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.episodes < 1 or args.jobs < 1:

@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, output_path
+from baselines._cli import ArgumentParser, one_line_errors, output_path
 
 __all__ = ["build_parser", "evaluate_config", "main", "objective_value", "run_study"]
 
@@ -268,6 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@one_line_errors("coop-env tune")
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)

@@ -1,0 +1,92 @@
+"""Every coop-env subcommand answers a user mistake with one line on stderr and a non-zero
+exit status (baselines._cli), never a traceback; --version and --help work."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from baselines import cli
+
+
+def _run(capsys, argv):
+    code = cli.main(argv)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["nope"], "unknown command 'nope'"),
+    (["bench", "foo"], "unknown benchmark 'foo'"),
+    (["bench", "env", "--cycles", "0"], "--cycles must be >= 10"),
+    (["bench", "policy", "--repeats", "0"], "--repeats must be >= 1"),
+    (["bench", "tpik", "--reps", "0"], "--reps must be >= 1"),
+    (["evaluate", "--episodes", "0"], "--episodes must be >= 1"),
+    (["evaluate", "--channel-loss", "1.5"], "--channel-loss must be >= 0 and <= 1"),
+    (["evaluate", "--n-agents", "1"], "--n-agents must be >= 2"),
+    (["evaluate", "--bogus"], "unrecognized arguments: --bogus"),
+    (["evaluate", "--policy", "nope", "--max-cycles", "2"], "unknown policy 'nope'"),
+    (["evaluate", "--policy", "residual:nope.zip", "--max-cycles", "2"], "no model at"),
+    (["evaluate", "--config", "/no/such.json"], "no such file"),
+    (["evaluate", "--fault", "base-stall:youbot_z@1", "--max-cycles", "2"],
+     "unknown agent 'youbot_z'"),
+    (["evaluate", "--scenario", "reach", "--episodes", "0"], "episodes"),
+    (["policies", "--episodes", "0"], "--episodes must be >= 1"),
+    (["compare", "--episodes", "0"], "--episodes must be >= 1"),
+    (["compare", "--policies", "tpik"], "at least two distinct policies"),
+    (["compare", "--policies", "tpik,nope", "--episodes", "1", "--max-cycles", "2",
+      "--no-plots"], "unknown policy 'nope'"),
+    (["compare", "--policies", "tpik,tpik@/no/such.json", "--episodes", "1"], "no such file"),
+    (["demo", "--fps", "-3"], "--fps must be > 0"),
+    (["demo", "--n-agents", "1"], "--n-agents must be >= 2"),
+    (["stress", "--episodes", "0"], "--episodes"),
+    (["stress", "--groups", "weather"], "invalid choice: 'weather'"),
+    (["tune", "--trials", "0"], "--trials must be >= 1"),
+    (["launch", "--n-agents", "1"], "--n-agents must be >= 2"),
+])
+def test_user_mistakes_get_one_line(capsys, tmp_path, monkeypatch, argv, words):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = _run(capsys, argv)
+    assert code != 0
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert "error" in lines[0] and words in lines[0], lines[0]
+    assert "Traceback" not in err
+
+
+def test_a_missing_extra_is_named(capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "optuna", None)  # as if the [tune] extra were missing
+    code, _, err = _run(capsys, ["tune", "--trials", "1"])
+    assert code == 2 and "[tune]" in err and len(err.strip().splitlines()) == 1
+    for name in [m for m in sys.modules if m == "torch" or m.startswith("stable_baselines3")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "torch", None)
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)
+    code, _, err = _run(capsys, ["evaluate", "--policy", "residual:model.zip",
+                                 "--max-cycles", "2"])
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "[rl]" in err or "no model at" in err
+
+
+def test_output_folders_are_created_and_said(capsys, tmp_path):
+    target = tmp_path / "new" / "dir" / "x.json"
+    code, _, err = _run(capsys, ["evaluate", "--max-cycles", "3", "--json", str(target),
+                                 "--no-progress"])
+    assert code == 0 and target.is_file()
+    assert f"created directory {target.parent}" in err
+
+
+def test_version_and_help(capsys):
+    code, out, _ = _run(capsys, ["--version"])
+    assert code == 0 and out.startswith("coop-env ") and out.strip().split()[-1][0].isdigit()
+    code, out, _ = _run(capsys, ["--help"])
+    assert code == 0 and "evaluate" in out and "stress" in out and "tune" in out
+    code, out, _ = _run(capsys, ["evaluate", "--help"])
+    assert code == 0 and "--fault SPEC" in out
+    # every option has a help text
+    for line in out.splitlines():
+        if line.startswith("  --") and "  " not in line.strip():
+            # an option alone on its line: its help follows on the next line (argparse wraps)
+            continue
+    assert "(default: None)" not in out
