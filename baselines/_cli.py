@@ -139,3 +139,69 @@ def one_line_errors(prog: str):
                 return 2
         return run
     return wrap
+
+
+def progress(iterable=None, *, total: int | None = None, desc: str = "", unit: str = "it",
+             leave: bool = True):
+    """A progress display for long work: tqdm on a terminal; in a log (stderr not a terminal)
+    one plain line per completed unit (at most one every few seconds), so that bars never run
+    into the results printed after them. The rate and the ETA count from the first completed
+    unit: the first one often pays the kernels' compilation."""
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+
+        return tqdm(iterable, total=total, desc=desc, unit=unit, leave=leave, mininterval=0.5,
+                    delay=0.5)
+    return _LogProgress(iterable, total, desc, unit)
+
+
+class _LogProgress:
+    def __init__(self, iterable, total, desc, unit) -> None:
+        self.iterable, self.desc, self.unit = iterable, desc, unit
+        self.total = total if total is not None else (len(iterable) if hasattr(
+            iterable, "__len__") else None)
+        self.n = 0
+        self._t0 = self._last = None
+
+    def __iter__(self):
+        for item in self.iterable:
+            yield item
+            self.update(1)
+
+    def update(self, k: int = 1) -> None:
+        import time
+
+        now = time.perf_counter()
+        if self._t0 is None:
+            self._t0 = self._last = now
+            self._n0 = self.n + k
+        self.n += k
+        if now - self._last >= 5.0 or (self.total is not None and self.n >= self.total):
+            self._last = now
+            done = f"{self.n}/{self.total}" if self.total else str(self.n)
+            rate = (self.n - self._n0) / (now - self._t0) if now > self._t0 else 0.0
+            eta = ""
+            if self.total and rate > 0 and self.n < self.total:
+                eta = f", about {(self.total - self.n) / rate:.0f} s left"
+            print(f"{self.desc}: {done} {self.unit}{eta}", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        pass
+
+
+def announce_compile(prog: str) -> None:
+    """Say so when the compiled kernels are not cached yet (the first run compiles them)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("controllers.tpik._kernels.recursion")
+    if spec is None or spec.origin is None:
+        return
+    cache = Path(spec.origin).parent / "__pycache__"
+    import os
+
+    extra = os.environ.get("NUMBA_CACHE_DIR")
+    found = any(cache.glob("recursion.tpik_kernel-*.nbi")) or (
+        extra is not None and any(Path(extra).rglob("recursion.tpik_kernel-*.nbi")))
+    if not found:
+        print(f"{prog}: compiling the numba kernels (first run only, about a minute)",
+              file=sys.stderr, flush=True)

@@ -32,6 +32,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+#: subcommands that run the compiled kernels (the first run compiles them: said once)
+COMPUTING = ("demo", "evaluate", "policies", "bench", "train", "compare", "tune", "stress",
+             "launch")
+
+
 def version() -> str:
     """The installed distribution's version (``pyproject.toml``)."""
     from importlib.metadata import PackageNotFoundError
@@ -67,9 +72,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"coop-env: error: unknown command {name!r}; choose one of "
               f"{', '.join(COMMANDS)} (see coop-env --help)", file=sys.stderr)
         return 2
-    from baselines._cli import error_line
+    from baselines._cli import announce_compile, error_line
 
     prog = f"coop-env {name}"
+    if name in COMPUTING and not any(a in ("-h", "--help") for a in rest):
+        announce_compile(prog)
     try:
         module = importlib.import_module(COMMANDS[name][0])
         return int(module.main(rest) or 0)

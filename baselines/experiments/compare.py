@@ -309,6 +309,22 @@ def comparison(
     return table, summary
 
 
+#: axis label of each compared metric (the unit in brackets)
+UNITS = {"success": "success (1) / failure (0)", "collision": "collision (1) / none (0)",
+         "grasp_broken": "broken grasp (1) / none (0)", "time_to_goal": "time to goal [s]",
+         "mean_internal_force": "mean internal force [N]",
+         "max_internal_force": "peak internal force [N]", "grasp_force_rms": "rms grasp force [N]",
+         "max_grasp_force": "peak grasp force [N]", "min_clearance": "smallest clearance [m]",
+         "min_manipulability": "smallest manipulability [-]",
+         "tracking_error": "tracking error [m/s]"}
+
+
+def _wrap(label: str, width: int = 14) -> str:
+    import textwrap
+
+    return "\n".join(textwrap.wrap(label, width)) or label
+
+
 def plot_comparison(results: Mapping[str, Mapping[str, np.ndarray]], baseline: str,
                     metrics: Sequence[str], out: Path) -> list[Path]:
     """``paired_<metric>.png``: per-episode differences to the baseline (box + points);
@@ -321,7 +337,7 @@ def plot_comparison(results: Mapping[str, Mapping[str, np.ndarray]], baseline: s
     written = []
     others = [p for p in results if p != baseline]
     for m in metrics:
-        fig, ax = plt.subplots(figsize=(1.8 + 1.4 * max(len(others), 1), 3.6))
+        fig, ax = plt.subplots(figsize=(2.6 + 1.4 * max(len(others), 1), 3.8))
         diffs, labels = [], []
         for p in others:
             x = np.asarray(results[p][m], np.float64) - np.asarray(results[baseline][m],
@@ -330,23 +346,25 @@ def plot_comparison(results: Mapping[str, Mapping[str, np.ndarray]], baseline: s
             labels.append(p)
         if diffs and any(d.size for d in diffs):
             ax.boxplot([d if d.size else [np.nan] for d in diffs], showmeans=True)
-            ax.set_xticks(range(1, len(labels) + 1), labels, rotation=20, fontsize=8)
+            ax.set_xticks(range(1, len(labels) + 1), [_wrap(x) for x in labels], fontsize=8)
             g = np.random.default_rng(0)
             for k, d in enumerate(diffs, start=1):
                 ax.plot(k + 0.08 * g.standard_normal(d.size), d, ".", alpha=0.5, ms=4)
         ax.axhline(0.0, color="k", lw=0.8)
-        ax.set_title(f"{m}: paired difference to {baseline}", fontsize=9)
+        ax.set_ylabel(f"difference in {UNITS.get(m, m)}", fontsize=8)
+        ax.set_title(_wrap(f"{m}: paired difference to {baseline}", 40), fontsize=9)
         fig.tight_layout()
         path = out / f"paired_{m}.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)
         written.append(path)
 
-        fig, ax = plt.subplots(figsize=(1.8 + 1.4 * len(results), 3.6))
+        fig, ax = plt.subplots(figsize=(2.6 + 1.4 * len(results), 3.8))
         vals = [np.asarray(results[p][m], np.float64) for p in results]
         vals = [v[np.isfinite(v)] for v in vals]
         ax.boxplot([v if v.size else [np.nan] for v in vals], showmeans=True)
-        ax.set_xticks(range(1, len(results) + 1), list(results), rotation=20, fontsize=8)
+        ax.set_xticks(range(1, len(results) + 1), [_wrap(x) for x in results], fontsize=8)
+        ax.set_ylabel(UNITS.get(m, m), fontsize=8)
         ax.set_title(m, fontsize=9)
         fig.tight_layout()
         path = out / f"box_{m}.png"

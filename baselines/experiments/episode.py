@@ -22,7 +22,7 @@ __all__ = ["POLICY_CHOICES", "PROFILES", "config_file", "make_env", "make_policy
            "teleop_cycles"]
 
 POLICY_CHOICES = ("tpik", "equal", "leader-youbot_a", "leader-youbot_b", "noncoop",
-                  "centralized", "residual:PATH")
+                  "centralized", "residual:PATH", "mu-learned:PATH")
 
 
 #: named parameter profiles of ``--config`` and of the ``tuned`` policy spec
@@ -42,8 +42,10 @@ def config_file(name: str) -> str:
 def make_policy(spec: str, env, **kw):
     """The policy named by ``spec`` for ``env``: a :class:`controllers.ScriptedPolicy`
     (``tpik``, ``equal``, ``leader-<agent>``, ``noncoop``, ``centralized``) or, for
-    ``residual:PATH``, :func:`baselines.rl.residual.make_residual_policy` ``(PATH, env, **kw)``
-    (it needs the ``[rl]`` extra)."""
+    ``residual:PATH``, :func:`baselines.rl.residual.make_residual_policy` ``(PATH, env, **kw)``;
+    for ``mu-learned:PATH`` (every agent's own learned correction, shared parameters),
+    :func:`baselines.rl.mu_correction.make_mu_correction_policy` (both need the ``[rl]``
+    extra; ``PATH`` = ``zero``: the learning envs' path with zero corrections)."""
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"policy spec must be a non-empty string, got {spec!r}")
     if spec.startswith("residual:"):
@@ -53,6 +55,13 @@ def make_policy(spec: str, env, **kw):
         from baselines.rl.residual import make_residual_policy
 
         return make_residual_policy(path, env, **kw)
+    if spec.startswith("mu-learned:"):
+        path = spec[len("mu-learned:"):]
+        if not path:
+            raise ValueError("policy 'mu-learned:PATH' needs a PATH")
+        from baselines.rl.mu_correction import make_mu_correction_policy
+
+        return make_mu_correction_policy(path, env, **kw)
     from controllers import ScriptedPolicy
 
     return ScriptedPolicy(env, spec, **kw)
@@ -119,11 +128,6 @@ def run_episode(env, policy, *, seed: int, record_trace: bool = False, video=Non
     cycle = 0
     end_reason = "max_cycles"
     bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=u.max_cycles, desc=f"episode seed {seed}", unit="cycle", leave=False,
-                   mininterval=0.5)
     try:
         while env.agents:
             o_prev = obs
@@ -141,7 +145,12 @@ def run_episode(env, policy, *, seed: int, record_trace: bool = False, video=Non
                 injector.observe(t, actions, infos)
             if video is not None:
                 video.capture()
-            if bar is not None:
+            if progress:
+                if bar is None:  # after the first cycle, which may pay the kernels' compile
+                    from baselines._cli import progress as progress_bar
+
+                    bar = progress_bar(total=u.max_cycles, desc=f"episode seed {seed}",
+                                       unit="cycles", leave=False)
                 bar.update(1)
             metrics.add(d, infos, o_prev[agents[0]][ix["object_pos"]])
             if trace is not None:

@@ -90,9 +90,9 @@ def evaluate(scenario: str, policy_spec: str, episodes: int = 1, seed: int = 0, 
     trace = None
     it = range(int(episodes))
     if progress:
-        from tqdm import tqdm
+        from baselines._cli import progress as progress_bar
 
-        it = tqdm(it, desc=f"{scenario} {policy_spec}", unit="episode")
+        it = progress_bar(it, desc=f"{scenario} {policy_spec}", unit="episodes")
     try:
         for k in it:
             video = None

@@ -120,14 +120,14 @@ def plot_episode(tr: dict, path: Path, title: str) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     t = tr["t"]
     ax0.plot(t, tr["position_error"], label="tool position error [m]")
     ax0.plot(t, tr["attitude_error"], label="tool attitude error [rad]")
     ax0.plot(t, tr["clearance"], "--", label="base clearance [m]")
     ax0.set_yscale("symlog", linthresh=1e-2)
     ax0.set_ylabel("error")
-    ax0.legend(loc="upper right", fontsize=8)
+    ax0.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)  # off the curves
     ax0.set_title(title)
     ax0.grid(alpha=0.3)
     ax1.plot(t, tr["act_joint_limits"], label="o1 joint limits (max)")
@@ -143,10 +143,10 @@ def plot_episode(tr: dict, path: Path, title: str) -> Path:
     ax2.set_ylabel("manipulability mu")
     h1, l1 = ax1.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
-    ax1.legend(h1 + h2, l1 + l2, loc="upper right", fontsize=8)
+    ax1.legend(h1 + h2, l1 + l2, loc="upper left", bbox_to_anchor=(1.09, 1.0), fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # the legends sit outside the axes
     plt.close(fig)
     return path
 

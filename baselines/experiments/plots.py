@@ -260,6 +260,8 @@ def plot_trace(trace: Mapping[str, np.ndarray], out_dir, scenario: str,
         draw(ax)
         if letter in twist_letters:
             _shared_twist_limits([ax], arrays)
+            if ax.get_legend() is None:  # alone, every twist panel says which line is which
+                ax.legend(ncol=3, fontsize=7, loc="best")
         fig.tight_layout()
         path = out / f"{stem}_{letter}.png"
         fig.savefig(path, dpi=dpi)
@@ -268,7 +270,7 @@ def plot_trace(trace: Mapping[str, np.ndarray], out_dir, scenario: str,
 
     fig, ax = plt.subplots(figsize=(6, 3.4))
     _agent_panel(ax, arrays["t"], arrays["internal_force"], agents,
-                 "internal force on each grasp", "||f_i|| [N]")
+                 "internal force on each grasp", r"$\|f_i - \bar{f}\|$ [N]")
     fig.tight_layout()
     path = out / f"{stem}_internal_force.png"
     fig.savefig(path, dpi=dpi)

@@ -264,9 +264,9 @@ def stress(groups: Sequence[str] = GROUPS, episodes: int = 5, seed: int = 300, *
     cells = build_cells(groups, fusions, quick)
     bar = None
     if progress:
-        from tqdm import tqdm
+        from baselines._cli import progress as progress_bar
 
-        bar = tqdm(total=len(cells), desc="stress", unit="cell")
+        bar = progress_bar(total=len(cells), desc="stress", unit="cells")
     done = []
     try:
         if jobs > 1:
