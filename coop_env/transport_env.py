@@ -87,10 +87,14 @@ class CoopTransportEnv(ParallelEnv):
     - ``"obstacle"``: the desired object twist is a saturated position loop toward the goal
       (default (4, 0, 0): x, y, yaw; z, roll, pitch held at start;
       :class:`coop_env.scenarios.GoalPositionLoop`, up to 0.25 m/s). A cylinder (r = 0.15 m)
-      stands halfway along the straight path of the base of ``obstacle_near`` (default
-      ``youbot_b``), shifted 0.15 m outward (away from the object): driving the ensemble
-      straight to the goal makes that base hit it, and avoiding it outward swings no arm into
-      it. ``obstacles=[(x, y, r), ...]`` and ``goal=(x, y, yaw)`` override the defaults.
+      stands halfway along the straight path of the base of ``obstacle_near`` (default: the
+      outermost robot on the right of the way to the goal, ``youbot_b`` for two and three
+      robots, ``youbot_c`` for four), shifted 0.15 m outward (away from the object): driving the
+      ensemble straight to the goal makes that base hit it, and avoiding it outward swings no
+      arm into it. With three or more robots another base can stand on the same line (the
+      cylinder is then moved along it until it is 0.8 m clear of every base at the start:
+      :func:`coop_env.scenarios.default_obstacles`). ``obstacles=[(x, y, r), ...]`` and
+      ``goal=(x, y, yaw)`` override the defaults.
     - ``randomize=True`` draws from the reset seed: initial arm poses (joint1 +-0.05 rad,
       joints 2-4 +-0.08 rad around the default), and for ``obstacle`` the goal
       (x in [3.5, 4.5], y in [-0.5, 0.5], yaw in [-0.3, 0.3]) and the obstacle (radius
@@ -231,7 +235,7 @@ class CoopTransportEnv(ParallelEnv):
         randomize: bool = False,
         obstacles=None,
         goal=None,
-        obstacle_near: str = "youbot_b",
+        obstacle_near: str | None = None,
         max_obstacles: int = 4,
         profile=None,
         reference: str = "auto",
@@ -281,6 +285,9 @@ class CoopTransportEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self.n = len(self.possible_agents)
         self._agent_index = {a: i for i, a in enumerate(self.possible_agents)}
+        if obstacle_near is None:  # the outermost robot on the right of the way to the goal
+            ys = scn.default_layout(self.n)[0][:, 1]
+            obstacle_near = self.possible_agents[int(np.argmin(np.round(ys, 9)))]
         if obstacle_near not in self._agent_index:
             raise ValueError(f"obstacle_near must be one of {self.possible_agents}, "
                              f"got {obstacle_near!r}")
