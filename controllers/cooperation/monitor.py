@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 __all__ = ["FaultDetection", "FaultMonitor"]
 
@@ -73,6 +74,32 @@ class FaultDetection:
         return dataclasses.replace(self, **changes)
 
 
+@njit(cache=True)
+def _check(qdot, base_vel, u, model, late, residual, thresholds, taus, dt, detect_time,
+           arm_blocked):
+    """One cycle of the servo check (module docstring), in place on ``model``, ``late`` and
+    ``residual``; returns 0 (healthy), 1 (base) or 2 + j (arm joint j)."""
+    for k in range(8):
+        v = qdot[k] if k < 5 else base_vel[k - 5]
+        m = model[k]
+        lo, hi = min(u[k], m), max(u[k], m)
+        r = max(lo - v, v - hi, 0.0)
+        residual[k] = r
+        # a stall, not a servo at its effort limit: the axis does less than half of what the
+        # slowest healthy servo would, or moves the other way
+        stalled = abs(v) < 0.5 * min(abs(u[k]), abs(m)) or v * u[k] < 0.0
+        over = r > thresholds[k] and stalled and not (arm_blocked and k < 5)
+        late[k] = late[k] + dt if over else 0.0
+        model[k] = m + min(dt / taus[k], 1.0) * (u[k] - m)
+    for k in range(5, 8):
+        if late[k] >= detect_time - 1e-9:
+            return 1
+    for k in range(5):
+        if late[k] >= detect_time - 1e-9:
+            return 2 + k
+    return 0
+
+
 class FaultMonitor:
     """One agent's monitor; :meth:`check` once per cycle with the new measurements and the
     command sent in the previous cycle."""
@@ -114,23 +141,10 @@ class FaultMonitor:
             self._last_raw = raw
             if self._same >= s.freeze_cycles:
                 return "sensor"
-        u = last_command
-        measured = np.concatenate([qdot, base_vel])
-        lo, hi = np.minimum(u, self._model), np.maximum(u, self._model)
-        r = np.maximum(lo - measured, measured - hi).clip(min=0.0)
-        self.residual = r
-        # a stall, not a servo at its effort limit: the axis does less than half of what the
-        # slowest healthy servo would, or moves the other way
-        small = np.minimum(np.abs(u), np.abs(self._model))
-        stalled = (np.abs(measured) < 0.5 * small) | (measured * u < 0.0)
-        over = (r > self._thresholds) & stalled
-        if arm_blocked:
-            over[:5] = False
-        self._late = np.where(over, self._late + self.dt, 0.0)
-        self._model += np.minimum(self.dt / self._taus, 1.0) * (u - self._model)
-        late = self._late >= s.detect_time - 1e-9
-        if late[5:].any():
+        code = _check(qdot, base_vel, last_command, self._model, self._late, self.residual,
+                      self._thresholds, self._taus, self.dt, s.detect_time, bool(arm_blocked))
+        if code == 1:
             return "base"
-        if late[:5].any():
-            return f"arm joint {int(np.argmax(late[:5]))}"
+        if code >= 2:
+            return f"arm joint {code - 2}"
         return None
