@@ -276,13 +276,11 @@ class AccelerationLimited:
         self.max_step = np.array([a_lin] * 3 + [a_ang] * 3, dtype=np.float64) * float(dt)
         self._last = np.zeros(6)
 
-    @property
-    def duration(self) -> float:  # teleop profiles
-        return self.inner.duration
-
-    @property
-    def key_callback(self):  # keyboard teleoperation
-        return getattr(self.inner, "key_callback", None)
+    def __getattr__(self, name: str):
+        # the inner generator's parameters (v_max, gain, profile, duration, key_callback ...)
+        if name == "inner":  # not set yet (unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.inner, name)
 
     def reset(self, object_pose, goal) -> None:
         self.inner.reset(object_pose, goal)

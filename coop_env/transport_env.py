@@ -42,6 +42,10 @@ def check_obs_dtype(obs_dtype) -> np.dtype:
     return dt
 
 
+#: The default acceleration limit of the desired object twist [m/s^2, rad/s^2].
+DEFAULT_REFERENCE_ACCEL = (0.5, 1.0)
+
+
 def _check_ft_sensor(ft_sensor) -> dict | None:
     """None (no sensor), or the sensor's options ``{"noise": (N, N m), "bias": (N, N m)}``
     (standard deviations) from True or a dict with either key."""
@@ -99,9 +103,13 @@ class CoopTransportEnv(ParallelEnv):
       joints 2-4 +-0.08 rad around the default), and for ``obstacle`` the goal
       (x in [3.5, 4.5], y in [-0.5, 0.5], yaw in [-0.3, 0.3]) and the obstacle (radius
       [0.10, 0.20] m, at 35-65 % of the near agent's path, +-0.15 m sideways).
-    - ``reference_accel=(a_lin, a_ang)`` (m/s^2, rad/s^2; default None: off) limits how fast
-      the desired twist may change (:class:`coop_env.scenarios.AccelerationLimited`), turning
-      the reference's steps into ramps.
+    - ``reference_accel=(a_lin, a_ang)`` (m/s^2, rad/s^2; default
+      :data:`DEFAULT_REFERENCE_ACCEL`, (0.5, 1.0); None: off, the reference's raw steps)
+      limits how fast the desired twist may change (:class:`coop_env.scenarios.
+      AccelerationLimited`), turning the steps of the operator's profile and the start of the
+      position loop into ramps, as an operator's input device and a real goal loop do: a
+      velocity step is one the bases and arms can only follow with lags that load the grasps
+      (``docs/results/reference_accel.md``).
     - ``ft_sensor`` (default None: off, as on the paper's robots): a wrist force/torque sensor
       per agent; its reading is the last entry of the observation, ``wrist_wrench`` (6): what
       the gripper applies to the object, ``[f; tau]`` with tau about the tool point, in the
@@ -242,7 +250,7 @@ class CoopTransportEnv(ParallelEnv):
         wrench_limit: tuple[float, float] = (150.0, 30.0),
         goal_tolerance: tuple[float, float] = (0.05, 0.05),
         position_loop: dict | None = None,
-        reference_accel: tuple[float, float] | None = None,
+        reference_accel: tuple[float, float] | None = DEFAULT_REFERENCE_ACCEL,
         obs_dtype: str = "float64",
         ft_sensor: bool | dict | None = None,
     ):

@@ -155,7 +155,7 @@ def test_cli_no_arm_agreement_runs_the_paper_as_stated(tmp_path):
     for flag in ([], ["--no-arm-agreement"]):
         js = tmp_path / f"out{len(flag)}.json"
         assert ev.main(["--scenario", "obstacle", "--max-cycles", "20", "--json", str(js),
-                        "--no-progress", *flag]) == 0
+                        "--no-progress", "--no-reference-accel", *flag]) == 0
         mm[bool(flag)] = json.loads(js.read_text())["episodes"][0]["tool_velocity_mismatch_max"]
     assert mm[True] > 0.15 and mm[False] < 0.25 * mm[True]
     assert ev.main(["--policy", "residual:x.zip", "--no-arm-agreement", "--no-progress"]) == 2

@@ -255,7 +255,8 @@ def run(env, policy, cycles, seed=0, on_cycle=None):
 
 @pytest.fixture(scope="module")
 def obstacle_env():
-    return coop_env.parallel_env("obstacle", max_cycles=3000)
+    # the reference's raw start step (reference_accel=None): the tests below are about it
+    return coop_env.parallel_env("obstacle", max_cycles=3000, reference_accel=None)
 
 
 def test_policy_names_and_correction_validated(obstacle_env):
@@ -426,7 +427,7 @@ def test_arm_agreement_makes_the_commanded_tool_twists_agree_while_bases_lag():
     agreement each arm's best effort differs (a 5-joint arm cannot move its tool sideways
     without yawing it), with it every agent tracks the same twist, exactly feasible for every
     arm, and the commanded twists differ only by TPIK 2's regularization."""
-    env = coop_env.parallel_env("obstacle", max_cycles=40)
+    env = coop_env.parallel_env("obstacle", max_cycles=40, reference_accel=None)
     off = run(env, ScriptedPolicy(env, "tpik", arm_agreement=False), 40)
     base_vel = env.unwrapped.obs_index["base_vel"]
     p = ScriptedPolicy(env, "tpik")  # arm agreement is the default

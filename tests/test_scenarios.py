@@ -43,7 +43,7 @@ def sc_grasp():
 
 def test_teleop_env_broadcasts_profile_and_goal_is_start_pose():
     prof = [(0.05, [0.1, 0, 0, 0, 0, 0]), (1.0, [0, 0.05, 0, 0, 0, 0])]
-    env = coop_env.parallel_env("teleop", profile=prof, max_cycles=20)
+    env = coop_env.parallel_env("teleop", profile=prof, max_cycles=20, reference_accel=None)
     obs, _ = env.reset(seed=0)
     idx = env.unwrapped.obs_index
     for o in obs.values():
@@ -168,7 +168,7 @@ def test_position_loop_kernel_matches_numpy_formula():
 
 def test_reference_acceleration_limit_ramps_the_steps():
     dt = 0.01
-    free = coop_env.parallel_env("obstacle")
+    free = coop_env.parallel_env("obstacle", reference_accel=None)
     ramped = coop_env.parallel_env("obstacle", reference_accel=(0.5, 1.0))
     idx = free.unwrapped.obs_index["xdot_ref"]
     zero = {a: np.zeros(8) for a in free.possible_agents}

@@ -135,7 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="teleop (Fig. 6), obstacle (Fig. 8) or reach (one robot; its own "
                         "options: coop-env evaluate --scenario reach --help)")
     p.add_argument("--policy", default="tpik",
-                   help="tpik | equal | leader-<agent> | noncoop | centralized | residual:PATH")
+                   help="tpik | equal | leader-<agent> | noncoop | centralized | residual:PATH | "
+                        "mu-learned:PATH")
     p.add_argument("--episodes", type=int, default=1, help="episodes; episode k uses seed S + k")
     p.add_argument("--seed", type=int, default=0, help="seed S of the first episode")
     p.add_argument("--randomize", action="store_true",
@@ -164,7 +165,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="episode length limit [control cycles] (default: the scenario's)")
     p.add_argument("--reference-accel", type=float, nargs=2, default=None,
                    metavar=("A_LIN", "A_ANG"),
-                   help="limit the reference's acceleration [m/s^2, rad/s^2] (default: off)")
+                   help="limit of the reference's acceleration [m/s^2, rad/s^2] (default: the "
+                        "env's, 0.5 1.0)")
+    p.add_argument("--no-reference-accel", action="store_true",
+                   help="the reference's raw steps (the first release's scenarios)")
     p.add_argument("--ft-sensor", action="store_true",
                    help="wrist force/torque sensors in the observation (the env's ft_sensor)")
     p.add_argument("--ft-noise", type=float, nargs=2, default=None, metavar=("SF", "ST"),
@@ -195,6 +199,8 @@ def _env_kwargs(args) -> dict:
     kw: dict = {}
     if args.reference_accel:
         kw["reference_accel"] = tuple(args.reference_accel)
+    if args.no_reference_accel:
+        kw["reference_accel"] = None
     if args.ft_noise or args.ft_bias:
         kw["ft_sensor"] = {k: tuple(v) for k, v in (("noise", args.ft_noise),
                                                    ("bias", args.ft_bias)) if v}

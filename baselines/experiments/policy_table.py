@@ -17,7 +17,7 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-from baselines._cli import ArgumentParser, check_ranges, one_line_errors, output_path
+from baselines._cli import ArgumentParser, UserError, check_ranges, one_line_errors, output_path
 from baselines.experiments.episode import config_file
 from baselines.experiments.evaluate import evaluate
 
@@ -72,6 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=None, metavar="FILE",
                    help="controller parameters (JSON, controllers.cooperation.load_config)")
     p.add_argument("--out", type=Path, default=None, help="write table.md and summaries.json here")
+    p.add_argument("--no-reference-accel", action="store_true",
+                   help="the reference's raw steps (the first release's scenarios)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
@@ -88,13 +90,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             kw["config"] = load_config(config_file(args.config))
         except ValueError as exc:
-            raise SystemExit(f"coop-env policies: {exc}") from None
+            raise UserError(str(exc)) from None
     summaries: dict[tuple[str, str], dict] = {}
     for scenario in args.scenario:
         for policy in policies:
             result = evaluate(scenario, policy, args.episodes, args.seed,
                               randomize=args.randomize, n_agents=args.n_agents,
-                              progress=not args.no_progress, policy_kwargs=kw)
+                              progress=not args.no_progress, policy_kwargs=kw,
+                              env_kwargs={"reference_accel": None}
+                              if args.no_reference_accel else None)
             summaries[(scenario, policy)] = result["summary"]
     table = markdown_table(summaries)
     print(table)
