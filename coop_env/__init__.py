@@ -3,7 +3,9 @@
 ``import coop_env`` registers (string entry points: nothing heavy is imported here):
 
 - PettingZoo: ``coop_env/CoopTransport-Teleop-v0``, ``coop_env/CoopTransport-Obstacle-v0``
-  (``pettingzoo.make("parallel", id, ...)`` or ``pettingzoo.make("aec", id, ...)``);
+  (``pettingzoo.make("parallel", id, ...)`` or ``pettingzoo.make("aec", id, ...)``),
+  ``coop_env/MuCorrection-Teleop-v0``, ``coop_env/MuCorrection-Obstacle-v0`` (each agent
+  learning its own mu correction, :mod:`baselines.rl.mu_correction`);
 - Gymnasium: ``coop_env/CoopTransportCentral-Teleop-v0``,
   ``coop_env/CoopTransportCentral-Obstacle-v0`` (centralized single-agent view),
   ``coop_env/MuResidual-Teleop-v0``, ``coop_env/MuResidual-Obstacle-v0`` (residual learning
@@ -74,6 +76,11 @@ for _name in ("Teleop", "Obstacle"):
     if _rid not in gymnasium.registry:
         gymnasium.register(_rid, entry_point="baselines.rl.residual:MuResidualEnv",
                            kwargs={"scenario": _name.lower()})
-del _name, _pid, _gid, _rid
+    _mid = f"coop_env/MuCorrection-{_name}-v0"  # decentralized mu (baselines.rl.mu_correction)
+    pettingzoo.register("parallel", _mid, entry_point="baselines.rl.mu_correction:parallel_env",
+                        kwargs={"scenario": _name.lower()})
+    pettingzoo.register("aec", _mid, entry_point="baselines.rl.mu_correction:aec_env",
+                        kwargs={"scenario": _name.lower()})
+del _name, _pid, _gid, _rid, _mid
 if "coop_env/YouBotReach-v0" not in gymnasium.registry:
     gymnasium.register("coop_env/YouBotReach-v0", entry_point="coop_env.reach:YouBotReachEnv")

@@ -237,7 +237,9 @@ def test_appendix_premise_with_partly_active_tasks_needs_eta_zero():
     This is why the reach policy uses eta = 0 (controllers/youbot/reach.py)."""
     q = Q0.copy()
     q[1] = JOINT_UPPER[1] - 0.12
-    h = make_action_am(1)
+    # the base's obstacle row only: a partly active arm row (arm and base columns) breaks the
+    # premise even with eta = 0 (test below)
+    h = make_action_am(1, task_params={"obstacle_avoidance": {"arm": False}})
     st = YouBotState(YouBotKinematics(), max_obstacles=1)
     st.update(q, ETA0, base_velocity=np.zeros(3),
               obstacles=np.array([[ETA0[0] + 0.85, ETA0[1] + 0.1, 0.2]]))
@@ -256,3 +258,27 @@ def test_appendix_premise_with_partly_active_tasks_needs_eta_zero():
         gap[eta] = np.abs(y2[:5] - y1[:5]).max()
     assert gap[10.0] > 0.1 and gap[1.0] > 0.1
     assert gap[0.0] < 1e-12
+
+
+def test_a_partly_active_mixed_row_breaks_the_premise_even_with_eta_zero():
+    """The state above with the arm's obstacle row on (arm and base columns, the cooperative
+    policy's default): a partly active row that mixes arm and base columns under a joint in
+    its band, and the arm parts of TPIK 1 and TPIK 2 differ although eta = 0 (measured, not
+    derived: the reach policy, which needs the premise, keeps the base rows only). Alone, the
+    same row keeps the premise to rounding."""
+    q = Q0.copy()
+    q[1] = JOINT_UPPER[1] - 0.12
+    h = make_action_am(1)
+    st = YouBotState(YouBotKinematics(), max_obstacles=1)
+    st.update(q, ETA0, base_velocity=np.zeros(3),
+              obstacles=np.array([[ETA0[0] + 0.85, ETA0[1] + 0.1, 0.2]]))
+    h.tasks["tool_position"].set_target(st.tool_position + np.array([0.4, 0.3, -0.1]))
+    h.tasks["tool_attitude"].set_target(_rotz(0.5) @ st.tool_rotation)
+    h.update(st)
+    rows = h.rows("obstacle_avoidance")
+    assert 0.0 < rows.activation[1] < 1.0  # the arm row, partly active
+    levels = h.stack("Am").levels()
+    kw = {"lam": 1e-4, "theta": 1e-4, "eta": 0.0, "velocity_limits": VELOCITY_LIMITS}
+    y1 = solve_tpik(levels, **kw)
+    _, _, y2 = coordinated(levels, y1[5:], tpik1=kw, return_parts=True)
+    assert np.abs(y2[:5] - y1[:5]).max() > 1e-3

@@ -291,3 +291,44 @@ def test_every_task_overwrites_reused_rows():
         assert again is junk
         for got, want in zip(again, fresh, strict=True):
             np.testing.assert_array_equal(got, want, err_msg=task.name)
+
+
+def test_obstacle_arm_row_is_the_reach_segment_and_its_jacobian_is_exact():
+    """The arm row's distance is the horizontal distance from the cylinder's axis to the segment
+    from the arm's mount to the gripper (minus radii), and its Jacobian predicts how that
+    distance changes under any [qdot; v] (finite differences of the kinematics)."""
+    from controllers.youbot.params import ARM_BASE_OFFSET
+
+    task = ObstacleAvoidanceTask(max_obstacles=1, d_min=0.1, delta=0.25, arm_radius=0.06)
+    kin = YouBotKinematics()
+    rng = np.random.default_rng(5)
+    checked = 0
+    for _ in range(30):
+        q = rng.uniform(-0.6, 0.6, 5) + np.array([0.0, 0.3, 0.6, 0.6, 0.0])
+        eta = np.array([0.2, -0.1, rng.uniform(-np.pi, np.pi)])
+        st = YouBotState(kin, max_obstacles=1)
+        st.update(q, eta, obstacles=np.zeros((1, 3)) + [0, 0, -1])
+        c, s = np.cos(eta[2]), np.sin(eta[2])
+        mount = eta[:2] + np.array([[c, -s], [s, c]]) @ ARM_BASE_OFFSET[:2]
+        site = st.site_position[:2]
+        t = rng.uniform(0.2, 0.8)
+        normal = np.array([-(site - mount)[1], (site - mount)[0]])
+        normal /= np.linalg.norm(normal)
+        centre = mount + t * (site - mount) + 0.35 * normal  # beside the reach segment
+        obs = np.array([[centre[0], centre[1], 0.15]])
+        st.update(q, eta, obstacles=obs)
+        rows = task.update(st)
+        d = task.x[1]
+        assert d == pytest.approx(0.35 - 0.15 - 0.06, abs=1e-9)
+        ydot = rng.normal(size=8) * 0.1
+        h = 1e-6
+        R = np.array([[c, -s], [s, c]])
+        eta2 = eta + h * np.r_[R @ ydot[5:7], ydot[7]]
+        st.update(q + h * ydot[:5], eta2, obstacles=obs)
+        task.update(st)
+        assert (task.x[1] - d) / h == pytest.approx(rows.jacobian[1] @ ydot, abs=1e-5)
+        checked += 1
+    assert checked == 30
+    # the arm rows can be left out: the base's K rows only
+    assert ObstacleAvoidanceTask(max_obstacles=3, arm=False).dim == 3
+    assert ObstacleAvoidanceTask(max_obstacles=3).dim == 6

@@ -106,7 +106,11 @@ __all__ = [
     "HELDOUT_BLOCK",
     "MuResidualEnv",
     "ResidualPolicy",
+    "TeamReward",
     "apply_conditions",
+    "check_reward_weights",
+    "check_scenario_seed",
+    "draw_scenario_seed",
     "episode_conditions",
     "feature_names",
     "heldout_seeds",
@@ -189,6 +193,22 @@ def scenario_seed_split(seed: int) -> str:
     return "train" if int(seed) % 2 == 0 else "eval"
 
 
+def draw_scenario_seed(rng: np.random.Generator, seed_split: str) -> int:
+    """One scenario seed of ``seed_split`` (module docstring) from ``rng``."""
+    if seed_split == "train":
+        return 2 * int(rng.integers(0, _U_MAX))
+    return 2 * int(rng.integers(HELDOUT_BLOCK, _U_MAX)) + 1
+
+
+def check_scenario_seed(seed, seed_split: str) -> int:
+    """``seed`` as an int when it belongs to ``seed_split`` (parity), else ValueError."""
+    s = int(seed)
+    if s < 0 or scenario_seed_split(s) != seed_split:
+        raise ValueError(f"options['scenario_seed']: {s} is not a {seed_split!r} "
+                         f"seed (train: even >= 0, eval: odd >= 0)")
+    return s
+
+
 def heldout_seeds(n: int, start: int = 0) -> list[int]:
     """The held-out test scenario seeds ``2 k + 1``, ``k = start .. start + n - 1``."""
     if n < 1 or start < 0 or start + n > HELDOUT_BLOCK:
@@ -257,6 +277,87 @@ def apply_conditions(par_env, conditions: Mapping[str, float]) -> None:
     rb.set_base_gains(par.model, [f"{a}/" for a in par.possible_agents], tau)
     par.params = dataclasses.replace(par.params, base_time_constant=tau)
     par.base_noise = noise
+
+
+# ------------------------------------------------------------------------------------------------
+# the team reward (one definition, shared with baselines.rl.mu_correction)
+
+
+def check_reward_weights(reward_weights: Mapping[str, float] | None,
+                         defaults: Mapping[str, float]) -> dict[str, float]:
+    """``defaults`` with the overrides of ``reward_weights`` (known terms, finite values)."""
+    weights = dict(defaults)
+    for k, v in (reward_weights or {}).items():
+        if k not in weights:
+            raise ValueError(f"reward_weights: unknown term {k!r}; known {sorted(weights)}")
+        if not math.isfinite(float(v)):
+            raise ValueError(f"reward_weights[{k!r}]: must be finite, got {v!r}")
+        weights[k] = float(v)
+    return weights
+
+
+class TeamReward:
+    """The team reward of one learner step (module docstring, "Reward"), over its control cycles.
+
+    ``begin()``, then ``add_cycle(infos, act_manipulability_max)`` after every control cycle
+    (``infos``: the ``CoopTransportEnv``'s of that cycle), then ``terms(a, a_prev, end_reason)``
+    gives the weighted terms and whether the episode succeeded. ``weights`` may hold
+    ``correction_common`` too (:mod:`baselines.rl.mu_correction`): then ``terms`` also takes
+    the common mode of the correction and adds ``-w common^2``.
+    """
+
+    CYCLE_TERMS = ("progress", "tracking", "internal_force", "clearance", "manipulability")
+
+    def __init__(self, scenario: str, weights: Mapping[str, float],
+                 agents: Sequence[str]) -> None:
+        self.scenario = scenario
+        self.weights = dict(weights)
+        self.agents = list(agents)
+        self.begin()
+
+    def begin(self) -> None:
+        self.sums = dict.fromkeys(self.CYCLE_TERMS, 0.0)
+        self.cycles = 0
+
+    def add_cycle(self, infos: Mapping[str, Mapping[str, Any]],
+                  act_manipulability_max: float) -> None:
+        sums, agents = self.sums, self.agents
+        info0 = infos[agents[0]]
+        clear = min(infos[ag]["clearance"] for ag in agents)
+        sums["progress"] += info0["reward_progress"]
+        sums["tracking"] += info0["reward_tracking"]
+        sums["internal_force"] += float(np.mean(
+            [infos[ag]["internal_force"] for ag in agents])) / F_INTERNAL_REF
+        sums["clearance"] += max(0.0, 1.0 - clear / CLEARANCE_SAFE)
+        sums["manipulability"] += act_manipulability_max
+        self.cycles += 1
+
+    def terms(self, a: np.ndarray, a_prev: np.ndarray, end_reason: str | None,
+              common: float | None = None) -> tuple[dict[str, float], bool]:
+        """The weighted terms of the step (``reward_<term>``) and the success flag;
+        ``end_reason`` None while the episode runs."""
+        w, sums, k = self.weights, self.sums, self.cycles
+        out = {
+            "progress": w["progress"] * sums["progress"],
+            "tracking": w["tracking"] * sums["tracking"] / k,
+            "internal_force": -w["internal_force"] * sums["internal_force"] / k,
+            "clearance": -w["clearance"] * sums["clearance"] / k,
+            "manipulability": -w["manipulability"] * sums["manipulability"] / k,
+            "correction": -w["correction"] * float(np.mean(a**2)),
+            "correction_change": -w["correction_change"] * float(np.mean((a - a_prev) ** 2)),
+        }
+        if "correction_common" in w:
+            out["correction_common"] = -w["correction_common"] * float(common or 0.0) ** 2
+        out["success"] = 0.0
+        out["failure"] = 0.0
+        success = False
+        if end_reason is not None:
+            success = end_reason == ("goal" if self.scenario == "obstacle" else "max_cycles")
+            if success:
+                out["success"] = w["success"]
+            if end_reason in ("collision", "overload"):
+                out["failure"] = -w["failure"]
+        return out, success
 
 
 # ------------------------------------------------------------------------------------------------
@@ -417,13 +518,7 @@ class MuResidualEnv(gym.Env):
             raise ValueError(f"hold: must be a positive int, got {hold!r}")
         if not math.isfinite(beta) or beta < 0:
             raise ValueError(f"beta: must be finite and >= 0, got {beta!r}")
-        weights = dict(DEFAULT_REWARD_WEIGHTS)
-        for k, v in (reward_weights or {}).items():
-            if k not in weights:
-                raise ValueError(f"reward_weights: unknown term {k!r}; known {sorted(weights)}")
-            if not math.isfinite(float(v)):
-                raise ValueError(f"reward_weights[{k!r}]: must be finite, got {v!r}")
-            weights[k] = float(v)
+        weights = check_reward_weights(reward_weights, DEFAULT_REWARD_WEIGHTS)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
         self.obs_dtype = check_obs_dtype(obs_dtype)
@@ -443,6 +538,7 @@ class MuResidualEnv(gym.Env):
         pk.update(channel_loss=channel_loss, channel_delay=channel_delay,
                   channel_jitter=channel_jitter)
         self.policy = _make_scripted(self.par, mu0, pk)
+        self._reward = TeamReward(scenario, weights, self.agents)
         self.action_space = spaces.Box(-1.0, 1.0, (self.n,), self.obs_dtype)
         dim = len(_PER_AGENT) * self.n + len(_GLOBAL)
         self.observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (dim,), self.obs_dtype)
@@ -456,10 +552,6 @@ class MuResidualEnv(gym.Env):
         self.conditions: dict[str, float] = dict(NOMINAL_CONDITIONS)
 
     # ---------------------------------------------------------------------------------------
-    def _draw_scenario_seed(self) -> int:
-        if self.seed_split == "train":
-            return 2 * int(self._seed_rng.integers(0, _U_MAX))
-        return 2 * int(self._seed_rng.integers(HELDOUT_BLOCK, _U_MAX)) + 1
 
     def _features(self) -> np.ndarray:
         diag = self.policy.diagnostics if self._acted else None
@@ -483,12 +575,9 @@ class MuResidualEnv(gym.Env):
             self._seed_rng = np.random.default_rng(seed)
         options = dict(options or {})
         if "scenario_seed" in options:
-            s = int(options.pop("scenario_seed"))
-            if s < 0 or scenario_seed_split(s) != self.seed_split:
-                raise ValueError(f"options['scenario_seed']: {s} is not a {self.seed_split!r} "
-                                 f"seed (train: even >= 0, eval: odd >= 0)")
+            s = check_scenario_seed(options.pop("scenario_seed"), self.seed_split)
         else:
-            s = self._draw_scenario_seed()
+            s = draw_scenario_seed(self._seed_rng, self.seed_split)
         if options:
             raise ValueError(f"options: unknown keys {sorted(options)}")
         self.scenario_seed = s
@@ -509,62 +598,31 @@ class MuResidualEnv(gym.Env):
             raise ValueError("step() called after the episode ended: call reset()")
         a = _check_action(action, self.n)
         self.policy.set_mu_correction(self.beta * a)
-        w = self.reward_weights
-        sums = dict.fromkeys(("progress", "tracking", "internal_force", "clearance",
-                              "manipulability"), 0.0)
+        reward = self._reward
+        reward.begin()
         terminated = truncated = False
         end_reason = None
-        k = 0
         infos: dict = {}
-        while k < self.hold:
+        a0 = self.agents[0]
+        while reward.cycles < self.hold:
             actions = self.policy.act(self._obs)
             self._acted = True
             obs, _, term, trunc, infos = self.par.step(actions)
             self._obs = obs if obs else self._obs
-            k += 1
-            info0 = infos[self.agents[0]]
-            clear = min(infos[ag]["clearance"] for ag in self.agents)
-            sums["progress"] += info0["reward_progress"]
-            sums["tracking"] += info0["reward_tracking"]
-            sums["internal_force"] += float(np.mean(
-                [infos[ag]["internal_force"] for ag in self.agents])) / F_INTERNAL_REF
-            sums["clearance"] += max(0.0, 1.0 - clear / CLEARANCE_SAFE)
-            sums["manipulability"] += float(np.max(self.policy.diagnostics.act_manipulability))
-            if term[self.agents[0]] or trunc[self.agents[0]]:
-                terminated, truncated = bool(term[self.agents[0]]), bool(trunc[self.agents[0]])
-                end_reason = END_REASONS[info0["end_reason"]]
+            reward.add_cycle(infos, float(np.max(self.policy.diagnostics.act_manipulability)))
+            if term[a0] or trunc[a0]:
+                terminated, truncated = bool(term[a0]), bool(trunc[a0])
+                end_reason = END_REASONS[infos[a0]["end_reason"]]
                 break
-        self._cycles += k
-        reward_terms = {
-            "progress": w["progress"] * sums["progress"],
-            "tracking": w["tracking"] * sums["tracking"] / k,
-            "internal_force": -w["internal_force"] * sums["internal_force"] / k,
-            "clearance": -w["clearance"] * sums["clearance"] / k,
-            "manipulability": -w["manipulability"] * sums["manipulability"] / k,
-            "correction": -w["correction"] * float(np.mean(a**2)),
-            "correction_change": -w["correction_change"]
-            * float(np.mean((a - self._last_a) ** 2)),
-            "success": 0.0,
-            "failure": 0.0,
-        }
+        self._cycles += reward.cycles
+        reward_terms, success = reward.terms(a, self._last_a, end_reason)
         done = terminated or truncated
-        success = False
-        if done:
-            if self.scenario == "obstacle":
-                success = end_reason == "goal"
-            else:
-                success = end_reason == "max_cycles"
-            if success:
-                reward_terms["success"] = w["success"]
-            if end_reason in ("collision", "overload"):
-                reward_terms["failure"] = -w["failure"]
-        reward = float(sum(reward_terms.values()))
+        total = float(sum(reward_terms.values()))
         self._last_a = a
         self._done = done
-        info = self._info(reward_terms, infos[self.agents[0]]["time"], success,
+        info = self._info(reward_terms, infos[a0]["time"], success,
                           END_REASONS.index(end_reason) if done else 0)
-        return self._features(), reward, terminated, truncated, info
-
+        return self._features(), total, terminated, truncated, info
 
     def render(self):
         return self.par.render()

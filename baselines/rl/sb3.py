@@ -40,9 +40,16 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from pettingzoo.utils.wrappers import BaseParallelWrapper
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecMonitor
+from stable_baselines3.common.vec_env import (
+    DummyVecEnv,
+    SubprocVecEnv,
+    VecEnv,
+    VecEnvWrapper,
+    VecMonitor,
+)
 
 # ------------------------------------------------------------------------------------------------
 # initialisation
@@ -210,6 +217,138 @@ def ensure_registered(env_id: str) -> None:
         raise ValueError(f"env: unknown Gymnasium id {env_id!r} ({exc})") from exc
 
 
+def pettingzoo_parallel_id(env_id: str) -> bool:
+    """True when ``env_id`` names a PettingZoo parallel env and no Gymnasium env (importing the
+    id's namespace module first, which registers ``coop_env/...`` ids)."""
+    from pettingzoo.env_registry.registration import parallel_registry
+
+    if env_id in gym.registry:
+        return False
+    if env_id not in parallel_registry and "/" in env_id:
+        import importlib
+
+        try:
+            importlib.import_module(env_id.split("/", 1)[0])
+        except ImportError:
+            return False
+    return env_id in parallel_registry and env_id not in gym.registry
+
+
+class SuperSuitVecEnv(VecEnv):
+    """SuperSuit's vectorized PettingZoo env (``pettingzoo_env_to_vec_env_v1`` +
+    ``concat_vec_envs_v1``: one slot per agent and copy, so one policy shared by all agents) as
+    an SB3 ``VecEnv``.
+
+    What SuperSuit 3.11's own SB3 wrapper lacks: ``seed()`` (SB3 calls it; the seed goes to the
+    next reset, copy ``k`` of the env gets ``seed + k``), and ``TimeLimit.truncated`` in the
+    infos of truncated episodes, so that SAC bootstraps through a time limit instead of treating
+    it as a terminal state.
+    """
+
+    def __init__(self, venv) -> None:
+        self.venv = venv
+        self._render_mode = getattr(venv, "render_mode", None)
+        super().__init__(venv.num_envs, venv.observation_space, venv.action_space)
+
+    def reset(self):
+        seed = self._seeds[0]
+        obs, infos = self.venv.reset(seed=seed)
+        self.reset_infos = list(infos)
+        self._reset_seeds()
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = actions
+
+    def step_wait(self):
+        obs, rewards, terms, truncs, infos = self.venv.step(self._actions)
+        terms = np.asarray(terms, dtype=bool)
+        truncs = np.asarray(truncs, dtype=bool)
+        for i in np.flatnonzero(truncs & ~terms):
+            infos[i]["TimeLimit.truncated"] = True
+        return obs, np.asarray(rewards, dtype=np.float32), terms | truncs, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        if attr_name == "render_mode":
+            return [self._render_mode] * self.num_envs
+        return [getattr(self.venv, attr_name)] * len(self._indices(indices))
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self.venv, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
+        return [getattr(self.venv, method_name)(*args, **kwargs)] * len(self._indices(indices))
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False] * len(self._indices(indices))
+
+    def _indices(self, indices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        return [indices] if isinstance(indices, int) else list(indices)
+
+
+class KeepEndInfos(BaseParallelWrapper):
+    """A ParallelEnv with empty reset infos: SuperSuit's auto-reset merges the reset's infos
+    over the last step's, which would erase how the episode ended (``is_success``,
+    ``end_reason``: the reset infos hold the same keys) before SB3's monitor and EvalCallback
+    read them."""
+
+    def reset(self, seed=None, options=None):
+        obs, _ = self.env.reset(seed=seed, options=options)
+        return obs, {a: {} for a in obs}
+
+
+def make_pettingzoo_vec_env(env_id: str, n_envs: int = 1, *, seed: int | None = None,
+                            env_kwargs: dict[str, Any] | None = None) -> VecEnv:
+    """``n_envs`` copies of a PettingZoo parallel env, every agent one slot of the vector env
+    (``n_envs * n_agents`` slots, one process: SuperSuit's ``num_cpus=0``), wrapped in
+    ``VecMonitor``. The policy is called once per vector step for every agent of every copy."""
+    import pettingzoo
+    import supersuit as ss
+
+    if n_envs < 1:
+        raise ValueError(f"n_envs: must be >= 1, got {n_envs!r}")
+    par = pettingzoo.make("parallel", env_id, **dict(env_kwargs or {}))
+    venv = ss.pettingzoo_env_to_vec_env_v1(KeepEndInfos(par))
+    venv = ss.concat_vec_envs_v1(venv, n_envs, num_cpus=0, base_class="gymnasium")
+    par.close()  # concat_vec_envs_v1 runs cloudpickled copies of it
+    out = SuperSuitVecEnv(venv)
+    if seed is not None:
+        out.seed(seed)
+    return VecMonitor(out)
+
+
+class TimedVecEnv(VecEnvWrapper):
+    """Counts the wall-clock time spent inside the env (``reset``, ``step``), so that one
+    training run reports the env's own throughput next to the whole loop's."""
+
+    def __init__(self, venv: VecEnv) -> None:
+        super().__init__(venv)
+        self.env_time = 0.0
+        self.env_steps = 0
+
+    def reset(self):
+        import time
+
+        t0 = time.perf_counter()
+        obs = self.venv.reset()
+        self.env_time += time.perf_counter() - t0
+        return obs
+
+    def step_wait(self):
+        import time
+
+        t0 = time.perf_counter()
+        out = self.venv.step_wait()
+        self.env_time += time.perf_counter() - t0
+        self.env_steps += self.num_envs
+        return out
+
+
 def _env_factory(env_id: str, env_kwargs: dict[str, Any]) -> Callable[[], gym.Env]:
     def make() -> gym.Env:
         return gym.make(env_id, **env_kwargs)
@@ -225,7 +364,8 @@ def make_vec_env(
     env_kwargs: dict[str, Any] | None = None,
     start_method: str | None = None,
 ) -> VecEnv:
-    """``n_envs`` copies of a registered Gymnasium env, in subprocesses when ``n_envs > 1``.
+    """``n_envs`` copies of a registered Gymnasium env, in subprocesses when ``n_envs > 1``; for
+    a PettingZoo parallel id, :func:`make_pettingzoo_vec_env` (one slot per agent and copy).
 
     Wrapped in ``VecMonitor`` (episode returns/lengths for the logger and EvalCallback). Env ``i``
     is seeded with ``seed + i`` on its first reset. ``start_method`` defaults to ``"fork"`` where
@@ -236,6 +376,8 @@ def make_vec_env(
     """
     if n_envs < 1:
         raise ValueError(f"n_envs: must be >= 1, got {n_envs!r}")
+    if pettingzoo_parallel_id(env_id):
+        return make_pettingzoo_vec_env(env_id, n_envs, seed=seed, env_kwargs=env_kwargs)
     ensure_registered(env_id)
     kwargs = dict(env_kwargs or {})
     fns = [_env_factory(env_id, kwargs) for _ in range(n_envs)]

@@ -7,7 +7,21 @@ parallel env with Ray RLlib, one policy shared by all agents, on one machine or 
 Read top to bottom (CleanRL style): one dataclass of arguments with defaults and help strings,
 seeding, environments, model, callbacks, ``learn``, save, throughput. Any Gymnasium id with a
 ``Box`` action space works; the residual environments are ``coop_env/MuResidual-Obstacle-v0`` and
-``coop_env/MuResidual-Teleop-v0``.
+``coop_env/MuResidual-Teleop-v0``. A PettingZoo parallel id (``coop_env/MuCorrection-Obstacle-v0``,
+each agent correcting its own weight: :mod:`baselines.rl.mu_correction`) is vectorized with
+SuperSuit, every agent one slot of the vector env, so the one model is shared by all agents
+(:func:`baselines.rl.sb3.make_pettingzoo_vec_env`); ``--n-envs`` then counts copies of the team
+env (all in this process) and every step count (``--timesteps``, ``--eval-freq``,
+``--checkpoint-freq``) counts agent-steps.
+
+``--preset NAME`` (:data:`PRESETS`) sets every option to the configuration that produced a
+committed model (``mu-residual``: ``baselines/pretrained/mu_residual_obstacle.zip``;
+``mu-correction``: ``baselines/pretrained/mu_correction_obstacle.zip``); options given on the
+command line override it. ``--dry-run`` writes ``DIR/config.json`` and exits.
+
+Throughput: ``config.json`` has ``env_steps_per_s`` (the whole loop: env steps per second of
+``learn``, gradient steps and evaluations included) and ``env_only_steps_per_s`` (the same
+steps over the time spent inside the training env alone, measured in the same run).
 
 Output directory ``--out DIR``::
 
@@ -131,6 +145,33 @@ class TrainArgs:
         return cls.from_dict(data.get("args", data))
 
 
+#: Named configurations of ``--preset``: every option of the run that produced a committed model
+#: (``out`` aside: where to write). ``tests/test_mu_correction.py`` compares what a preset run
+#: saves with the committed ``baselines/pretrained/NAME.json``.
+PRESETS: dict[str, dict[str, Any]] = {
+    # baselines/pretrained/mu_residual_obstacle.zip: seed 3 of scripts/train_mu_residual_obstacle.sh
+    "mu-residual": dict(
+        env="coop_env/MuResidual-Obstacle-v0", algo="sac", timesteps=50_000, seed=3,
+        out="runs/mu_residual_obstacle/sac_s3", n_envs=2, env_kwargs={},
+        eval_env_kwargs={"seed_split": "eval"}, beta=1.0, resume=None, eval_freq=10_000,
+        eval_episodes=4, eval_seed=None, checkpoint_freq=10_000, burn_in=2000,
+        initial_std=0.1, prefill_steps=500, learning_rate=3e-4, gamma=0.98, net_arch=[64, 64],
+        batch_size=128, buffer_size=100_000, learning_starts=1000, train_freq=1,
+        gradient_steps=1, tau=0.005, ent_coef="auto", use_sde=False, n_steps=1024, n_epochs=10,
+        device="cpu", torch_threads=1, progress=True, verbose=0),
+    # baselines/pretrained/mu_correction_obstacle.zip: scripts/train_mu_correction_obstacle.sh
+    "mu-correction": dict(
+        env="coop_env/MuCorrection-Obstacle-v0", algo="sac", timesteps=300_000, seed=0,
+        out="runs/mu_correction_obstacle/sac_s0", n_envs=1, env_kwargs={},
+        eval_env_kwargs={"seed_split": "eval"}, beta=1.0, resume=None, eval_freq=25_000,
+        eval_episodes=8, eval_seed=None, checkpoint_freq=50_000, burn_in=2000,
+        initial_std=0.1, prefill_steps=500, learning_rate=3e-4, gamma=0.98, net_arch=[64, 64],
+        batch_size=256, buffer_size=200_000, learning_starts=2000, train_freq=1,
+        gradient_steps=1, tau=0.005, ent_coef="auto", use_sde=False, n_steps=1024, n_epochs=10,
+        device="cpu", torch_threads=1, progress=True, verbose=0),
+}
+
+
 # ------------------------------------------------------------------------------------------------
 # argument parsing from the dataclass
 
@@ -185,6 +226,11 @@ def build_parser() -> argparse.ArgumentParser:
         "rllib: PPO on a PettingZoo env with Ray RLlib (coop-env train --engine rllib --help).")
     parser.add_argument("--engine", choices=ENGINES, default="sb3",
                         help="sb3: this command; rllib: baselines.rl.rllib (its own options)")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default=None,
+                        help="every option as for a committed model (PRESETS); options given "
+                             "here override it")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="write DIR/config.json with the resolved options and exit")
     return parser
 
 
@@ -207,10 +253,32 @@ def _split_engine(argv: list[str]) -> tuple[str, list[str]]:
     return known.engine, rest
 
 
-def parse_args(argv: list[str]) -> TrainArgs:
-    ns = vars(build_parser().parse_args(argv))
+def parse_command(argv: list[str]) -> tuple[TrainArgs, str | None, bool]:
+    """``(args, preset, dry_run)``: the preset's values, then the options of ``argv``."""
+    pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    pre.add_argument("--preset", choices=sorted(PRESETS), default=None)
+    preset = pre.parse_known_args(argv)[0].preset
+    parser = build_parser()
+    if preset is not None:
+        parser.set_defaults(**{k: (list(v) if isinstance(v, list) else
+                                   dict(v) if isinstance(v, dict) else v)
+                               for k, v in PRESETS[preset].items()})
+    ns = vars(parser.parse_args(argv))
     ns.pop("engine")
-    return TrainArgs(**ns)
+    ns.pop("preset")
+    dry_run = ns.pop("dry_run")
+    return TrainArgs(**ns), preset, dry_run
+
+
+def parse_args(argv: list[str]) -> TrainArgs:
+    return parse_command(argv)[0]
+
+
+def preset_args(name: str, **overrides: Any) -> TrainArgs:
+    """The TrainArgs of preset ``name`` (:data:`PRESETS`), with ``overrides``."""
+    if name not in PRESETS:
+        raise ValueError(f"preset: expected one of {sorted(PRESETS)}, got {name!r}")
+    return TrainArgs.from_dict({**PRESETS[name], **overrides})
 
 
 def validate(args: TrainArgs) -> None:
@@ -278,9 +346,17 @@ def _model_kwargs(args: TrainArgs) -> dict[str, Any]:
     return dict(common, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs)
 
 
-def train(args: TrainArgs) -> dict[str, Any]:
-    """Run one training; return the run facts (also written to ``DIR/config.json``)."""
+def train(args: TrainArgs, *, preset: str | None = None, dry_run: bool = False
+          ) -> dict[str, Any]:
+    """Run one training; return the run facts (also written to ``DIR/config.json``).
+    ``dry_run``: only write ``DIR/config.json`` (status ``dry-run``)."""
     validate(args)
+    if dry_run:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        facts = {"status": "dry-run", "preset": preset}
+        _write_config(out, args, facts)
+        return facts
     import torch as th
     from stable_baselines3.common.callbacks import (
         CallbackList,
@@ -289,7 +365,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
     )
     from stable_baselines3.common.utils import set_random_seed
 
-    from baselines.rl.sb3 import ALGORITHMS, TqdmCallback, make_vec_env
+    from baselines.rl.sb3 import ALGORITHMS, TimedVecEnv, TqdmCallback, make_vec_env
 
     th.set_num_threads(args.torch_threads)
     set_random_seed(args.seed)
@@ -302,7 +378,9 @@ def train(args: TrainArgs) -> dict[str, Any]:
     eval_kwargs = {**env_kwargs, **args.eval_env_kwargs}
     eval_seed = args.seed + 1_000_003 if args.eval_seed is None else args.eval_seed
 
-    venv = make_vec_env(args.env, args.n_envs, seed=args.seed, env_kwargs=env_kwargs)
+    venv = TimedVecEnv(make_vec_env(args.env, args.n_envs, seed=args.seed,
+                                    env_kwargs=env_kwargs))
+    slots = venv.num_envs  # env steps per vector step: n_envs, times the agents for PettingZoo
     eval_env = None
     cls = ALGORITHMS[args.algo]
     try:
@@ -329,13 +407,14 @@ def train(args: TrainArgs) -> dict[str, Any]:
         if args.progress:
             callbacks.append(TqdmCallback())
         if args.eval_freq > 0:
-            eval_env = make_vec_env(args.env, 1, seed=eval_seed, env_kwargs=eval_kwargs)
+            eval_env = TimedVecEnv(make_vec_env(args.env, 1, seed=eval_seed,
+                                                env_kwargs=eval_kwargs))
             callbacks.append(
                 EvalCallback(
                     eval_env,
                     n_eval_episodes=args.eval_episodes,
-                    # EvalCallback counts vector steps: one vector step is n_envs env steps.
-                    eval_freq=max(args.eval_freq // args.n_envs, 1),
+                    # EvalCallback counts vector steps: one vector step is `slots` env steps.
+                    eval_freq=max(args.eval_freq // slots, 1),
                     log_path=str(out / "eval"),
                     best_model_save_path=str(out / "eval"),
                     deterministic=True,
@@ -345,15 +424,17 @@ def train(args: TrainArgs) -> dict[str, Any]:
         if args.checkpoint_freq > 0:
             callbacks.append(
                 CheckpointCallback(
-                    save_freq=max(args.checkpoint_freq // args.n_envs, 1),
+                    save_freq=max(args.checkpoint_freq // slots, 1),
                     save_path=str(out / "checkpoints"),
                     name_prefix="model",
                     save_replay_buffer=args.algo == "sac",
                 )
             )
 
-        _write_config(out, args, {"status": "running", "eval_seed": eval_seed})
+        _write_config(out, args, {"status": "running", "eval_seed": eval_seed,
+                                  "preset": preset})
         t0 = time.perf_counter()
+        env_t0, env_steps0 = venv.env_time, venv.env_steps
         model.learn(
             total_timesteps=remaining,
             callback=CallbackList(callbacks),
@@ -362,6 +443,8 @@ def train(args: TrainArgs) -> dict[str, Any]:
         )
         wall = time.perf_counter() - t0
         steps = int(model.num_timesteps) - start_steps
+        env_time = venv.env_time - env_t0
+        env_steps = venv.env_steps - env_steps0
         model.save(out / "model.zip")
     finally:
         venv.close()
@@ -376,8 +459,12 @@ def train(args: TrainArgs) -> dict[str, Any]:
         "prefilled_transitions": prefilled,
         "wall_s": wall,
         "env_steps_per_s": steps / wall if wall > 0 else float("nan"),
+        "env_only_steps_per_s": env_steps / env_time if env_time > 0 else float("nan"),
+        "env_time_fraction": env_time / wall if wall > 0 else float("nan"),
         "n_envs": args.n_envs,
+        "vector_slots": slots,
         "resumed_from": args.resume,
+        "preset": preset,
     }
     _write_config(out, args, facts)
     return facts
@@ -419,12 +506,16 @@ def main(argv: list[str] | None = None) -> int:
         from baselines.rl.rllib import main as rllib_main
 
         return rllib_main(rest)
-    args = parse_args(rest)
+    args, preset, dry_run = parse_command(rest)
     try:
-        facts = train(args)
+        facts = train(args, preset=preset, dry_run=dry_run)
     except ValueError as exc:
         print(f"coop-env train: {exc}", file=sys.stderr)
         return 2
+    if dry_run:
+        print(f"dry run{f' (preset {preset})' if preset else ''}: wrote "
+              f"{Path(args.out) / 'config.json'}")
+        return 0
     print(
         f"trained {args.algo} on {args.env}: {facts['num_timesteps']} steps "
         f"(+{facts['num_timesteps'] - facts['start_timesteps']} this run) in "
@@ -432,7 +523,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         f"throughput: {facts['env_steps_per_s']:.1f} env steps/s with n_envs={args.n_envs} "
-        f"(learner wall clock, including gradient steps and evaluation)"
+        f"({facts['vector_slots']} vector slots; learner wall clock, including gradient steps "
+        f"and evaluation); the env "
+        f"alone: {facts['env_only_steps_per_s']:.1f} env steps/s "
+        f"({100 * facts['env_time_fraction']:.0f} % of the wall clock)"
     )
     print(f"model: {Path(args.out) / 'model.zip'}  config: {Path(args.out) / 'config.json'}")
     return 0

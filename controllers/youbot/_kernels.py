@@ -119,6 +119,27 @@ def chain(geo, axes, q, eta, off_p, off_R, p_out, R_out, J_out, jp, jz, p_site):
 
 
 @njit(cache=True)
+def site_jacobian(Ja, p_site, eta, J_out):
+    """The 3x8 Jacobian of the tool site's world position with respect to ``[qdot; vx, vy,
+    wz]`` (base velocities in the base frame): the arm Jacobian's linear rows, then
+    ``R(psi)`` for the base translation and ``z x (p_site - p_base)`` for its yaw."""
+    c = math.cos(eta[2])
+    s = math.sin(eta[2])
+    for r in range(3):
+        for j in range(5):
+            J_out[r, j] = Ja[r, j]
+    J_out[0, 5] = c
+    J_out[1, 5] = s
+    J_out[2, 5] = 0.0
+    J_out[0, 6] = -s
+    J_out[1, 6] = c
+    J_out[2, 6] = 0.0
+    J_out[0, 7] = -(p_site[1] - eta[1])
+    J_out[1, 7] = p_site[0] - eta[0]
+    J_out[2, 7] = 0.0
+
+
+@njit(cache=True)
 def arm_jacobian(jp, jz, p_site, Ja):
     """6x5 geometric Jacobian of the tool site w.r.t. qdot (world frame)."""
     for i in range(5):

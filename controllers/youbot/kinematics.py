@@ -263,6 +263,8 @@ class YouBotKinematics:
                  state.tool_jacobian, self._jp, self._jz, self._p_site)
         # the arm Jacobian is the tool site's, whatever the tool offset is
         kn.arm_jacobian(self._jp, self._jz, self._p_site, self._Ja)
+        state.site_position[:] = self._p_site
+        kn.site_jacobian(self._Ja, self._p_site, state.eta, state.site_jacobian)
         state.mu = kn.manipulability(self._Ja, self._jp, self._jz, self._p_site,
                                      state.mu_gradient, self._G, self._K)
 
@@ -278,6 +280,8 @@ class YouBotState:
             K may be 0. Rows with radius < 0 are ignored (unused slots).
         tool_position (3), tool_rotation (3x3), tool_jacobian (6x8): tool frame (with the
             kinematics' tool offset) and its Jacobian.
+        site_position (3), site_jacobian (3x8): the tool site (the gripper, without the tool
+            offset) and the Jacobian of its position (the arm's reach, for the obstacle task).
         mu (float), mu_gradient (5): manipulability of the tool site and its gradient.
         time (float): control time [s], used by action transitions.
     """
@@ -292,6 +296,8 @@ class YouBotState:
         self.tool_position = np.zeros(3)
         self.tool_rotation = np.eye(3)
         self.tool_jacobian = np.zeros((6, N_DOF))
+        self.site_position = np.zeros(3)
+        self.site_jacobian = np.zeros((3, N_DOF))
         self.mu = 0.0
         self.mu_gradient = np.zeros(N_ARM)
         self.time = 0.0

@@ -1,4 +1,5 @@
-"""o2: vehicle obstacle avoidance (paper section 2.4; ``docs/tpik.md`` section 5)."""
+"""o2: obstacle avoidance of the vehicle and of the arm's reach (paper section 2.4;
+``docs/tpik.md`` section 5)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import math
 from numba import njit
 
 from controllers.tpik import Task, check_positive, saturate_compiled
-from controllers.youbot.params import N_DOF
+from controllers.youbot.params import ARM_BASE_OFFSET, N_DOF
 
 
 @njit(cache=True)
@@ -47,8 +48,70 @@ def _obstacle_kernel(obs, eta, robot_radius, d_min, delta, gain, max_rate, x, a,
     saturate_compiled(xbar, max_rate)
 
 
+@njit(cache=True)
+def _arm_kernel(obs, eta, mount, site, Js, arm_radius, d_min, delta, gain, max_rate, x, a, J,
+                xbar):
+    """The arm rows: the horizontal segment from the arm's mount on the base to the tool site,
+    its point q = m + s (p - m) closest to each obstacle's axis, d = |c - q| - r - arm_radius,
+    J = -n^T ((1 - s) J_mount + s J_site) (the closest point's own motion along the segment
+    does not change d to first order)."""
+    c = math.cos(eta[2])
+    sn = math.sin(eta[2])
+    mx = eta[0] + c * mount[0] - sn * mount[1]  # the mount point, world
+    my = eta[1] + sn * mount[0] + c * mount[1]
+    ux = site[0] - mx
+    uy = site[1] - my
+    uu = ux * ux + uy * uy
+    target = d_min + delta
+    for k in range(obs.shape[0]):
+        for col in range(J.shape[1]):
+            J[k, col] = 0.0
+        r = obs[k, 2]
+        if r < 0.0:
+            x[k] = 0.0
+            a[k] = 0.0
+            xbar[k] = 0.0
+            continue
+        t = 0.0
+        if uu > 1e-12:
+            t = ((obs[k, 0] - mx) * ux + (obs[k, 1] - my) * uy) / uu
+            t = min(max(t, 0.0), 1.0)
+        qx = mx + t * ux
+        qy = my + t * uy
+        dx = obs[k, 0] - qx
+        dy = obs[k, 1] - qy
+        dist = math.sqrt(dx * dx + dy * dy)
+        if dist > 1e-9:
+            nx = dx / dist
+            ny = dy / dist
+        else:
+            nx = 1.0
+            ny = 0.0
+        d = dist - r - arm_radius
+        x[k] = d
+        # mount velocity: the base's translation R v and its yaw z x (m - p_base)
+        jm5x, jm5y = c, sn
+        jm6x, jm6y = -sn, c
+        jm7x, jm7y = -(my - eta[1]), mx - eta[0]
+        for col in range(5):
+            J[k, col] = -(nx * t * Js[0, col] + ny * t * Js[1, col])
+        J[k, 5] = -(nx * ((1 - t) * jm5x + t * Js[0, 5]) + ny * ((1 - t) * jm5y + t * Js[1, 5]))
+        J[k, 6] = -(nx * ((1 - t) * jm6x + t * Js[0, 6]) + ny * ((1 - t) * jm6y + t * Js[1, 6]))
+        J[k, 7] = -(nx * ((1 - t) * jm7x + t * Js[0, 7]) + ny * ((1 - t) * jm7y + t * Js[1, 7]))
+        if d <= d_min:
+            a[k] = 1.0
+        elif d >= target:
+            a[k] = 0.0
+        else:
+            a[k] = 0.5 * (1.0 + math.cos(math.pi * (d - d_min) / delta))
+        xbar[k] = gain * (target - d) if d < target else 0.0
+    saturate_compiled(xbar, max_rate)
+
+
 class ObstacleAvoidanceTask(Task):
-    """Keep the base away from vertical cylindrical obstacles, one row per obstacle slot.
+    """Keep the base, and the arm's reach, away from vertical cylindrical obstacles: one row
+    per obstacle slot for the base and, with ``arm`` (the default), one more per slot for the
+    arm (the horizontal segment from its mount on the base to the gripper, rows K..2K-1).
 
     ``x_k = d_k = ||c_k - p_b|| - r_k - robot_radius`` (horizontal distance from the base
     centre to the obstacle surface, minus a robot radius), ``n_k`` the unit vector from the
@@ -59,18 +122,32 @@ class ObstacleAvoidanceTask(Task):
     i.e. radius < 0 in ``state.obstacles``). Reference rate (eq. 1): ``gain * (d_min + delta - d)``
     where positive, else 0; saturated at ``max_rate`` [m/s].
 
+    The arm rows: ``d = |c_k - q_k| - r_k - arm_radius`` with ``q_k`` the segment's point
+    closest to the obstacle's axis, ``J = -n^T ((1 - s) J_mount + s J_site)`` (the base's
+    translation and yaw move the mount, the whole ``ydot`` moves the gripper; ``state.
+    site_jacobian``), same activation and reference rate. Without them a base passing a
+    cylinder on its outer side lets its arm, which reaches inward to the object, sweep
+    across the cylinder (the collisions of sluggish bases: ``docs/results/obstacle_safety.md``).
+
     Args:
-        max_obstacles: number of rows K (must equal the state's obstacle slots).
+        max_obstacles: number of obstacle slots K (must equal the state's).
         robot_radius: radius of the circle that stands for the base footprint [m]; default 0.34
             (half diagonal of the 0.57 x 0.36 m collision box).
         d_min, delta [m], gain [1/s], max_rate [m/s].
+        arm: add the arm rows. arm_radius [m]: half-width of the arm's links and gripper.
     """
 
     name = "obstacle_avoidance"
 
     def __init__(self, max_obstacles: int = 1, robot_radius: float = 0.34, d_min: float = 0.1,
-                 delta: float = 0.25, gain: float = 1.0, max_rate: float = 0.3):
-        super().__init__(max_obstacles, N_DOF)
+                 delta: float = 0.25, gain: float = 1.0, max_rate: float = 0.3,
+                 arm: bool = True, arm_radius: float = 0.06):
+        self.arm = bool(arm)
+        self.max_obstacles = int(max_obstacles)
+        super().__init__(self.max_obstacles * (2 if self.arm else 1), N_DOF)
+        self.arm_radius = float(arm_radius)
+        if not self.arm_radius >= 0.0:
+            raise ValueError(f"arm_radius must be >= 0, got {arm_radius!r}")
         self.robot_radius = float(robot_radius)
         if not self.robot_radius >= 0.0:
             raise ValueError(f"robot_radius must be >= 0, got {robot_radius!r}")
@@ -81,7 +158,14 @@ class ObstacleAvoidanceTask(Task):
 
     def _fill(self, state, activation, jacobian, reference_rate) -> None:
         obs = state.obstacles
-        if obs.shape[0] != self.dim:
-            raise ValueError(f"state has {obs.shape[0]} obstacle slots, the task {self.dim}")
+        k = self.max_obstacles
+        if obs.shape[0] != k:
+            raise ValueError(f"state has {obs.shape[0]} obstacle slots, the task {k}")
         _obstacle_kernel(obs, state.eta, self.robot_radius, self.d_min, self.delta, self.gain,
-                         self.max_rate, self.x, activation, jacobian, reference_rate)
+                         self.max_rate, self.x[:k], activation[:k], jacobian[:k],
+                         reference_rate[:k])
+        if self.arm:
+            _arm_kernel(obs, state.eta, ARM_BASE_OFFSET, state.site_position,
+                        state.site_jacobian, self.arm_radius, self.d_min, self.delta,
+                        self.gain, self.max_rate, self.x[k:], activation[k:], jacobian[k:],
+                        reference_rate[k:])

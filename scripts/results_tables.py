@@ -1,0 +1,82 @@
+"""Markdown tables of docs/results/ from the JSON files of ``coop-env evaluate``.
+
+    python scripts/results_tables.py faults DIR      # DIR/<fault spec>.json
+    python scripts/results_tables.py accel DIR       # DIR/<scenario>.<robots>.<on|off|ft>.json
+    python scripts/results_tables.py continuity DIR  # DIR/<config>.<obstacle|teleop|rand>.json
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def _num(x: float | None, fmt: str = ".2f") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+def faults(d: Path) -> None:
+    print("| fault | grasp broken | collision | first stop after [s] | team stop after [s] | "
+          "object at rest after [s] | peak internal force after onset [N] | detected by |")
+    print("|---|---|---|---|---|---|---|---|")
+    for f in sorted(d.glob("*.json")):
+        e = json.loads(f.read_text())["episodes"][0]
+        r = e["fault_reaction"]
+        who = []
+        for agent, v in r.get("detected", {}).items():
+            if "fault" in v:
+                who.append(f"{agent}: own {v['fault']} at {v['time_s']:.2f} s")
+            elif v.get("timed_out"):
+                who.append(f"{agent}: peer timed out")
+            elif v.get("peer_stopped"):
+                who.append(f"{agent}: peer stopped")
+        print(f"| `{r['faults'][0]}` | {e['grasp_broken']} | {e['collision']} | "
+              f"{_num(r.get('first_stop_after_s'))} | {_num(r.get('team_stop_after_s'))} | "
+              f"{_num(r.get('object_rest_after_s'))} | "
+              f"{r.get('internal_force_max_after_N', 0.0):.1f} | "
+              f"{'; '.join(who) or 'ridden through'} |")
+
+
+def accel(d: Path) -> None:
+    labels = {"off": "raw steps (`--no-reference-accel`)", "on": "accel-limited (default)",
+              "ft": "accel-limited + `--ft-sensor`"}
+    print("| scenario | robots | reference | success | internal force max [N] | "
+          "internal force rms [N] | grasp force max [N] | xdot_coop_jump_max [m/s] |")
+    print("|---|---|---|---|---|---|---|---|")
+    for sc in ("teleop", "obstacle"):
+        for n in (2, 3, 4):
+            for m in ("off", "on", "ft"):
+                f = d / f"{sc}.{n}.{m}.json"
+                if not f.exists():
+                    continue
+                e = json.loads(f.read_text())["episodes"][0]
+                print(f"| {sc} | {n} | {labels[m]} | {e['success']} | "
+                      f"{e['internal_force_max_N']:.2f} | {e['internal_force_rms_N']:.2f} | "
+                      f"{e['grasp_force_max_N']:.1f} | {e['xdot_coop_jump_max']:.4f} |")
+
+
+def continuity(d: Path) -> None:
+    print("| configuration | obstacle: jump max [m/s] | at t [s] | teleop: jump max [m/s] | "
+          "randomized (10): worst jump [m/s] | randomized: success | "
+          "min manipulability (obstacle) |")
+    print("|---|---|---|---|---|---|---|")
+    names = sorted({f.name.split(".")[0] for f in d.glob("*.json")})
+    for cfg in names:
+        row = {}
+        for part in ("obstacle", "teleop", "rand"):
+            f = d / f"{cfg}.{part}.json"
+            row[part] = json.loads(f.read_text()) if f.exists() else None
+        ob, te, ra = row["obstacle"], row["teleop"], row["rand"]
+        e = ob["episodes"][0] if ob else None
+        print(f"| `{cfg}` | {_num(e and e['xdot_coop_jump_max'], '.4f')} | "
+              f"{_num(e and e['xdot_coop_jump_time_s'])} | "
+              f"{_num(te and te['episodes'][0]['xdot_coop_jump_max'], '.4f')} | "
+              f"{_num(ra and ra['summary']['worst_xdot_coop_jump'], '.4f')} | "
+              f"{_num(ra and ra['summary']['success_rate'])} | "
+              f"{_num(e and min(e['min_manipulability'].values()), '.4f')} |")
+
+
+if __name__ == "__main__":
+    kind, folder = sys.argv[1], Path(sys.argv[2])
+    {"faults": faults, "accel": accel, "continuity": continuity}[kind](folder)
