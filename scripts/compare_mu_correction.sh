@@ -16,8 +16,8 @@ case "$what" in
 validate)
   R=$2
   specs=tpik; names=tpik
-  for c in checkpoints/model_100000_steps checkpoints/model_150000_steps \
-           checkpoints/model_200000_steps checkpoints/model_250000_steps model eval/best_model; do
+  for c in checkpoints/model_50000_steps checkpoints/model_100000_steps \
+           checkpoints/model_150000_steps checkpoints/model_200000_steps model eval/best_model; do
     if [ -f "$R/$c.zip" ]; then
       specs="$specs,mu-learned:$R/$c.zip"; names="$names,$(basename "$c")"
     fi

@@ -58,7 +58,7 @@ def accel(d: Path) -> None:
 
 def continuity(d: Path) -> None:
     print("| configuration | obstacle: jump max [m/s] | at t [s] | teleop: jump max [m/s] | "
-          "randomized (10): worst jump [m/s] | randomized: success | "
+          "randomized: worst jump [m/s] | randomized: success | "
           "min manipulability (obstacle) |")
     print("|---|---|---|---|---|---|---|")
     names = sorted({f.name.split(".")[0] for f in d.glob("*.json")})

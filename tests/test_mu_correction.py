@@ -315,7 +315,10 @@ def test_preset_run_saves_the_committed_models_configuration(tmp_path, preset, c
     assert saved["status"] == "dry-run" and saved["preset"] == preset
     args, want = saved["args"], _committed_args(committed)
     assert set(args) == set(want)
-    for key in sorted(set(want) - {"out"}):
+    # "resume" records how a run was continued after an interruption (the committed
+    # mu-correction model: 50k agent-steps, then resumed from that checkpoint), not an option
+    # of its configuration
+    for key in sorted(set(want) - {"out", "resume"}):
         assert args[key] == want[key], key
     # options on the command line override the preset
     out2 = tmp_path / "override"

@@ -217,6 +217,12 @@ def plot(cells: list[dict], out_dir: str | Path) -> list[Path]:
     paths = []
     grids = [g for g in dict.fromkeys(c["grid"] for c in cells)
              if not g.startswith("faults")]
+    # one force scale per family of grids ("channel (consistent fusion)" and "channel (latest
+    # fusion)" side by side in the README must share their colours)
+    family_max: dict[str, float] = {}
+    for c in cells:
+        fam = c["grid"].split(" (")[0]
+        family_max[fam] = max(family_max.get(fam, 0.0), float(_row(c)["internal_force_max_N"]))
     for g in grids:
         cs = [c for c in cells if c["grid"] == g]
         xs = list(dict.fromkeys(c["x"][1] for c in cs))
@@ -229,13 +235,16 @@ def plot(cells: list[dict], out_dir: str | Path) -> list[Path]:
             Z = np.full((len(ys), len(xs)), np.nan)
             for c in cs:
                 Z[ys.index(c["y"][1]), xs.index(c["x"][1])] = _row(c)[key]
-            im = ax.imshow(Z, cmap=cmap, vmin=0.0, vmax=vmax if vmax else np.nanmax(Z),
-                           origin="lower", aspect="auto")
+            top = vmax if vmax else family_max[g.split(" (")[0]]
+            im = ax.imshow(Z, cmap=cmap, vmin=0.0, vmax=top, origin="lower", aspect="auto")
             for i in range(len(ys)):
                 for j in range(len(xs)):
                     if np.isfinite(Z[i, j]):
+                        # light text on the dark end of either colour map
+                        dark = Z[i, j] / top > 0.6 if key != "success" else Z[i, j] < 0.25
                         ax.text(j, i, f"{Z[i, j]:.2f}" if key == "success" else f"{Z[i, j]:.1f}",
-                                ha="center", va="center", fontsize=8)
+                                ha="center", va="center", fontsize=8,
+                                color="white" if dark else "black")
             ax.set_xticks(range(len(xs)), [str(x) for x in xs])
             ax.set_yticks(range(len(ys)), [str(y) for y in ys])
             ax.set_xlabel(cs[0]["x"][0])

@@ -161,7 +161,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         device="cpu", torch_threads=1, progress=True, verbose=0),
     # baselines/pretrained/mu_correction_obstacle.zip: scripts/train_mu_correction_obstacle.sh
     "mu-correction": dict(
-        env="coop_env/MuCorrection-Obstacle-v0", algo="sac", timesteps=300_000, seed=0,
+        env="coop_env/MuCorrection-Obstacle-v0", algo="sac", timesteps=125_000, seed=0,
         out="runs/mu_correction_obstacle/sac_s0", n_envs=1, env_kwargs={},
         eval_env_kwargs={"seed_split": "eval"}, beta=1.0, resume=None, eval_freq=25_000,
         eval_episodes=8, eval_seed=None, checkpoint_freq=50_000, burn_in=2000,
