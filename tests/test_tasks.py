@@ -332,3 +332,46 @@ def test_obstacle_arm_row_is_the_reach_segment_and_its_jacobian_is_exact():
     # the arm rows can be left out: the base's K rows only
     assert ObstacleAvoidanceTask(max_obstacles=3, arm=False).dim == 3
     assert ObstacleAvoidanceTask(max_obstacles=3).dim == 6
+
+
+def test_obstacle_stop_time_moves_the_band_out_by_the_approach_distance():
+    """With ``stop_time`` the vehicle row's band starts ``stop_time`` times the base's measured
+    speed toward the obstacle further out; moving away, or stop_time = 0, leaves the paper's
+    band; the distance and the Jacobian are unchanged."""
+    kw = dict(max_obstacles=1, robot_radius=0.3, d_min=0.1, delta=0.2, arm=False)
+    plain, braking = ObstacleAvoidanceTask(**kw), ObstacleAvoidanceTask(**kw, stop_time=0.5)
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        eta = np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
+        direction = rng.normal(size=2)
+        direction /= np.linalg.norm(direction)
+        d = rng.uniform(0.05, 0.6)
+        centre = (0.2 + 0.3 + d) * direction
+        obs = np.array([[centre[0], centre[1], 0.2]])
+        speed = rng.uniform(0.05, 0.4)
+        v_world = speed * direction  # straight at the obstacle
+        v_base = _rotz(eta[2])[:2, :2].T @ v_world
+        for sign in (1.0, -1.0):
+            v = np.r_[sign * v_base, 0.0]
+            r = plain.update(_state(np.zeros(5), eta, obstacles=obs, v=v))
+            r0 = type("Rows", (), {k: np.array(getattr(r, k)) for k in
+                                   ("activation", "jacobian", "reference_rate")})
+            r1 = braking.update(_state(np.zeros(5), eta, obstacles=obs, v=v))
+            assert braking.x[0] == pytest.approx(d)
+            np.testing.assert_array_equal(r1.jacobian, r0.jacobian)
+            if sign < 0:  # moving away: the paper's band
+                assert r1.activation[0] == r0.activation[0]
+                assert r1.reference_rate[0] == r0.reference_rate[0]
+                continue
+            # the braking task at d is the plain task at d - 0.5 * speed
+            shifted = ObstacleAvoidanceTask(**{**kw, "d_min": 0.1 + 0.5 * speed})
+            rs = shifted.update(_state(np.zeros(5), eta, obstacles=obs, v=v))
+            assert r1.activation[0] == pytest.approx(rs.activation[0], abs=1e-12)
+            assert r1.reference_rate[0] == pytest.approx(rs.reference_rate[0], abs=1e-12)
+            assert r1.activation[0] >= r0.activation[0]
+
+
+def test_obstacle_stop_time_must_be_finite_and_non_negative():
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="stop_time"):
+            ObstacleAvoidanceTask(max_obstacles=1, stop_time=bad)

@@ -12,10 +12,13 @@ from controllers.youbot.params import ARM_BASE_OFFSET, N_DOF
 
 
 @njit(cache=True)
-def _obstacle_kernel(obs, eta, robot_radius, d_min, delta, gain, max_rate, x, a, J, xbar):
+def _obstacle_kernel(obs, eta, robot_radius, d_min0, delta, gain, max_rate, x, a, J, xbar,
+                     base_velocity, stop_time):
     c = math.cos(eta[2])
     s = math.sin(eta[2])
-    target = d_min + delta
+    # the measured base velocity in the world (for the stopping-distance margin)
+    vwx = c * base_velocity[0] - s * base_velocity[1]
+    vwy = s * base_velocity[0] + c * base_velocity[1]
     for k in range(obs.shape[0]):
         for col in range(J.shape[1]):
             J[k, col] = 0.0
@@ -36,6 +39,9 @@ def _obstacle_kernel(obs, eta, robot_radius, d_min, delta, gain, max_rate, x, a,
             ny = 0.0
         d = dist - r - robot_radius
         x[k] = d
+        # the band moves out by the distance the base covers toward the obstacle in stop_time
+        d_min = d_min0 + stop_time * max(0.0, nx * vwx + ny * vwy)
+        target = d_min + delta
         J[k, 5] = -(nx * c + ny * s)
         J[k, 6] = -(-nx * s + ny * c)
         if d <= d_min:
@@ -135,14 +141,21 @@ class ObstacleAvoidanceTask(Task):
             (half diagonal of the 0.57 x 0.36 m collision box).
         d_min, delta [m], gain [1/s], max_rate [m/s].
         arm: add the arm rows. arm_radius [m]: half-width of the arm's links and gripper.
+        stop_time [s]: the vehicle rows' band starts ``stop_time`` times the base's measured
+            speed toward the obstacle further out (``d_min + stop_time * max(0, n . v)``), so a
+            sluggish base starts avoiding before it is too close to stop; 0 (the default) is
+            the paper's fixed band (``docs/results/obstacle_safety.md``).
     """
 
     name = "obstacle_avoidance"
 
     def __init__(self, max_obstacles: int = 1, robot_radius: float = 0.34, d_min: float = 0.1,
                  delta: float = 0.25, gain: float = 1.0, max_rate: float = 0.3,
-                 arm: bool = True, arm_radius: float = 0.06):
+                 arm: bool = True, arm_radius: float = 0.06, stop_time: float = 0.0):
         self.arm = bool(arm)
+        self.stop_time = float(stop_time)
+        if not (math.isfinite(self.stop_time) and self.stop_time >= 0.0):
+            raise ValueError(f"stop_time must be finite and >= 0, got {stop_time!r}")
         self.max_obstacles = int(max_obstacles)
         super().__init__(self.max_obstacles * (2 if self.arm else 1), N_DOF)
         self.arm_radius = float(arm_radius)
@@ -163,7 +176,7 @@ class ObstacleAvoidanceTask(Task):
             raise ValueError(f"state has {obs.shape[0]} obstacle slots, the task {k}")
         _obstacle_kernel(obs, state.eta, self.robot_radius, self.d_min, self.delta, self.gain,
                          self.max_rate, self.x[:k], activation[:k], jacobian[:k],
-                         reference_rate[:k])
+                         reference_rate[:k], state.base_velocity, self.stop_time)
         if self.arm:
             _arm_kernel(obs, state.eta, ARM_BASE_OFFSET, state.site_position,
                         state.site_jacobian, self.arm_radius, self.d_min, self.delta,
