@@ -12,6 +12,20 @@ from controllers.youbot.params import ARM_BASE_OFFSET, N_DOF
 
 
 @njit(cache=True)
+def _keep_above(d, d_min, delta, gain):
+    """Activation (eq. 2, ``dec_bell`` on ``[d_min, d_min + delta]``) and reference rate (eq. 1,
+    ``gain (d_min + delta - d)`` where positive) of one "stay farther than d_min" row."""
+    target = d_min + delta
+    if d <= d_min:
+        a = 1.0
+    elif d >= target:
+        a = 0.0
+    else:
+        a = 0.5 * (1.0 + math.cos(math.pi * (d - d_min) / delta))
+    return a, (gain * (target - d) if d < target else 0.0)
+
+
+@njit(cache=True)
 def _obstacle_kernel(obs, eta, robot_radius, d_min0, delta, gain, max_rate, x, a, J, xbar,
                      base_velocity, stop_time):
     c = math.cos(eta[2])
@@ -41,16 +55,9 @@ def _obstacle_kernel(obs, eta, robot_radius, d_min0, delta, gain, max_rate, x, a
         x[k] = d
         # the band moves out by the distance the base covers toward the obstacle in stop_time
         d_min = d_min0 + stop_time * max(0.0, nx * vwx + ny * vwy)
-        target = d_min + delta
         J[k, 5] = -(nx * c + ny * s)
         J[k, 6] = -(-nx * s + ny * c)
-        if d <= d_min:
-            a[k] = 1.0
-        elif d >= target:
-            a[k] = 0.0
-        else:
-            a[k] = 0.5 * (1.0 + math.cos(math.pi * (d - d_min) / delta))
-        xbar[k] = gain * (target - d) if d < target else 0.0
+        a[k], xbar[k] = _keep_above(d, d_min, delta, gain)
     saturate_compiled(xbar, max_rate)
 
 
@@ -68,7 +75,6 @@ def _arm_kernel(obs, eta, mount, site, Js, arm_radius, d_min, delta, gain, max_r
     ux = site[0] - mx
     uy = site[1] - my
     uu = ux * ux + uy * uy
-    target = d_min + delta
     for k in range(obs.shape[0]):
         for col in range(J.shape[1]):
             J[k, col] = 0.0
@@ -104,13 +110,7 @@ def _arm_kernel(obs, eta, mount, site, Js, arm_radius, d_min, delta, gain, max_r
         J[k, 5] = -(nx * ((1 - t) * jm5x + t * Js[0, 5]) + ny * ((1 - t) * jm5y + t * Js[1, 5]))
         J[k, 6] = -(nx * ((1 - t) * jm6x + t * Js[0, 6]) + ny * ((1 - t) * jm6y + t * Js[1, 6]))
         J[k, 7] = -(nx * ((1 - t) * jm7x + t * Js[0, 7]) + ny * ((1 - t) * jm7y + t * Js[1, 7]))
-        if d <= d_min:
-            a[k] = 1.0
-        elif d >= target:
-            a[k] = 0.0
-        else:
-            a[k] = 0.5 * (1.0 + math.cos(math.pi * (d - d_min) / delta))
-        xbar[k] = gain * (target - d) if d < target else 0.0
+        a[k], xbar[k] = _keep_above(d, d_min, delta, gain)
     saturate_compiled(xbar, max_rate)
 
 
