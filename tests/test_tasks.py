@@ -339,7 +339,8 @@ def test_obstacle_stop_time_moves_the_band_out_by_the_approach_distance():
     speed toward the obstacle further out; moving away, or stop_time = 0, leaves the paper's
     band; the distance and the Jacobian are unchanged."""
     kw = dict(max_obstacles=1, robot_radius=0.3, d_min=0.1, delta=0.2, arm=False)
-    plain, braking = ObstacleAvoidanceTask(**kw), ObstacleAvoidanceTask(**kw, stop_time=0.5)
+    plain = ObstacleAvoidanceTask(**kw, stop_time=0.0)
+    braking = ObstacleAvoidanceTask(**kw, stop_time=0.5)
     rng = np.random.default_rng(11)
     for _ in range(20):
         eta = np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
@@ -364,7 +365,7 @@ def test_obstacle_stop_time_moves_the_band_out_by_the_approach_distance():
                 assert r1.reference_rate[0] == r0.reference_rate[0]
                 continue
             # the braking task at d is the plain task at d - 0.5 * speed
-            shifted = ObstacleAvoidanceTask(**{**kw, "d_min": 0.1 + 0.5 * speed})
+            shifted = ObstacleAvoidanceTask(**{**kw, "d_min": 0.1 + 0.5 * speed}, stop_time=0.0)
             rs = shifted.update(_state(np.zeros(5), eta, obstacles=obs, v=v))
             assert r1.activation[0] == pytest.approx(rs.activation[0], abs=1e-12)
             assert r1.reference_rate[0] == pytest.approx(rs.reference_rate[0], abs=1e-12)

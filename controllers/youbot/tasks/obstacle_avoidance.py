@@ -143,15 +143,17 @@ class ObstacleAvoidanceTask(Task):
         arm: add the arm rows. arm_radius [m]: half-width of the arm's links and gripper.
         stop_time [s]: the vehicle rows' band starts ``stop_time`` times the base's measured
             speed toward the obstacle further out (``d_min + stop_time * max(0, n . v)``), so a
-            sluggish base starts avoiding before it is too close to stop; 0 (the default) is
-            the paper's fixed band (``docs/results/obstacle_safety.md``).
+            sluggish base starts avoiding before it is too close to stop. Default 0.6 s: a base
+            with a 0.25 s servo behind a few cycles of fusion age needs about that much more
+            room (three robots on hard scenes: collisions 3 in 50 -> 0); 0 is the paper's fixed
+            band (``docs/results/obstacle_safety.md``).
     """
 
     name = "obstacle_avoidance"
 
     def __init__(self, max_obstacles: int = 1, robot_radius: float = 0.34, d_min: float = 0.1,
                  delta: float = 0.25, gain: float = 1.0, max_rate: float = 0.3,
-                 arm: bool = True, arm_radius: float = 0.06, stop_time: float = 0.0):
+                 arm: bool = True, arm_radius: float = 0.06, stop_time: float = 0.6):
         self.arm = bool(arm)
         self.stop_time = float(stop_time)
         if not (math.isfinite(self.stop_time) and self.stop_time >= 0.0):
