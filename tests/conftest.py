@@ -44,3 +44,43 @@ def import_or_skip(name: str, extra: str):
             raise RuntimeError(f"CI: {name} is not installed (pip install -e '.[{extra}]')") \
                 from exc
         pytest.skip(f"{name} not installed (pip install -e '.[{extra}]')")
+
+
+def record_inner_cycles(env, agents):
+    """Wrap a learning env's ``env.par.step`` (the transport env's) so that every inner control
+    cycle's actions and observations, stacked in ``agents``' order, are appended to the two lists
+    returned: a learning env's zero action is checked against the scripted rule cycle by cycle.
+    The caller appends the reset's observations itself."""
+    import numpy as np
+
+    acts, observations = [], []
+    inner_step = env.par.step
+
+    def step(actions):
+        acts.append(np.stack([actions[k] for k in agents]))
+        out = inner_step(actions)
+        if out[0]:
+            observations.append(np.stack([out[0][k] for k in agents]))
+        return out
+
+    env.par.step = step
+    return acts, observations
+
+
+def record_episode(par, policy, seed: int):
+    """Play one seeded episode of ``policy`` on the transport env ``par``; every cycle's actions
+    and observations (stacked in agent order, the reset's first) and the last cycle's infos: the
+    reference a learning env's zero action must reproduce."""
+    import numpy as np
+
+    obs, _ = par.reset(seed=seed)
+    policy.reset(obs, seed=seed)
+    acts, observations = [], [np.stack([obs[a] for a in par.possible_agents])]
+    infos = None
+    while par.agents:
+        a = policy.act(obs)
+        acts.append(np.stack([a[k] for k in par.possible_agents]))
+        obs, _, _, _, infos = par.step(a)
+        if obs:
+            observations.append(np.stack([obs[k] for k in par.possible_agents]))
+    return np.array(acts), np.array(observations), infos

@@ -10,6 +10,7 @@ import numpy as np
 import pettingzoo
 import pytest
 import torch as th
+from conftest import record_episode, record_inner_cycles
 
 import coop_env  # noqa: F401  (registers the ids)
 from baselines.rl import mu_correction as muc
@@ -32,31 +33,13 @@ def _scripted_run(seed, cond, *, max_cycles=SHORT, policy=None):
     channel = {k: cond[k] for k in ("channel_loss", "channel_delay", "channel_jitter")}
     pol = (ScriptedPolicy(par, "tpik", seed=seed, **channel) if policy is None
            else policy(par, channel))
-    obs, _ = par.reset(seed=seed)
-    pol.reset(obs, seed=seed)
-    acts, observations = [], [np.stack([obs[a] for a in par.possible_agents])]
-    while par.agents:
-        a = pol.act(obs)
-        acts.append(np.stack([a[k] for k in par.possible_agents]))
-        obs, *_ = par.step(a)
-        if obs:
-            observations.append(np.stack([obs[k] for k in par.possible_agents]))
-    return np.array(acts), np.array(observations)
+    acts, observations, _ = record_episode(par, pol, seed)
+    return acts, observations
 
 
 def _env_run(env, scenario_seed, action_fn):
     """The learning env over one episode; every inner cycle's commands and observations."""
-    acts, observations = [], []
-    inner_step = env.par.step
-
-    def step(actions):
-        acts.append(np.stack([actions[k] for k in env.possible_agents]))
-        out = inner_step(actions)
-        if out[0]:
-            observations.append(np.stack([out[0][k] for k in env.possible_agents]))
-        return out
-
-    env.par.step = step
+    acts, observations = record_inner_cycles(env, env.possible_agents)
     obs, _ = env.reset(options={"scenario_seed": scenario_seed})
     observations.append(np.stack([env._obs[k] for k in env.possible_agents]))
     feats, infos = [obs], None

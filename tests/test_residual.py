@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from conftest import record_episode, record_inner_cycles
 
 import coop_env  # noqa: F401  (registers the ids)
 from baselines.rl import residual as res
@@ -25,31 +26,12 @@ def _run_scripted(seed, *, max_cycles=SHORT, conditions=None, policy=None, **env
     if conditions is not None:
         res.apply_conditions(par, conditions)
     pol = ScriptedPolicy(par, "tpik") if policy is None else policy(par)
-    obs, _ = par.reset(seed=seed)
-    pol.reset(obs, seed=seed)
-    acts, observations = [], [np.stack([obs[a] for a in par.possible_agents])]
-    while par.agents:
-        a = pol.act(obs)
-        acts.append(np.stack([a[k] for k in par.possible_agents]))
-        obs, _, _, _, infos = par.step(a)
-        if obs:
-            observations.append(np.stack([obs[k] for k in par.possible_agents]))
-    return np.array(acts), np.array(observations), infos
+    return record_episode(par, pol, seed)
 
 
 def _record_learning_env(env: res.MuResidualEnv, scenario_seed: int, action_fn):
     """Run the learning env for one episode, recording every inner control cycle."""
-    acts, observations = [], []
-    inner_step = env.par.step
-
-    def step(actions):
-        acts.append(np.stack([actions[k] for k in env.agents]))
-        out = inner_step(actions)
-        if out[0]:
-            observations.append(np.stack([out[0][k] for k in env.agents]))
-        return out
-
-    env.par.step = step
+    acts, observations = record_inner_cycles(env, env.agents)
     obs, info = env.reset(options={"scenario_seed": scenario_seed})
     observations.append(np.stack([env._obs[k] for k in env.agents]))
     feats, done, last = [obs], False, info

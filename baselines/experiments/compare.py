@@ -44,6 +44,7 @@ import numpy as np
 
 from baselines._cli import ArgumentParser, UserError, check_ranges, one_line_errors, output_path
 from baselines.experiments import stats
+from baselines.experiments._options import add_config_option, load_controller_config
 from baselines.experiments.episode import config_file
 from baselines.rl import residual as res
 
@@ -408,10 +409,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hard", action="store_true",
                    help="the hard distribution of coop-env tune: per held-out seed a sluggish "
                         "noisy base and a lossy delayed channel (baselines.tune.scenes)")
-    p.add_argument("--config", default=None, metavar="FILE",
-                   help="controller parameters of every policy (JSON, "
-                        "controllers.cooperation.load_config; 'tuned': "
-                        "baselines/pretrained/kcl_tuned.json)")
+    add_config_option(p, "controller parameters of every policy (JSON, "
+                         "controllers.cooperation.load_config; 'tuned': "
+                         "baselines/pretrained/kcl_tuned.json)")
     p.add_argument("--env-kwargs", type=json.loads, default={},
                    help="JSON dict of further CoopTransportEnv keyword arguments")
     p.add_argument("--n-resamples", type=int, default=10_000, help="bootstrap resamples")
@@ -485,13 +485,7 @@ def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
 
     base_kw: dict[str, Any] = {"channel_loss": args.channel_loss} if args.channel_loss else {}
     if args.config is not None:
-        from controllers.cooperation import load_config
-
-        try:
-            base_kw["config"] = load_config(config_file(args.config))
-        except ValueError as exc:
-            print(f"coop-env compare: error: {exc}", file=sys.stderr)
-            return 2
+        base_kw["config"] = load_controller_config(args.config)
     policy_kwargs = {s: dict(base_kw) for s in specs}
     for spec in specs:  # tpik@FILE and tuned: the rule with other parameters
         if spec == "tuned" or spec.startswith("tpik@"):

@@ -28,9 +28,13 @@ from pathlib import Path
 import numpy as np
 
 from baselines._cli import ArgumentParser, check_ranges, one_line_errors, output_path
+from baselines.experiments._options import (
+    add_config_option,
+    add_episode_options,
+    load_controller_config,
+)
 from baselines.experiments.episode import (
     POLICY_CHOICES,
-    config_file,
     make_env,
     make_policy,
     run_episode,
@@ -137,11 +141,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default="tpik",
                    help="tpik | equal | leader-<agent> | noncoop | centralized | residual:PATH | "
                         "mu-learned:PATH")
-    p.add_argument("--episodes", type=int, default=1, help="episodes; episode k uses seed S + k")
-    p.add_argument("--seed", type=int, default=0, help="seed S of the first episode")
-    p.add_argument("--randomize", action="store_true",
-                   help="draw the goal, the obstacle and the arm poses from the seed")
-    p.add_argument("--n-agents", type=int, default=2, help="robots (>= 2)")
+    add_episode_options(p, episodes_help="episodes; episode k uses seed S + k",
+                        seed_help="seed S of the first episode",
+                        randomize_help="draw the goal, the obstacle and the arm poses from the "
+                                       "seed")
     p.add_argument("--obstacle-near", default=None, metavar="AGENT",
                    help="the robot whose path the cylinder blocks (default: youbot_b)")
     p.add_argument("--mu0", type=float, default=None,
@@ -175,8 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sensor noise std [N, N m] per cycle (implies --ft-sensor)")
     p.add_argument("--ft-bias", type=float, nargs=2, default=None, metavar=("BF", "BT"),
                    help="std [N, N m] of the sensor's per-episode offset (implies --ft-sensor)")
-    p.add_argument("--config", default=None, metavar="FILE",
-                   help="controller parameters (JSON, controllers.cooperation.load_config)")
+    add_config_option(p)
     p.add_argument("--no-arm-agreement", action="store_true",
                    help="Algorithm 2 exactly as the paper states it: each arm tracks the "
                         "cooperative velocity alone (default: the arm agreement)")
@@ -224,13 +226,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     check_ranges(args, RANGES)
     policy_kwargs = {"squeeze": args.squeeze} if args.squeeze else {}
     if args.config is not None:
-        from controllers.cooperation import load_config
-
-        try:
-            policy_kwargs["config"] = load_config(config_file(args.config))
-        except ValueError as exc:
-            print(f"coop-env evaluate: error: {exc}", file=sys.stderr)
-            return 2
+        policy_kwargs["config"] = load_controller_config(args.config)
     if args.no_arm_agreement:
         if args.policy.startswith("residual:"):
             print("coop-env evaluate: error: --no-arm-agreement applies to the scripted policies",

@@ -17,8 +17,12 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-from baselines._cli import ArgumentParser, UserError, check_ranges, one_line_errors, output_path
-from baselines.experiments.episode import config_file
+from baselines._cli import ArgumentParser, check_ranges, one_line_errors, output_path
+from baselines.experiments._options import (
+    add_config_option,
+    add_episode_options,
+    load_controller_config,
+)
 from baselines.experiments.evaluate import evaluate
 
 POLICIES = ("tpik", "equal", "leader-youbot_a", "leader-youbot_b", "noncoop", "centralized")
@@ -64,13 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
                    choices=["teleop", "obstacle"], help="scenarios, one block of rows each")
     p.add_argument("--policies", default=",".join(POLICIES),
                    help="comma-separated policy specs (default: the six scripted policies)")
-    p.add_argument("--episodes", type=int, default=1, help="episodes per scenario and policy")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first episode")
-    p.add_argument("--randomize", action="store_true",
-                   help="randomized scenes (goal, obstacle, arm poses drawn from the seed)")
-    p.add_argument("--n-agents", type=int, default=2, help="robots (>= 2)")
-    p.add_argument("--config", default=None, metavar="FILE",
-                   help="controller parameters (JSON, controllers.cooperation.load_config)")
+    add_episode_options(p, episodes_help="episodes per scenario and policy",
+                        seed_help="seed of the first episode",
+                        randomize_help="randomized scenes (goal, obstacle, arm poses drawn from "
+                                       "the seed)")
+    add_config_option(p)
     p.add_argument("--out", type=Path, default=None, help="write table.md and summaries.json here")
     p.add_argument("--no-reference-accel", action="store_true",
                    help="the reference's raw steps (the first release's scenarios)")
@@ -85,12 +87,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
     kw = {}
     if args.config is not None:
-        from controllers.cooperation import load_config
-
-        try:
-            kw["config"] = load_config(config_file(args.config))
-        except ValueError as exc:
-            raise UserError(str(exc)) from None
+        kw["config"] = load_controller_config(args.config)
     summaries: dict[tuple[str, str], dict] = {}
     for scenario in args.scenario:
         for policy in policies:

@@ -266,7 +266,7 @@ class _ZeroModel:
         return np.zeros((np.asarray(observation).shape[0], 1), dtype=np.float32), None
 
 
-class MuCorrectionPolicy:
+class MuCorrectionPolicy(res._CorrectedPolicy):
     """The scripted ``tpik`` policy with every agent's learned correction (ScriptedPolicy's
     interface).
 
@@ -313,36 +313,9 @@ class MuCorrectionPolicy:
         """The inner policy's channel (``coop-env compare --hard`` sets it per scene)."""
         return self.inner.channel
 
-    @property
-    def diagnostics(self):
-        return self.inner.diagnostics
-
-    @property
-    def stopped(self) -> bool:
-        """True once the team has stopped cooperating (channel time-out, fault)."""
-        return self.inner.stopped
-
     def reset_state(self) -> None:
         self.last_action = np.zeros(self.n)
         self._cycle = 0
-
-    def reset(self, observations, *, seed: int | None = None) -> None:
-        self.inner.reset(observations, seed=seed)
-        self.reset_state()
-        self.inner.set_mu_correction(self.external.copy())
-
-    def set_mu_correction(self, correction) -> None:
-        """An external log-correction per agent on top of the learned one (None: zeros)."""
-        if correction is None:
-            self.external = np.zeros(self.n)
-            return
-        if isinstance(correction, Mapping):
-            c = np.array([float(correction.get(a, 0.0)) for a in self.agents])
-        else:
-            c = np.asarray(correction, dtype=np.float64).reshape(-1)
-        if c.shape != (self.n,) or not np.isfinite(c).all():
-            raise ValueError(f"correction: expected {self.n} finite values, got {correction!r}")
-        self.external = c
 
     def features(self, observations: Mapping[str, np.ndarray], dtype=np.float32) -> np.ndarray:
         """``(N, 25)``: row i is agent i's features (its own observation and controller only),
@@ -526,10 +499,9 @@ class MuCorrectionEnv(ParallelEnv):
 
     def _infos(self, terms: Mapping[str, float], time: float, success: bool,
                end_reason: int) -> dict[str, dict[str, Any]]:
-        team: dict[str, Any] = {f"reward_{k}": float(v) for k, v in terms.items()}
-        team.update(cycles=self._cycles, scenario_seed=self.scenario_seed, time=float(time),
-                    **{k: float(self.conditions[k]) for k in sorted(self.conditions)},
-                    is_success=bool(success), end_reason=int(end_reason))
+        team = res._episode_info(terms, self._cycles, self.scenario_seed, time, success,
+                                 end_reason, **{k: float(self.conditions[k])
+                                                for k in sorted(self.conditions)})
         out = {}
         for ag, a in zip(self.team.cooperative_agents, self.team.last_action, strict=True):
             rec = ag.record
@@ -542,11 +514,7 @@ class MuCorrectionEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self._seed_rng = np.random.default_rng(seed)
-        options = dict(options or {})
-        if "scenario_seed" in options:
-            s = res.check_scenario_seed(options["scenario_seed"], self.seed_split)
-        else:
-            s = res.draw_scenario_seed(self._seed_rng, self.seed_split)
+        s = res._scenario_seed(self._seed_rng, options, self.seed_split, strict=False)
         self.scenario_seed = s
         self.conditions = scene_conditions(s, self.conditions_name, self.channel)
         res.apply_conditions(self.par, self.conditions)
@@ -594,28 +562,17 @@ class MuCorrectionEnv(ParallelEnv):
             raise ValueError("step() called after the episode ended: call reset()")
         a_prev = self.team.last_action
         a = self.team.apply(self._read_actions(actions))
-        inner, par, reward = self.team.inner, self.par, self._reward
+        inner = self.team.inner
         coop = inner.cooperative_agents
-        reward.begin()
-        a0 = self.possible_agents[0]
-        end_reason = None
-        terminated = truncated = False
-        infos: dict = {}
-        while reward.cycles < self.hold:
-            obs, _, term, trunc, infos = par.step(inner.act(self._obs))
-            self._obs = obs if obs else self._obs
-            reward.add_cycle(infos, max(ag.record.activations[0] for ag in coop))
-            if term[a0] or trunc[a0]:
-                terminated, truncated = bool(term[a0]), bool(trunc[a0])
-                end_reason = END_REASONS[infos[a0]["end_reason"]]
-                break
-        self._cycles += reward.cycles
+        infos, terminated, truncated, end_reason = res._run_held_cycles(
+            self, inner.act, lambda: max(ag.record.activations[0] for ag in coop))
         mean, mean_prev = float(a.mean()), float(a_prev.mean())
-        terms, success = reward.terms(a - mean, a_prev - mean_prev, end_reason, common=mean)
+        terms, success = self._reward.terms(a - mean, a_prev - mean_prev, end_reason,
+                                            common=mean)
         total = float(sum(terms.values()))
         done = terminated or truncated
         observations = self._observations()
-        out_infos = self._infos(terms, infos[a0]["time"], success,
+        out_infos = self._infos(terms, infos[self.possible_agents[0]]["time"], success,
                                 END_REASONS.index(end_reason) if done else 0)
         agents = self.agents
         rewards = dict.fromkeys(agents, total)
@@ -651,14 +608,10 @@ def aec_env(scenario: str = "obstacle", **kwargs):
 def main(argv: list[str] | None = None) -> int:
     """Print the env's throughput alone (zero corrections, or a model's through the deployed
     policy's batched call) in agent-steps/s."""
-    import argparse
     import time
 
-    p = argparse.ArgumentParser(prog="python -m baselines.rl.mu_correction",
-                                description="MuCorrectionEnv throughput")
-    p.add_argument("--scenario", default="obstacle", choices=("obstacle", "teleop"))
-    p.add_argument("--episodes", type=int, default=2)
-    p.add_argument("--seed", type=int, default=0)
+    p = res._bench_parser("python -m baselines.rl.mu_correction", "MuCorrectionEnv throughput",
+                          episodes=2)
     p.add_argument("--conditions", default="hard", choices=CONDITIONS)
     p.add_argument("--model", default=None, help="a trained model: its actions (batched)")
     args = p.parse_args(argv)

@@ -88,15 +88,18 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from coop_env.transport_env import END_REASONS
+
+if TYPE_CHECKING:
+    import argparse
 
 __all__ = [
     "DEFAULT_IMPERFECTIONS",
@@ -464,6 +467,109 @@ def _make_scripted(par, mu0: float | None, policy_kwargs: Mapping[str, Any]):
 
 
 # ------------------------------------------------------------------------------------------------
+# episode mechanics and the deployed policy's base, shared with baselines.rl.mu_correction (its
+# env and policy play the same scenarios, cycles and corrections; one definition keeps them equal)
+
+
+def _scenario_seed(seed_rng: np.random.Generator, options: Mapping[str, Any] | None,
+                   seed_split: str, *, strict: bool) -> int:
+    """The scenario seed of the episode a ``reset(options=options)`` starts (module docstring,
+    "Scenario seeds"): ``options["scenario_seed"]`` checked against ``seed_split``, else the
+    next draw of ``seed_rng``. ``strict``: other option keys raise ValueError (MuResidualEnv);
+    otherwise they are ignored (MuCorrectionEnv documents that)."""
+    options = dict(options or {})
+    if "scenario_seed" in options:
+        s = check_scenario_seed(options.pop("scenario_seed"), seed_split)
+    else:
+        s = draw_scenario_seed(seed_rng, seed_split)
+    if strict and options:
+        raise ValueError(f"options: unknown keys {sorted(options)}")
+    return s
+
+
+def _run_held_cycles(env, act: Callable[[dict], dict], act_manipulability: Callable[[], float],
+                     ) -> tuple[dict, bool, bool, str | None]:
+    """One learner step of ``env`` (a MuResidualEnv or MuCorrectionEnv): ``env.hold`` control
+    cycles of ``act(observations)`` on ``env.par``, fewer when the transport episode ends (goal,
+    collision, overload: terminated; ``max_cycles``: truncated). ``env._reward`` is begun here
+    and gets every cycle with ``act_manipulability()``; ``env._obs`` and ``env._cycles`` are
+    updated where the envs did it themselves, so that an error mid-step leaves the same state.
+
+    Returns the last cycle's infos, terminated, truncated and the end reason (None while the
+    episode runs)."""
+    reward, par = env._reward, env.par
+    reward.begin()
+    a0 = par.possible_agents[0]  # the transport env's agents all end together
+    terminated = truncated = False
+    end_reason = None
+    infos: dict = {}
+    while reward.cycles < env.hold:
+        obs, _, term, trunc, infos = par.step(act(env._obs))
+        env._obs = obs if obs else env._obs
+        reward.add_cycle(infos, act_manipulability())
+        if term[a0] or trunc[a0]:
+            terminated, truncated = bool(term[a0]), bool(trunc[a0])
+            end_reason = END_REASONS[infos[a0]["end_reason"]]
+            break
+    env._cycles += reward.cycles
+    return infos, terminated, truncated, end_reason
+
+
+def _episode_info(reward_terms: Mapping[str, float], cycles: int, scenario_seed: int | None,
+                  time: float, is_success: bool, end_reason: int,
+                  **extra: Any) -> dict[str, Any]:
+    """The info keys both envs report (module docstring, "Info"), in their order:
+    ``reward_<term>``, ``cycles``, ``scenario_seed``, ``time``, the env's ``extra`` keys,
+    ``is_success``, ``end_reason``."""
+    info: dict[str, Any] = {f"reward_{k}": float(v) for k, v in reward_terms.items()}
+    info.update(cycles=cycles, scenario_seed=scenario_seed, time=float(time), **extra)
+    info.update(is_success=bool(is_success), end_reason=int(end_reason))
+    return info
+
+
+class _CorrectedPolicy:
+    """What the deployed corrected policies share (:class:`ResidualPolicy`,
+    :class:`baselines.rl.mu_correction.MuCorrectionPolicy`): the scripted policy ``inner`` they
+    drive and an external log-correction per agent on top of the learned one. Subclasses set
+    ``inner``, ``agents``, ``n`` and ``external`` and define :meth:`reset_state`."""
+
+    inner: Any
+    agents: list[str]
+    n: int
+    external: np.ndarray
+
+    def reset_state(self) -> None:
+        raise NotImplementedError
+
+    def reset(self, observations, *, seed: int | None = None) -> None:
+        self.inner.reset(observations, seed=seed)
+        self.reset_state()
+        self.inner.set_mu_correction(self.external.copy())
+
+    def set_mu_correction(self, correction) -> None:
+        """An external log-correction per agent on top of the learned one (None: zeros)."""
+        if correction is None:
+            self.external = np.zeros(self.n)
+            return
+        if isinstance(correction, Mapping):
+            c = np.array([float(correction.get(a, 0.0)) for a in self.agents])
+        else:
+            c = np.asarray(correction, dtype=np.float64).reshape(-1)
+        if c.shape != (self.n,) or not np.isfinite(c).all():
+            raise ValueError(f"correction: expected {self.n} finite values, got {correction!r}")
+        self.external = c
+
+    @property
+    def diagnostics(self):
+        return self.inner.diagnostics
+
+    @property
+    def stopped(self) -> bool:
+        """True once the team has stopped cooperating (channel time-out, fault)."""
+        return self.inner.stopped
+
+
+# ------------------------------------------------------------------------------------------------
 # the learning environment
 
 
@@ -561,25 +667,17 @@ class MuResidualEnv(gym.Env):
     def _info(self, reward_terms: Mapping[str, float], time: float, is_success: bool,
               end_reason: int) -> dict[str, Any]:
         """The info dict: the same keys at reset and every step (module docstring)."""
-        info: dict[str, Any] = {f"reward_{k}": float(v) for k, v in reward_terms.items()}
-        info.update(cycles=self._cycles, scenario_seed=self.scenario_seed, time=float(time),
-                    mu=np.array(self.policy.diagnostics.mu, dtype=np.float64),
-                    base_time_constant=self.conditions["base_time_constant"],
-                    base_noise=self.conditions["base_noise"],
-                    is_success=bool(is_success), end_reason=int(end_reason))
-        return info
+        return _episode_info(reward_terms, self._cycles, self.scenario_seed, time, is_success,
+                             end_reason,
+                             mu=np.array(self.policy.diagnostics.mu, dtype=np.float64),
+                             base_time_constant=self.conditions["base_time_constant"],
+                             base_noise=self.conditions["base_noise"])
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         if seed is not None:
             self._seed_rng = np.random.default_rng(seed)
-        options = dict(options or {})
-        if "scenario_seed" in options:
-            s = check_scenario_seed(options.pop("scenario_seed"), self.seed_split)
-        else:
-            s = draw_scenario_seed(self._seed_rng, self.seed_split)
-        if options:
-            raise ValueError(f"options: unknown keys {sorted(options)}")
+        s = _scenario_seed(self._seed_rng, options, self.seed_split, strict=True)
         self.scenario_seed = s
         self.conditions = episode_conditions(s, self.imperfections)
         apply_conditions(self.par, self.conditions)
@@ -598,31 +696,22 @@ class MuResidualEnv(gym.Env):
             raise ValueError("step() called after the episode ended: call reset()")
         a = _check_action(action, self.n)
         self.policy.set_mu_correction(self.beta * a)
-        reward = self._reward
-        reward.begin()
-        terminated = truncated = False
-        end_reason = None
-        infos: dict = {}
-        a0 = self.agents[0]
-        while reward.cycles < self.hold:
-            actions = self.policy.act(self._obs)
-            self._acted = True
-            obs, _, term, trunc, infos = self.par.step(actions)
-            self._obs = obs if obs else self._obs
-            reward.add_cycle(infos, float(np.max(self.policy.diagnostics.act_manipulability)))
-            if term[a0] or trunc[a0]:
-                terminated, truncated = bool(term[a0]), bool(trunc[a0])
-                end_reason = END_REASONS[infos[a0]["end_reason"]]
-                break
-        self._cycles += reward.cycles
-        reward_terms, success = reward.terms(a, self._last_a, end_reason)
+        infos, terminated, truncated, end_reason = _run_held_cycles(
+            self, self._policy_act,
+            lambda: float(np.max(self.policy.diagnostics.act_manipulability)))
+        reward_terms, success = self._reward.terms(a, self._last_a, end_reason)
         done = terminated or truncated
         total = float(sum(reward_terms.values()))
         self._last_a = a
         self._done = done
-        info = self._info(reward_terms, infos[a0]["time"], success,
+        info = self._info(reward_terms, infos[self.agents[0]]["time"], success,
                           END_REASONS.index(end_reason) if done else 0)
         return self._features(), total, terminated, truncated, info
+
+    def _policy_act(self, observations):
+        actions = self.policy.act(observations)
+        self._acted = True  # from now on the features read the policy's last cycle
+        return actions
 
     def render(self):
         return self.par.render()
@@ -645,7 +734,7 @@ class _ZeroModel:
         return np.zeros(self.n, dtype=np.float32), None
 
 
-class ResidualPolicy:
+class ResidualPolicy(_CorrectedPolicy):
     """The scripted ``tpik`` policy with the learned correction, behind ScriptedPolicy's interface.
 
     Every ``hold`` cycles (the first at the episode's first ``act``), it builds the learner's
@@ -680,32 +769,6 @@ class ResidualPolicy:
         self.last_action = np.zeros(self.n)
         self._cycle = 0
         self._acted = False
-
-    def reset(self, observations, *, seed: int | None = None) -> None:
-        self.inner.reset(observations, seed=seed)
-        self.reset_state()
-        self.inner.set_mu_correction(self.external.copy())
-
-    def set_mu_correction(self, correction) -> None:
-        if correction is None:
-            self.external = np.zeros(self.n)
-            return
-        if isinstance(correction, Mapping):
-            c = np.array([float(correction.get(a, 0.0)) for a in self.agents])
-        else:
-            c = np.asarray(correction, dtype=np.float64).reshape(-1)
-        if c.shape != (self.n,) or not np.isfinite(c).all():
-            raise ValueError(f"correction: expected {self.n} finite values, got {correction!r}")
-        self.external = c
-
-    @property
-    def diagnostics(self):
-        return self.inner.diagnostics
-
-    @property
-    def stopped(self) -> bool:
-        """True once the team has stopped cooperating (channel time-out)."""
-        return self.inner.stopped
 
     def act(self, observations):
         if self._cycle % self.hold == 0:
@@ -767,16 +830,24 @@ def make_residual_policy(path: str | Path, env, **kw: Any) -> ResidualPolicy:
 # benchmark: python -m baselines.rl.residual [--episodes N] [--scenario obstacle]
 
 
+def _bench_parser(prog: str, description: str, episodes: int) -> argparse.ArgumentParser:
+    """The options of both envs' benchmarks (``main`` here and in baselines.rl.mu_correction);
+    each adds its own after them."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog=prog, description=description)
+    p.add_argument("--scenario", default="obstacle", choices=("obstacle", "teleop"))
+    p.add_argument("--episodes", type=int, default=episodes)
+    p.add_argument("--seed", type=int, default=0)
+    return p
+
+
 def main(argv: list[str] | None = None) -> int:
     """Print the learner-step throughput of :class:`MuResidualEnv` alone (zero corrections)."""
-    import argparse
     import time
 
-    p = argparse.ArgumentParser(prog="python -m baselines.rl.residual",
-                                description="MuResidualEnv throughput (zero corrections)")
-    p.add_argument("--scenario", default="obstacle", choices=("obstacle", "teleop"))
-    p.add_argument("--episodes", type=int, default=3)
-    p.add_argument("--seed", type=int, default=0)
+    p = _bench_parser("python -m baselines.rl.residual",
+                      "MuResidualEnv throughput (zero corrections)", episodes=3)
     p.add_argument("--hold", type=int, default=5)
     p.add_argument("--nominal", action="store_true", help="no robot imperfections")
     args = p.parse_args(argv)

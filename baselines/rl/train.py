@@ -39,6 +39,7 @@ checkpoint at step k trains N - k more, continuing the step counter.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import math
@@ -145,30 +146,36 @@ class TrainArgs:
         return cls.from_dict(data.get("args", data))
 
 
+#: What both committed SAC runs share (their presets below state only what differs). Spelled out
+#: rather than taken from TrainArgs' defaults, so that a changed default leaves the presets alone.
+_SAC_PRESET_BASE: dict[str, Any] = dict(
+    algo="sac", env_kwargs={}, eval_env_kwargs={"seed_split": "eval"}, beta=1.0, resume=None,
+    eval_seed=None, burn_in=2000, initial_std=0.1, prefill_steps=500, learning_rate=3e-4,
+    gamma=0.98, net_arch=[64, 64], train_freq=1, gradient_steps=1, tau=0.005, ent_coef="auto",
+    use_sde=False, n_steps=1024, n_epochs=10, device="cpu", torch_threads=1, progress=True,
+    verbose=0)
+
+
+def _sac_preset(**options: Any) -> dict[str, Any]:
+    """:data:`_SAC_PRESET_BASE` with ``options``; the base's lists and dicts are copied, so that
+    no two presets share one."""
+    return {**copy.deepcopy(_SAC_PRESET_BASE), **options}
+
+
 #: Named configurations of ``--preset``: every option of the run that produced a committed model
 #: (``out`` aside: where to write). ``tests/test_mu_correction.py`` compares what a preset run
 #: saves with the committed ``baselines/pretrained/NAME.json``.
 PRESETS: dict[str, dict[str, Any]] = {
     # baselines/pretrained/mu_residual_obstacle.zip: seed 3 of scripts/train_mu_residual_obstacle.sh
-    "mu-residual": dict(
-        env="coop_env/MuResidual-Obstacle-v0", algo="sac", timesteps=50_000, seed=3,
-        out="runs/mu_residual_obstacle/sac_s3", n_envs=2, env_kwargs={},
-        eval_env_kwargs={"seed_split": "eval"}, beta=1.0, resume=None, eval_freq=10_000,
-        eval_episodes=4, eval_seed=None, checkpoint_freq=10_000, burn_in=2000,
-        initial_std=0.1, prefill_steps=500, learning_rate=3e-4, gamma=0.98, net_arch=[64, 64],
-        batch_size=128, buffer_size=100_000, learning_starts=1000, train_freq=1,
-        gradient_steps=1, tau=0.005, ent_coef="auto", use_sde=False, n_steps=1024, n_epochs=10,
-        device="cpu", torch_threads=1, progress=True, verbose=0),
+    "mu-residual": _sac_preset(
+        env="coop_env/MuResidual-Obstacle-v0", timesteps=50_000, seed=3,
+        out="runs/mu_residual_obstacle/sac_s3", n_envs=2, eval_freq=10_000, eval_episodes=4,
+        checkpoint_freq=10_000, batch_size=128, buffer_size=100_000, learning_starts=1000),
     # baselines/pretrained/mu_correction_obstacle.zip: scripts/train_mu_correction_obstacle.sh
-    "mu-correction": dict(
-        env="coop_env/MuCorrection-Obstacle-v0", algo="sac", timesteps=125_000, seed=0,
-        out="runs/mu_correction_obstacle/sac_s0", n_envs=1, env_kwargs={},
-        eval_env_kwargs={"seed_split": "eval"}, beta=1.0, resume=None, eval_freq=25_000,
-        eval_episodes=8, eval_seed=None, checkpoint_freq=50_000, burn_in=2000,
-        initial_std=0.1, prefill_steps=500, learning_rate=3e-4, gamma=0.98, net_arch=[64, 64],
-        batch_size=256, buffer_size=200_000, learning_starts=2000, train_freq=1,
-        gradient_steps=1, tau=0.005, ent_coef="auto", use_sde=False, n_steps=1024, n_epochs=10,
-        device="cpu", torch_threads=1, progress=True, verbose=0),
+    "mu-correction": _sac_preset(
+        env="coop_env/MuCorrection-Obstacle-v0", timesteps=125_000, seed=0,
+        out="runs/mu_correction_obstacle/sac_s0", n_envs=1, eval_freq=25_000, eval_episodes=8,
+        checkpoint_freq=50_000, batch_size=256, buffer_size=200_000, learning_starts=2000),
 }
 
 
