@@ -27,9 +27,15 @@ OBS_FIELDS = ("q", "qdot", "base_pose", "base_vel", "object_pos", "object_quat",
 
 
 @njit(cache=True)
-def apply_actions(act, low, high, noise, qpos, qpos_yaw, ctrl, act_base, act_arm, cmd):
+def apply_actions(act, low, high, noise, qpos, qpos_yaw, ctrl, act_base, act_arm, cmd,
+                  qpos_arm, arm_lo, arm_hi, dt):
     """Check, clip and apply the (N, 8) actions; returns the first agent with a non-finite
     value, or -1 (then nothing was written).
+
+    Each arm joint's rate is bounded so that one cycle ``dt`` at it ends no further out than
+    its stop ``arm_lo`` / ``arm_hi`` (5,) (the driver's soft limits; -inf / inf: none), and a
+    joint at or past a stop gets no command further out (the bounded value is written back
+    into ``act``).
 
     Each base command is then scaled, direction kept, into what the four mecanum wheels can
     do (``|vx| + |vy| + (l + w) |wz| <= r w_max``; the clipped values are written back into
@@ -64,7 +70,15 @@ def apply_actions(act, low, high, noise, qpos, qpos_yaw, ctrl, act_base, act_arm
         for k in range(3):
             ctrl[act_base[i, k]] = cmd[i, k]
         for k in range(5):
-            ctrl[act_arm[i, k]] = act[i, k]
+            v = act[i, k]
+            qj = qpos[qpos_arm[i, k]]
+            if v > 0.0 and qj + v * dt > arm_hi[k]:
+                v = max(0.0, (arm_hi[k] - qj) / dt)
+                act[i, k] = v
+            elif v < 0.0 and qj + v * dt < arm_lo[k]:
+                v = min(0.0, (arm_lo[k] - qj) / dt)
+                act[i, k] = v
+            ctrl[act_arm[i, k]] = v
     return -1
 
 

@@ -96,6 +96,9 @@ class YouBotReachEnv(gymnasium.Env):
     the committed reach results are reproduced bit for bit from them) or ``"float32"`` (for a
     learner); it is the dtype of the observations and of both spaces.
 
+    ``arm_limits``: ``"mechanical"`` (default) or ``"driver"``: the KUKA driver's soft joint
+    limits stop the arm (:class:`coop_env.CoopTransportEnv`'s option of the same name).
+
     **Success**: position error ``||p_target - p_tool|| < position_tolerance`` (default 0.01 m)
     and attitude error (angle of ``R_target R_tool^T``) ``< attitude_tolerance`` (default
     0.05 rad) held for ``success_hold`` seconds (default 0.5 s) without interruption.
@@ -141,11 +144,18 @@ class YouBotReachEnv(gymnasium.Env):
         success_hold: float = 0.5,
         terminate_on_success: bool = True,
         obs_dtype: str = "float64",
+        arm_limits: str = "mechanical",
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or "
                              f"None, got {render_mode!r}")
         substeps = scn.check_timing(max_cycles, control_hz, physics_hz, base_noise)
+        if arm_limits not in rb.ARM_LIMIT_SETS:  # as CoopTransportEnv's
+            raise ValueError(f"arm_limits must be one of {sorted(rb.ARM_LIMIT_SETS)}, got "
+                             f"{arm_limits!r}")
+        self.arm_limits = arm_limits
+        self._arm_lo, self._arm_hi = rb.ARM_LIMIT_SETS[arm_limits]
+        self._dt = 1.0 / float(control_hz)  # one control cycle, for the driver's stops
         for name, value in (("position_tolerance", position_tolerance),
                             ("attitude_tolerance", attitude_tolerance)):
             if not np.isfinite(value) or value <= 0:
@@ -190,6 +200,7 @@ class YouBotReachEnv(gymnasium.Env):
             return int(m.jnt_dofadr[m.joint(PREFIX + n).id])
 
         self._qpos_arm = np.array([jq(n) for n in rb.ARM_JOINTS])
+        self._qpos_arm_2d = self._qpos_arm.reshape(1, -1)
         self._dof_arm = np.array([jd(n) for n in rb.ARM_JOINTS])
         self._qpos_base = np.array([jq(n) for n in rb.BASE_JOINTS])
         self._dof_base = np.array([jd(n) for n in rb.BASE_JOINTS])
@@ -394,7 +405,8 @@ class YouBotReachEnv(gymnasium.Env):
         d = self.data
         bad = kn.apply_actions(self._act, rb.ACTION_LOW, rb.ACTION_HIGH, self._noise, d.qpos,
                                self._qpos_yaw, d.ctrl, self._act_base, self._act_arm,
-                               self._base_cmd)
+                               self._base_cmd, self._qpos_arm_2d, self._arm_lo, self._arm_hi,
+                               self._dt)
         if bad >= 0:
             raise ValueError("action contains NaN or inf")
         mujoco.mj_step(self.model, d, nstep=self.n_substeps)

@@ -53,6 +53,13 @@ FINGER_RANGE = yd.FINGER_RANGE
 FINGER_MASS = yd.FINGER_MASS
 
 ARM_JOINT_LIMITS = np.array([link[3] for link in ARM_LINKS])
+#: Where the arm's driver stops each joint (``CoopTransportEnv(arm_limits=...)``), (lower (5,),
+#: upper (5,)): ``"mechanical"`` nowhere before the model's joint ranges (the hard stops),
+#: ``"driver"`` at the KUKA driver's soft limits, 0.01-0.21 rad inside them.
+ARM_LIMIT_SETS = {
+    "mechanical": (np.full(5, -np.inf), np.full(5, np.inf)),
+    "driver": (np.array(yd.driver_joint_lower()), np.array(yd.driver_joint_upper())),
+}
 """(5, 2) arm joint position ranges [rad]."""
 ARM_VEL_LIMIT = yd.ARM_VELOCITY_LIMIT
 """Joint speed limit of every arm joint [rad/s]."""

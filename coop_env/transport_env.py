@@ -117,6 +117,14 @@ class CoopTransportEnv(ParallelEnv):
       per-cycle Gaussian noise (std sf [N], st [N m]) and a per-episode offset drawn at reset
       (std bf, bt), both seeded by the reset seed. The cooperative policy's internal-force
       regulation reads it (``controllers.cooperation.force``).
+    - ``arm_limits``: where each arm's driver stops a joint. ``"mechanical"`` (default): only
+      the model's joint ranges (the URDF's, as hard stops); ``"driver"``: the KUKA driver's soft
+      limits, 0.01-0.21 rad inside them (:data:`coop_env.robot.ARM_LIMIT_SETS`): each joint's
+      rate is bounded so that the cycle ends no further out than the limit, and a joint at or
+      past one gets no command further out (the servo's braking lets it pass by up to about
+      0.02 rad at full speed).
+      Give the controller the same set (``task_params={"joint_limits": {"limits":
+      "driver"}}``) so that its joint-limit task keeps clear of them.
 
     **Action** of each agent: ``Box(8)`` (dtype ``obs_dtype``), the control vector ``ydot``:
 
@@ -253,6 +261,7 @@ class CoopTransportEnv(ParallelEnv):
         reference_accel: tuple[float, float] | None = DEFAULT_REFERENCE_ACCEL,
         obs_dtype: str = "float64",
         ft_sensor: bool | dict | None = None,
+        arm_limits: str = "mechanical",
     ):
         if scenario not in SCENARIOS:
             raise ValueError(f"unknown scenario {scenario!r}; choose one of {SCENARIOS}")
@@ -324,6 +333,12 @@ class CoopTransportEnv(ParallelEnv):
                                                     1.0 / control_hz)
 
         self.ft_sensor = _check_ft_sensor(ft_sensor)
+        if arm_limits not in rb.ARM_LIMIT_SETS:
+            raise ValueError(f"arm_limits must be one of {sorted(rb.ARM_LIMIT_SETS)}, got "
+                             f"{arm_limits!r}")
+        self.arm_limits = arm_limits
+        self._arm_lo, self._arm_hi = rb.ARM_LIMIT_SETS[arm_limits]
+        self._dt = 1.0 / float(control_hz)  # one control cycle, for the driver's stops
         self.obs_layout = transport_layout(self.K, wrist_wrench=self.ft_sensor is not None)
         self.obs_index = dict(self.obs_layout.slices)
         self.obs_dim = self.obs_layout.size
@@ -550,7 +565,8 @@ class CoopTransportEnv(ParallelEnv):
         h = self.scene
         bad = kn.apply_actions(act, rb.ACTION_LOW, rb.ACTION_HIGH, noise, self._qpos,
                                self._qpos_yaw, self._ctrl, h.act_base, h.act_arm,
-                               self._base_cmd)
+                               self._base_cmd, h.qpos_arm, self._arm_lo, self._arm_hi,
+                               self._dt)
         if bad >= 0:
             raise ValueError(f"action of agent {self.possible_agents[bad]!r} contains NaN "
                              f"or inf")

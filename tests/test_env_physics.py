@@ -146,3 +146,44 @@ def test_base_commands_are_scaled_into_the_mecanum_wheel_budget(cmd):
     need = abs(v[0]) + abs(v[1]) + 0.386 * abs(v[2])
     expected = v * min(1.0, 0.8 / need)
     np.testing.assert_allclose(measured, expected, atol=0.02)
+
+
+def test_driver_soft_limits_stop_the_arm_inside_the_mechanical_range():
+    """With ``arm_limits="driver"`` a joint driven outward stops at the KUKA driver's soft
+    limit (within one cycle's travel at full speed) and can be driven back in; with the
+    default it goes on to the model's hard stop."""
+    from coop_env import robot as rb
+    from coop_env.reach import YouBotReachEnv
+
+    lo, hi = rb.ARM_LIMIT_SETS["driver"]
+    mech = rb.ARM_JOINT_LIMITS
+    for joint, sign in ((1, 1.0), (2, -1.0)):
+        ends = {}
+        for limits in ("driver", "mechanical"):
+            env = YouBotReachEnv(max_cycles=400, terminate_on_success=False, arm_limits=limits)
+            obs, _ = env.reset(seed=0)
+            ix = env.obs_index["q"]
+            act = np.zeros(8)
+            act[joint] = sign * np.pi / 2
+            for _ in range(250):  # 2.5 s at full speed: more than the joint's whole range
+                obs, *_ = env.step(act)
+            ends[limits] = obs[ix][joint]
+            if limits == "driver":
+                soft = hi[joint] if sign > 0 else lo[joint]
+                assert abs(ends[limits] - soft) < 0.03
+                back = obs[ix][joint]
+                for _ in range(10):  # inward is allowed at the limit
+                    obs, *_ = env.step(-act)
+                assert sign * (back - obs[ix][joint]) > 0.1
+        hard = mech[joint][1] if sign > 0 else mech[joint][0]
+        assert abs(ends["mechanical"] - hard) < 0.03
+        assert sign * (hard - ends["driver"]) > 0.05
+
+
+def test_arm_limits_must_name_a_set():
+    from coop_env.reach import YouBotReachEnv
+
+    with pytest.raises(ValueError, match="arm_limits"):
+        coop_env.parallel_env("teleop", arm_limits="soft")
+    with pytest.raises(ValueError, match="arm_limits"):
+        YouBotReachEnv(arm_limits=None)

@@ -159,3 +159,27 @@ def test_cli_no_arm_agreement_runs_the_paper_as_stated(tmp_path):
         mm[bool(flag)] = json.loads(js.read_text())["episodes"][0]["tool_velocity_mismatch_max"]
     assert mm[True] > 0.15 and mm[False] < 0.25 * mm[True]
     assert ev.main(["--policy", "residual:x.zip", "--no-arm-agreement", "--no-progress"]) == 2
+
+
+def test_cli_driver_limits_reach_the_env_and_the_controller(tmp_path, monkeypatch):
+    """``--driver-limits``: the env stops the arms at the driver's soft limits and the
+    controller's joint-limit task uses the same set; a config that names a set keeps it."""
+    from controllers.cooperation import ControllerConfig
+
+    seen = {}
+    real = ev.evaluate
+
+    def spy(*a, **kw):
+        seen.update(env=kw["env_kwargs"], config=kw["policy_kwargs"]["config"])
+        return real(*a, **kw)
+
+    monkeypatch.setattr(ev, "evaluate", spy)
+    js = tmp_path / "d.json"
+    assert ev.main(["--scenario", "teleop", "--max-cycles", "20", "--driver-limits",
+                    "--json", str(js), "--no-progress"]) == 0
+    assert seen["env"]["arm_limits"] == "driver"
+    assert seen["config"].task_params["joint_limits"]["limits"] == "driver"
+    assert json.loads(js.read_text())["episodes"][0]["end_reason"] in ("max_cycles", "goal")
+    mech = ControllerConfig(task_params={"joint_limits": {"limits": "mechanical"}})
+    assert ev.with_driver_limits(mech).task_params["joint_limits"]["limits"] == "mechanical"
+    assert ev.main(["--policy", "residual:x.zip", "--driver-limits", "--no-progress"]) == 2

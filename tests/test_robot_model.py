@@ -106,3 +106,22 @@ def test_base_servo_time_constant():
 def test_bad_params():
     with pytest.raises(ValueError, match="base_time_constant"):
         rb.RobotParams(base_time_constant=0.0)
+
+
+def test_driver_soft_limits_are_the_ros_description_limits_inside_the_mechanical_ones():
+    """The driver's soft limits, computed from its configuration (encoder ticks, gear ratios,
+    directions), are the joint limits that the ROS youbot_description publishes in the
+    driver's convention (zero at the calibration stop), moved to the candle convention; each
+    lies inside its mechanical limit by 0.01-0.21 rad."""
+    import youbot_description as yd
+
+    ros_lower = np.array([0.0100692, 0.0100692, -5.0265482, 0.0221239, 0.1106194])
+    ros_upper = np.array([5.8401396, 2.6179939, -0.015708, 3.4292033, 5.6415927])
+    candle = np.radians([169.0, 65.0, -146.0, 102.5, 167.5])
+    np.testing.assert_allclose(yd.CANDLE_IN_DRIVER, candle, atol=1e-4)
+    np.testing.assert_allclose(yd.driver_joint_lower(), ros_lower - candle, atol=2e-4)
+    np.testing.assert_allclose(yd.driver_joint_upper(), ros_upper - candle, atol=2e-4)
+    inside_lo = np.array(yd.driver_joint_lower()) - np.array(yd.joint_lower())
+    inside_hi = np.array(yd.joint_upper()) - np.array(yd.driver_joint_upper())
+    assert np.all(inside_lo > 0.005) and np.all(inside_lo < 0.21)
+    assert np.all(inside_hi > 0.005) and np.all(inside_hi < 0.21)

@@ -376,3 +376,30 @@ def test_obstacle_stop_time_must_be_finite_and_non_negative():
     for bad in (-0.1, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="stop_time"):
             ObstacleAvoidanceTask(max_obstacles=1, stop_time=bad)
+
+
+def test_joint_limits_task_takes_the_driver_parameter_set():
+    """``limits="driver"`` puts the bands inside the driver's soft limits (what the env stops
+    the arm at with ``arm_limits="driver"``); explicit bounds override the set; a cooperating
+    agent's blocked-joint test reads the same ranges."""
+    from controllers.cooperation import ControllerConfig
+    from controllers.youbot.cooperative import CooperativeYouBotTPIK
+    from controllers.youbot.params import DRIVER_JOINT_LOWER, DRIVER_JOINT_UPPER
+
+    task = JointLimitsTask(limits="driver")
+    np.testing.assert_array_equal(task.lower, DRIVER_JOINT_LOWER)
+    np.testing.assert_array_equal(task.upper, DRIVER_JOINT_UPPER)
+    np.testing.assert_array_equal(JointLimitsTask().upper, JOINT_UPPER)
+    assert JointLimitsTask(limits="driver", lower=JOINT_LOWER).lower[1] == JOINT_LOWER[1]
+    # a joint between the driver's limit and the mechanical one: fully active with the driver
+    # set, still in the band's ramp with the mechanical one
+    q = 0.5 * (JOINT_LOWER + JOINT_UPPER)
+    q[1] = 0.5 * (DRIVER_JOINT_UPPER[1] + JOINT_UPPER[1])
+    a_driver = task.update(_state(q, np.zeros(3))).activation[1]
+    a_mech = JointLimitsTask().update(_state(q, np.zeros(3))).activation[1]
+    assert a_driver == 1.0 and a_mech < 1.0
+    with pytest.raises(ValueError, match="limits"):
+        JointLimitsTask(limits="soft")
+    cfg = ControllerConfig(task_params={"joint_limits": {"limits": "driver"}})
+    tpik = CooperativeYouBotTPIK(1, task_params=cfg.task_params)
+    assert tpik.joints_at_limit(q)[1] and not CooperativeYouBotTPIK(1).joints_at_limit(q)[1]

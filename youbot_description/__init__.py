@@ -41,6 +41,13 @@ __all__ = [
     "WHEEL_POSITIONS",
     "WHEEL_RADIUS",
     "WHEEL_SPEED_LIMIT",
+    "CANDLE_IN_DRIVER",
+    "DRIVER_ENCODER_LIMITS",
+    "DRIVER_ENCODER_TICKS_PER_ROUND",
+    "DRIVER_GEAR_RATIO",
+    "DRIVER_INVERTED",
+    "driver_joint_lower",
+    "driver_joint_upper",
     "joint_lower",
     "joint_upper",
 ]
@@ -132,3 +139,39 @@ def joint_lower() -> tuple[float, ...]:
 def joint_upper() -> tuple[float, ...]:
     """Upper joint limits of the five arm joints."""
     return tuple(link.upper for link in ARM_LINKS)
+
+
+# ---------------------------------------------------------------------------------------------
+# the arm driver's soft limits (KUKA youBot driver, config/youbot-manipulator.cfg)
+# ---------------------------------------------------------------------------------------------
+DRIVER_ENCODER_LIMITS = ((-580000, -1000), (-260000, -1000), (-320000, -1000),
+                         (-155000, -1000), (-255000, -5000))
+"""Per joint ``(LowerLimit, UpperLimit)`` [encoder ticks] of the driver, counted from the
+calibration stop where the encoder is zeroed; the driver stops a joint there, slightly inside
+the mechanical range."""
+DRIVER_ENCODER_TICKS_PER_ROUND = 4000
+DRIVER_GEAR_RATIO = (156, 156, 100, 71, 71)
+"""Motor turns per joint turn (the configuration's ``GearRatio_denominator``)."""
+DRIVER_INVERTED = (True, True, False, True, True)
+"""``InverseMovementDirection``: the joint angle is minus the motor's."""
+CANDLE_IN_DRIVER = (2.9496, 1.1345, -2.5482, 1.7890, 2.9234)
+"""The candle pose in the driver's angles (the calibration stop is 0 there): 169, 65, -146,
+102.5 and 167.5 degrees, which also places the mechanical ranges of :data:`ARM_LINKS`."""
+
+
+def _driver_limit(j: int, ticks: int) -> float:
+    turns = ticks / (DRIVER_ENCODER_TICKS_PER_ROUND * DRIVER_GEAR_RATIO[j])
+    angle = (-1.0 if DRIVER_INVERTED[j] else 1.0) * 2.0 * math.pi * turns
+    return angle - CANDLE_IN_DRIVER[j]  # candle convention
+
+
+def driver_joint_lower() -> tuple[float, ...]:
+    """Lower soft limits of the five arm joints (the driver's, candle convention) [rad]."""
+    return tuple(min(_driver_limit(j, t) for t in lim)
+                 for j, lim in enumerate(DRIVER_ENCODER_LIMITS))
+
+
+def driver_joint_upper() -> tuple[float, ...]:
+    """Upper soft limits of the five arm joints (the driver's, candle convention) [rad]."""
+    return tuple(max(_driver_limit(j, t) for t in lim)
+                 for j, lim in enumerate(DRIVER_ENCODER_LIMITS))

@@ -27,8 +27,6 @@ from controllers.youbot.actions import make_cooperative_hierarchy
 from controllers.youbot.kinematics import YouBotKinematics, YouBotState
 from controllers.youbot.params import (
     BASE_COLUMNS,
-    JOINT_LOWER,
-    JOINT_UPPER,
     JOINT_VELOCITY_LIMIT,
     N_ARM,
     base_scale,
@@ -38,7 +36,6 @@ from controllers.youbot.params import (
 __all__ = ["CooperativeYouBotTPIK"]
 
 _CTV = "constrained_tool_velocity"
-_LOWER, _UPPER = JOINT_LOWER.tolist(), JOINT_UPPER.tolist()
 
 
 class CooperativeYouBotTPIK:
@@ -82,6 +79,11 @@ class CooperativeYouBotTPIK:
         self._scratch = TaskRows.zeros(6, 8)
         self._rows = [self.hierarchy.rows(n) for n in ("manipulability", "obstacle_avoidance",
                                                        "joint_limits")]
+        # the ranges the joint-limit task keeps (mechanical or the driver's soft limits): a
+        # joint at one of them is blocked for the arm agreement
+        jl = self.hierarchy.tasks["joint_limits"]
+        self.joint_lower, self.joint_upper = jl.lower.copy(), jl.upper.copy()
+        self._lower, self._upper = self.joint_lower.tolist(), self.joint_upper.tolist()
 
     def reset(self) -> None:
         """Start an episode: Algorithm 1 forgets its last TPIK-1 solution."""
@@ -168,10 +170,11 @@ class CooperativeYouBotTPIK:
         return am[0], max(ao.tolist(), default=0.0), max(aj.tolist())
 
     def joints_at_limit(self, q: np.ndarray, margin: float = 0.02) -> np.ndarray:
-        """(5,) bool: arm joints within ``margin`` [rad] of (or beyond) a mechanical limit."""
-        return (q <= JOINT_LOWER + margin) | (q >= JOINT_UPPER - margin)
+        """(5,) bool: arm joints within ``margin`` [rad] of (or beyond) a limit of the
+        joint-limit task (mechanical, or the driver's with ``limits="driver"``)."""
+        return (q <= self.joint_lower + margin) | (q >= self.joint_upper - margin)
 
     def joint_limit_margin(self) -> float:
         """Smallest distance [rad] of any arm joint to its limit at the last update."""
         return min(min(q - lo, hi - q) for q, lo, hi in
-                   zip(self.state.q.tolist(), _LOWER, _UPPER, strict=True))
+                   zip(self.state.q.tolist(), self._lower, self._upper, strict=True))

@@ -19,8 +19,11 @@ __all__ = [
     "BASE_HEIGHT",
     "BASE_LINEAR_SPEED_LIMIT",
     "BASE_WHEEL_BUDGET",
+    "DRIVER_JOINT_LOWER",
+    "DRIVER_JOINT_UPPER",
     "GEOMETRY",
     "JOINT_AXES",
+    "JOINT_LIMIT_SETS",
     "JOINT_LOWER",
     "JOINT_UPPER",
     "JOINT_VELOCITY_LIMIT",
@@ -52,6 +55,13 @@ JOINT_AXES = np.array([{"y": 1, "z": 2}[link.axis] for link in yd.ARM_LINKS], dt
 TOOL_SITE_OFFSET = np.array(yd.TOOL_POSITION)
 JOINT_LOWER = np.array(yd.joint_lower())
 JOINT_UPPER = np.array(yd.joint_upper())
+DRIVER_JOINT_LOWER = np.array(yd.driver_joint_lower())
+DRIVER_JOINT_UPPER = np.array(yd.driver_joint_upper())
+"""The arm driver's soft limits, 0.01-0.21 rad inside the mechanical ones (``docs/youbot.md``)."""
+JOINT_LIMIT_SETS = {"mechanical": (JOINT_LOWER, JOINT_UPPER),
+                    "driver": (DRIVER_JOINT_LOWER, DRIVER_JOINT_UPPER)}
+"""The joint-range parameter sets by name: ``JointLimitsTask(limits=...)``,
+``CoopTransportEnv(arm_limits=...)``."""
 JOINT_VELOCITY_LIMIT = np.full(N_ARM, yd.ARM_VELOCITY_LIMIT)
 BASE_LINEAR_SPEED_LIMIT = float(yd.BASE_LINEAR_SPEED_LIMIT)
 BASE_ANGULAR_SPEED_LIMIT = float(yd.BASE_ANGULAR_SPEED_LIMIT)

@@ -8,7 +8,7 @@ import numpy as np
 from numba import njit
 
 from controllers.tpik import Task, check_positive, saturate_compiled
-from controllers.youbot.params import JOINT_LOWER, JOINT_UPPER, N_ARM, N_DOF
+from controllers.youbot.params import JOINT_LIMIT_SETS, N_ARM, N_DOF
 
 
 @njit(cache=True)
@@ -43,7 +43,11 @@ class JointLimitsTask(Task):
     bands; saturated at ``max_rate`` (direction preserving).
 
     Args:
-        lower, upper: limits (5,), default the YouBot's ranges (``youbot_description``).
+        limits: the parameter set of :data:`~controllers.youbot.params.JOINT_LIMIT_SETS`:
+            ``"mechanical"`` (default, the URDF's ranges) or ``"driver"`` (the KUKA driver's
+            soft limits, slightly inside; use it with ``CoopTransportEnv(arm_limits="driver")``,
+            where the driver stops a joint there).
+        lower, upper: explicit limits (5,), each overriding the set's.
         delta: band width [rad] (scalar or (5,)), default 0.25.
         gain [1/s], max_rate [rad/s].
     """
@@ -51,10 +55,14 @@ class JointLimitsTask(Task):
     name = "joint_limits"
 
     def __init__(self, lower=None, upper=None, delta=0.25, gain: float = 1.0,
-                 max_rate: float = 0.5):
+                 max_rate: float = 0.5, limits: str = "mechanical"):
         super().__init__(N_ARM, N_DOF)
-        self.lower = np.array(JOINT_LOWER if lower is None else lower, dtype=float)
-        self.upper = np.array(JOINT_UPPER if upper is None else upper, dtype=float)
+        if limits not in JOINT_LIMIT_SETS:
+            raise ValueError(f"limits: expected one of {sorted(JOINT_LIMIT_SETS)}, got {limits!r}")
+        self.limits = limits
+        set_lower, set_upper = JOINT_LIMIT_SETS[limits]
+        self.lower = np.array(set_lower if lower is None else lower, dtype=float)
+        self.upper = np.array(set_upper if upper is None else upper, dtype=float)
         self.delta = np.broadcast_to(np.asarray(delta, dtype=float), (N_ARM,)).copy()
         if self.lower.shape != (N_ARM,) or self.upper.shape != (N_ARM,):
             raise ValueError("lower and upper must have shape (5,)")
