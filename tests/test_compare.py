@@ -169,3 +169,21 @@ def test_real_path_residual_zero_equals_tpik_and_tuned_mu0_runs(tmp_path):
 
     if tuned["mu0"] == DEFAULT_MU0:  # the tuned rule at the default mu0 is the rule itself
         assert episodes["tuned-mu0"] == episodes["tpik"]
+
+
+def test_default_obstacle_band_passes_where_the_fixed_band_collides(tmp_path):
+    """Held-out hard scene 27 with three robots (youbot_c's base is sluggish and its link
+    delayed and lossy): with the paper's fixed obstacle band (``stop_time`` 0) that base runs
+    into the cylinder head on (one of the three collisions in 50 such scenes,
+    docs/results/obstacle_safety.md); the default band, which grows with the base's approach
+    speed, passes it and reaches the goal."""
+    from pathlib import Path
+
+    fixed = f"tpik@{Path(__file__).parents[1] / 'docs/results/configs/stop_time_0.json'}"
+    assert cmp.main(["--hard", "--n-agents", "3", "--episodes", "1", "--seed", "13",
+                     "--policies", f"tpik,{fixed}", "--out", str(tmp_path), "--no-plots"]) == 0
+    eps = json.loads((tmp_path / "episodes.json").read_text())
+    default, paper = eps["tpik"][0], eps[fixed][0]
+    assert default["seed"] == paper["seed"] == 27
+    assert paper["collision"] and paper["end_reason"] == "collision"
+    assert default["success"] and not default["collision"] and default["min_clearance"] > 0.03
