@@ -187,3 +187,31 @@ def test_default_obstacle_band_passes_where_the_fixed_band_collides(tmp_path):
     assert default["seed"] == paper["seed"] == 27
     assert paper["collision"] and paper["end_reason"] == "collision"
     assert default["success"] and not default["collision"] and default["min_clearance"] > 0.03
+
+
+def test_pooled_halves_give_the_whole_run_s_table(tmp_path):
+    """scripts/pool_episodes.py: the two halves of a run (seeds split over two processes),
+    pooled, give the whole run's paired table; a policy from other seeds is refused."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "pool_episodes", Path(__file__).parents[1] / "scripts" / "pool_episodes.py")
+    pool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(pool)
+    runs = {}
+    for name, argv in (("whole", ["--episodes", "10", "--seed", "0"]),
+                       ("a", ["--episodes", "5", "--seed", "0"]),
+                       ("b", ["--episodes", "5", "--seed", "5"]),
+                       ("other", ["--episodes", "10", "--seed", "3"])):
+        runs[name] = tmp_path / name
+        assert cmp.main([*argv, "--policies", "tpik,better", "--out", str(runs[name]),
+                         "--no-plots"], runner=fake_runner, factory=fake_factory) == 0
+    a, b = runs["a"], runs["b"]
+    assert pool.main([str(tmp_path / "pooled"), "tpik", f"tpik={a}:tpik+{b}:tpik",
+                      f"better={a}:better+{b}:better"]) == 0
+    pooled = (tmp_path / "pooled" / "table_vs_tpik.md").read_text().strip()
+    whole = (runs["whole"] / "table.md").read_text().strip()
+    assert whole.endswith(pooled)
+    assert pool.main([str(tmp_path / "bad"), "tpik", f"tpik={a}:tpik+{b}:tpik",
+                      f"better={runs['other']}:better"]) == 2
