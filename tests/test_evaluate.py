@@ -161,16 +161,20 @@ def test_cli_no_arm_agreement_runs_the_paper_as_stated(tmp_path):
     assert ev.main(["--policy", "residual:x.zip", "--no-arm-agreement", "--no-progress"]) == 2
 
 
-def test_cli_driver_limits_reach_the_env_and_the_controller(tmp_path, monkeypatch):
-    """``--driver-limits``: the env stops the arms at the driver's soft limits and the
-    controller's joint-limit task uses the same set; a config that names a set keeps it."""
-    from controllers.cooperation import ControllerConfig
+def test_driver_limits_reach_the_env_and_the_scripted_controller(tmp_path, monkeypatch):
+    """``--driver-limits`` sets the env's ``arm_limits``; a scripted policy on such an env puts
+    its joint-limit task on the same set (its blocked-joint test too), unless its config names
+    a set; on the default env its config stays the defaults."""
+    import coop_env
+    from controllers import ScriptedPolicy
+    from controllers.cooperation import DEFAULT_CONFIG, ControllerConfig
+    from controllers.youbot.params import DRIVER_JOINT_UPPER, JOINT_UPPER
 
     seen = {}
     real = ev.evaluate
 
     def spy(*a, **kw):
-        seen.update(env=kw["env_kwargs"], config=kw["policy_kwargs"]["config"])
+        seen.update(env=kw["env_kwargs"])
         return real(*a, **kw)
 
     monkeypatch.setattr(ev, "evaluate", spy)
@@ -178,8 +182,13 @@ def test_cli_driver_limits_reach_the_env_and_the_controller(tmp_path, monkeypatc
     assert ev.main(["--scenario", "teleop", "--max-cycles", "20", "--driver-limits",
                     "--json", str(js), "--no-progress"]) == 0
     assert seen["env"]["arm_limits"] == "driver"
-    assert seen["config"].task_params["joint_limits"]["limits"] == "driver"
     assert json.loads(js.read_text())["episodes"][0]["end_reason"] in ("max_cycles", "goal")
+
+    driver_env = coop_env.parallel_env("teleop", arm_limits="driver")
+    pol = ScriptedPolicy(driver_env, "tpik")
+    assert pol.config.task_params["joint_limits"]["limits"] == "driver"
+    np.testing.assert_array_equal(pol.tpiks[0].joint_upper, DRIVER_JOINT_UPPER)
     mech = ControllerConfig(task_params={"joint_limits": {"limits": "mechanical"}})
-    assert ev.with_driver_limits(mech).task_params["joint_limits"]["limits"] == "mechanical"
-    assert ev.main(["--policy", "residual:x.zip", "--driver-limits", "--no-progress"]) == 2
+    np.testing.assert_array_equal(
+        ScriptedPolicy(driver_env, "tpik", config=mech).tpiks[0].joint_upper, JOINT_UPPER)
+    assert ScriptedPolicy(coop_env.parallel_env("teleop"), "tpik").config == DEFAULT_CONFIG

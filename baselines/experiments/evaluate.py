@@ -180,8 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="std [N, N m] of the sensor's per-episode offset (implies --ft-sensor)")
     p.add_argument("--driver-limits", action="store_true",
                    help="the arms' drivers stop each joint at the KUKA driver's soft limits "
-                        "(the env's arm_limits='driver') and the joint-limit task keeps clear "
-                        "of them (task_params.joint_limits.limits='driver')")
+                        "(the env's arm_limits='driver'); the scripted controller's joint-limit "
+                        "task follows the env unless --config names a set")
     add_config_option(p)
     p.add_argument("--no-arm-agreement", action="store_true",
                    help="Algorithm 2 exactly as the paper states it: each arm tracks the "
@@ -217,17 +217,6 @@ def _env_kwargs(args) -> dict:
     return kw
 
 
-def with_driver_limits(config=None):
-    """``config`` (default: the defaults) with the joint-limit task on the driver's soft
-    limits, unless the config names a set itself."""
-    from controllers.cooperation import DEFAULT_CONFIG
-
-    config = DEFAULT_CONFIG if config is None else config
-    params = {k: dict(v) for k, v in config.task_params.items()}
-    params.setdefault("joint_limits", {}).setdefault("limits", "driver")
-    return config.replace(task_params=params)
-
-
 @one_line_errors("coop-env evaluate")
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -244,12 +233,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     policy_kwargs = {"squeeze": args.squeeze} if args.squeeze else {}
     if args.config is not None:
         policy_kwargs["config"] = load_controller_config(args.config)
-    if args.driver_limits:
-        if ":" in args.policy:
-            print("coop-env evaluate: error: --driver-limits applies to the scripted policies",
-                  file=sys.stderr)
-            return 2
-        policy_kwargs["config"] = with_driver_limits(policy_kwargs.get("config"))
     if args.no_arm_agreement:
         if args.policy.startswith("residual:"):
             print("coop-env evaluate: error: --no-arm-agreement applies to the scripted policies",

@@ -123,6 +123,17 @@ class ControllerConfig:
             raise ValueError(f"ControllerConfig has no field(s) {sorted(unknown)}")
         return dataclasses.replace(self, **changes)
 
+    def with_joint_limits(self, limits: str) -> ControllerConfig:
+        """This config with the joint-limit task on the parameter set ``limits``
+        (:data:`controllers.youbot.params.JOINT_LIMIT_SETS`), unless ``task_params`` already
+        names one: what the robot's driver enforces, e.g. ``CoopTransportEnv(arm_limits=
+        "driver")``, which :class:`~controllers.cooperation.ScriptedPolicy` reads."""
+        params = {k: dict(v) for k, v in self.task_params.items()}
+        if "limits" in params.get("joint_limits", {}) or limits == "mechanical":
+            return self  # named already, or the task's own default (no entry needed)
+        params.setdefault("joint_limits", {})["limits"] = limits
+        return self.replace(task_params=params)
+
     # ------------------------------------------------------------------------- files
     def to_dict(self) -> dict:
         """Plain JSON-able values (the file format of :func:`load_config`)."""

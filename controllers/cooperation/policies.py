@@ -138,7 +138,8 @@ class ScriptedPolicy:
 
     Args:
         env: the ParallelEnv (or anything whose ``.unwrapped`` has ``possible_agents``,
-            ``obs_index`` and ``control_hz``).
+            ``obs_index`` and ``control_hz``; its ``arm_limits``, where present, sets the
+            joint-limit task's parameter set unless ``config`` names one).
         policy: ``"tpik"``, ``"paper"``, ``"equal"``, ``"leader-<agent>"``, ``"noncoop"`` or
             ``"centralized"``.
         config: :class:`~controllers.cooperation.config.ControllerConfig` (default
@@ -183,7 +184,9 @@ class ScriptedPolicy:
         changes = {k: v for k, v in (("mu0", mu0), ("squeeze", squeeze),
                                      ("hold_gain", hold_gain), ("arm_agreement", arm_agreement),
                                      ("timeout", channel_timeout)) if v is not None}
-        self.config = cfg.replace(**changes) if changes else cfg
+        cfg = cfg.replace(**changes) if changes else cfg
+        # the joint-limit task keeps clear of where the env's arm drivers stop the joints
+        self.config = cfg.with_joint_limits(getattr(u, "arm_limits", "mechanical"))
         self.mu0 = self.config.mu0
         self.parser = ObservationParser(self.obs_index)
         self.max_obstacles = self.parser.max_obstacles

@@ -82,7 +82,7 @@ class CooperativeYouBotTPIK:
         # the ranges the joint-limit task keeps (mechanical or the driver's soft limits): a
         # joint at one of them is blocked for the arm agreement
         jl = self.hierarchy.tasks["joint_limits"]
-        self.joint_lower, self.joint_upper = jl.lower.copy(), jl.upper.copy()
+        self.joint_lower, self.joint_upper = jl.lower, jl.upper
         self._lower, self._upper = self.joint_lower.tolist(), self.joint_upper.tolist()
 
     def reset(self) -> None:
