@@ -150,11 +150,8 @@ class YouBotReachEnv(gymnasium.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or "
                              f"None, got {render_mode!r}")
         substeps = scn.check_timing(max_cycles, control_hz, physics_hz, base_noise)
-        if arm_limits not in rb.ARM_LIMIT_SETS:  # as CoopTransportEnv's
-            raise ValueError(f"arm_limits must be one of {sorted(rb.ARM_LIMIT_SETS)}, got "
-                             f"{arm_limits!r}")
+        self._arm_lo, self._arm_hi = rb.arm_stops(arm_limits)
         self.arm_limits = arm_limits
-        self._arm_lo, self._arm_hi = rb.ARM_LIMIT_SETS[arm_limits]
         self._dt = 1.0 / float(control_hz)  # one control cycle, for the driver's stops
         for name, value in (("position_tolerance", position_tolerance),
                             ("attitude_tolerance", attitude_tolerance)):

@@ -53,6 +53,7 @@ FINGER_RANGE = yd.FINGER_RANGE
 FINGER_MASS = yd.FINGER_MASS
 
 ARM_JOINT_LIMITS = np.array([link[3] for link in ARM_LINKS])
+"""(5, 2) arm joint position ranges [rad]."""
 #: Where the arm's driver stops each joint (``CoopTransportEnv(arm_limits=...)``), (lower (5,),
 #: upper (5,)): ``"mechanical"`` nowhere before the model's joint ranges (the hard stops),
 #: ``"driver"`` at the KUKA driver's soft limits, 0.01-0.21 rad inside them.
@@ -60,7 +61,15 @@ ARM_LIMIT_SETS = {
     "mechanical": (np.full(5, -np.inf), np.full(5, np.inf)),
     "driver": (np.array(yd.driver_joint_lower()), np.array(yd.driver_joint_upper())),
 }
-"""(5, 2) arm joint position ranges [rad]."""
+
+
+def arm_stops(arm_limits: str) -> tuple[np.ndarray, np.ndarray]:
+    """The (lower, upper) stops of :data:`ARM_LIMIT_SETS` named by an env's ``arm_limits``
+    (ValueError naming the choices otherwise)."""
+    if arm_limits not in ARM_LIMIT_SETS:
+        raise ValueError(f"arm_limits must be one of {sorted(ARM_LIMIT_SETS)}, got "
+                         f"{arm_limits!r}")
+    return ARM_LIMIT_SETS[arm_limits]
 ARM_VEL_LIMIT = yd.ARM_VELOCITY_LIMIT
 """Joint speed limit of every arm joint [rad/s]."""
 ARM_EFFORT = np.array(yd.ARM_EFFORT)

@@ -333,11 +333,8 @@ class CoopTransportEnv(ParallelEnv):
                                                     1.0 / control_hz)
 
         self.ft_sensor = _check_ft_sensor(ft_sensor)
-        if arm_limits not in rb.ARM_LIMIT_SETS:
-            raise ValueError(f"arm_limits must be one of {sorted(rb.ARM_LIMIT_SETS)}, got "
-                             f"{arm_limits!r}")
+        self._arm_lo, self._arm_hi = rb.arm_stops(arm_limits)
         self.arm_limits = arm_limits
-        self._arm_lo, self._arm_hi = rb.ARM_LIMIT_SETS[arm_limits]
         self._dt = 1.0 / float(control_hz)  # one control cycle, for the driver's stops
         self.obs_layout = transport_layout(self.K, wrist_wrench=self.ft_sensor is not None)
         self.obs_index = dict(self.obs_layout.slices)
