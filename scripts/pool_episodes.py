@@ -1,10 +1,12 @@
 """Pool the episodes of several ``coop-env compare`` runs on the same seeds into one paired table.
 
-    python scripts/pool_episodes.py OUT_DIR BASELINE NAME=DIR:SPEC[+DIR:SPEC...] ...
+    python scripts/pool_episodes.py OUT_DIR BASELINE NAME=DIR:SPEC[+DIR:SPEC...] | DIR ...
 
 Each ``NAME=DIR:SPEC`` takes the episodes that policy ``SPEC`` played in the run written to
 ``DIR`` (its ``episodes.json``); ``+`` joins runs that covered consecutive seed ranges (e.g. the
-two halves of a run split over two cores). Every pooled policy must have played the same seeds
+two halves of a run split over two cores). A bare ``DIR`` takes every policy of that run under
+its own spec: ``pool_episodes.py OUT tuned RUN`` is RUN's table against another baseline, with
+no episode played again. Every pooled policy must have played the same seeds
 under the same per-seed conditions (checked), so the comparison stays paired. Writes
 ``OUT_DIR/episodes.json`` and one ``OUT_DIR/table_vs_<name>.md`` per baseline choice, and prints
 the table against ``BASELINE``.
@@ -26,8 +28,10 @@ from pathlib import Path
 from baselines.experiments.compare import comparison, per_metric
 
 
-def _episodes(item: str) -> tuple[str, list[dict]]:
+def _episodes(item: str) -> list[tuple[str, list[dict]]]:
     name, sep, sources = item.partition("=")
+    if not sep and Path(item).is_dir():
+        return list(json.loads((Path(item) / "episodes.json").read_text()).items())
     if not sep or not name or not sources:
         raise ValueError(f"expected NAME=DIR:SPEC[+DIR:SPEC...], got {item!r}")
     episodes: list[dict] = []
@@ -39,16 +43,16 @@ def _episodes(item: str) -> tuple[str, list[dict]]:
         if spec not in runs:
             raise ValueError(f"{name}: {spec!r} is not among {sorted(runs)} in {folder}")
         episodes += runs[spec]
-    return name, episodes
+    return [(name, episodes)]
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) < 4:
+    if len(argv) < 3:
         print(__doc__.strip().splitlines()[2].strip(), file=sys.stderr)
         return 2
     out, baseline = Path(argv[0]), argv[1]
     try:
-        pooled = dict(_episodes(item) for item in argv[2:])
+        pooled = dict(pair for item in argv[2:] for pair in _episodes(item))
         if baseline not in pooled:
             raise ValueError(f"baseline {baseline!r} is not among {sorted(pooled)}")
         ref = pooled[baseline]

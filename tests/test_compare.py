@@ -191,7 +191,8 @@ def test_default_obstacle_band_passes_where_the_fixed_band_collides(tmp_path):
 
 def test_pooled_halves_give_the_whole_run_s_table(tmp_path):
     """scripts/pool_episodes.py: the two halves of a run (seeds split over two processes),
-    pooled, give the whole run's paired table; a policy from other seeds is refused."""
+    pooled, give the whole run's paired table; a policy from other seeds is refused; a bare
+    run folder re-bases the whole run."""
     import importlib.util
     from pathlib import Path
 
@@ -215,3 +216,7 @@ def test_pooled_halves_give_the_whole_run_s_table(tmp_path):
     assert whole.endswith(pooled)
     assert pool.main([str(tmp_path / "bad"), "tpik", f"tpik={a}:tpik+{b}:tpik",
                       f"better={runs['other']}:better"]) == 2
+    # a bare run folder: the whole run against another baseline, nothing played again
+    assert pool.main([str(tmp_path / "rebased"), "better", str(runs["whole"])]) == 0
+    rebased = (tmp_path / "rebased" / "table_vs_better.md").read_text()
+    assert "| tpik | 10 |" in rebased and "| better | 10 |" not in rebased

@@ -189,16 +189,22 @@ def test_joint_limit_bands_and_reference_direction():
         JointLimitsTask(delta=3.0)
 
 
+def _obstacle_around(rng, d_low, d_high):
+    """A base at the origin with a random yaw, and the centre of a cylinder (radius 0.2 m) whose
+    surface is d in [d_low, d_high] beyond a 0.3 m footprint, in a random direction."""
+    eta = np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
+    direction = rng.normal(size=2)
+    direction /= np.linalg.norm(direction)
+    d = rng.uniform(d_low, d_high)
+    return eta, direction, d, (0.2 + 0.3 + d) * direction
+
+
 def test_obstacle_activation_and_reference_push_the_base_away():
     task = ObstacleAvoidanceTask(max_obstacles=2, robot_radius=0.3, d_min=0.1, delta=0.2,
                                  gain=1.0, max_rate=0.3)
     rng = np.random.default_rng(3)
     for _ in range(20):
-        eta = np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
-        direction = rng.normal(size=2)
-        direction /= np.linalg.norm(direction)
-        d = rng.uniform(0.0, 0.5)
-        centre = (0.2 + 0.3 + d) * direction
+        eta, direction, d, centre = _obstacle_around(rng, 0.0, 0.5)
         obs = np.array([[centre[0], centre[1], 0.2], [0.0, 0.0, -1.0]])
         rows = task.update(_state(np.zeros(5), eta, obstacles=obs))
         assert task.x[0] == pytest.approx(d)
@@ -343,11 +349,7 @@ def test_obstacle_stop_time_moves_the_band_out_by_the_approach_distance():
     braking = ObstacleAvoidanceTask(**kw, stop_time=0.5)
     rng = np.random.default_rng(11)
     for _ in range(20):
-        eta = np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
-        direction = rng.normal(size=2)
-        direction /= np.linalg.norm(direction)
-        d = rng.uniform(0.05, 0.6)
-        centre = (0.2 + 0.3 + d) * direction
+        eta, direction, d, centre = _obstacle_around(rng, 0.05, 0.6)
         obs = np.array([[centre[0], centre[1], 0.2]])
         speed = rng.uniform(0.05, 0.4)
         v_world = speed * direction  # straight at the obstacle
