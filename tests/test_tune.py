@@ -6,16 +6,24 @@ import math
 
 import pytest
 
-from baselines.tune import FAIL_WEIGHT, FORCE_SCALE, TIME_SCALE, main, objective_value
+from baselines.tune import (
+    CLEARANCE_MARGIN,
+    CLEARANCE_WEIGHT,
+    FAIL_WEIGHT,
+    FORCE_SCALE,
+    TIME_SCALE,
+    main,
+    objective_value,
+)
 from baselines.tune.space import FULL, SMALL, config_from_params, default_params
 from controllers.cooperation.config import DEFAULT_CONFIG, load_config
 
 optuna = pytest.importorskip("optuna")
 
 
-def _ep(success, t, f, cycles=4500):
+def _ep(success, t, f, cycles=4500, clearance=0.2):
     return {"success": success, "time_to_goal_s": t, "internal_force_max_N": f,
-            "cycles": cycles}
+            "cycles": cycles, "min_clearance_m": {"youbot_a": 0.5, "youbot_b": clearance}}
 
 
 def test_objective_is_the_documented_scalarization():
@@ -31,6 +39,16 @@ def test_objective_is_the_documented_scalarization():
     j_slow = objective_value([_ep(True, 40.0, 3.0)] * 10, 0.01)[0]
     assert math.isclose(j_fail - j0, FAIL_WEIGHT / 10)
     assert math.isclose(j_slow - j0, 1.0)
+    # the clearance margin: nothing at or above it, linear below it, a touch costs the weight
+    # (the smallest clearance over the robots counts)
+    assert objective_value([_ep(True, 20.0, 3.0, clearance=CLEARANCE_MARGIN)] * 10,
+                           0.01)[0] == j0
+    j_half = objective_value(ten[:9] + [_ep(True, 20.0, 3.0, clearance=CLEARANCE_MARGIN / 2)],
+                             0.01)
+    assert math.isclose(j_half[0] - j0, CLEARANCE_WEIGHT * 0.5 / 10)
+    assert math.isclose(j_half[1]["min_clearance_m"], CLEARANCE_MARGIN / 2)
+    j_touch = objective_value([_ep(True, 20.0, 3.0, clearance=0.0)] * 10, 0.01)[0]
+    assert math.isclose(j_touch - j0, CLEARANCE_WEIGHT)
 
 
 def test_space_maps_into_the_config_and_defaults_round_trip():

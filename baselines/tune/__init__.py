@@ -11,12 +11,16 @@ randomized obstacle layouts, sluggish noisy bases, lossy delayed channels, 2 and
 
 Objective (minimized), one number so that every trial is comparable and pruning works::
 
-    J = 10 (1 - success rate) + mean(T) / 20 s + mean(F) / 5 N
+    J = 10 (1 - success rate) + mean(T) / 20 s + mean(F) / 5 N + 2 mean(max(0, 1 - c / 0.1 m))
 
-with ``T`` the time to goal (the episode's length when the goal was not reached) and ``F`` the
-peak internal force of each scene. One failed scene in ten costs 1, as much as 20 s of time
-or 5 N of peak force on every scene: success first, then time and force, about equally
-weighted at the defaults' values (about 20 s and 3-5 N).
+with ``T`` the time to goal (the episode's length when the goal was not reached), ``F`` the
+peak internal force and ``c`` the smallest clearance of any base to an obstacle in each scene.
+One failed scene in ten costs 1, as much as 20 s of time or 5 N of peak force on every scene:
+success first, then time and force, about equally weighted at the defaults' values (about 20 s
+and 3-5 N). The clearance term (a scene that passes 5 cm from a cylinder costs 1, a touch 2) is
+there because collisions are rare events: a study's dozen training scenes can see none for a
+profile that collides in a third of held-out three-robot scenes (the first shipped profile did:
+``baselines/pretrained/kcl_tuned.md``), while the margin it leaves is seen on every scene.
 
 Sampler: TPE (multivariate), the default; it handles the search space's mixed continuous,
 boolean and categorical parameters and works from a few dozen trials, where CMA-ES needs
@@ -51,6 +55,8 @@ __all__ = ["build_parser", "evaluate_config", "main", "objective_value", "run_st
 
 #: objective weights (module docstring)
 FAIL_WEIGHT, TIME_SCALE, FORCE_SCALE = 10.0, 20.0, 5.0
+#: clearance term: weight and the margin [m] below which a scene's clearance costs
+CLEARANCE_WEIGHT, CLEARANCE_MARGIN = 2.0, 0.1
 
 
 def objective_value(episodes: Sequence[dict], dt: float) -> tuple[float, dict]:
@@ -59,9 +65,12 @@ def objective_value(episodes: Sequence[dict], dt: float) -> tuple[float, dict]:
     times = [e["time_to_goal_s"] if e["time_to_goal_s"] is not None else e["cycles"] * dt
              for e in episodes]
     forces = [e["internal_force_max_N"] for e in episodes]
+    clear = [min(e["min_clearance_m"].values()) for e in episodes]
     t, f = float(np.mean(times)), float(np.mean(forces))
-    j = FAIL_WEIGHT * (1.0 - succ) + t / TIME_SCALE + f / FORCE_SCALE
-    return j, {"success_rate": succ, "time_s": t, "internal_force_max_N": f}
+    short = float(np.mean([max(0.0, 1.0 - c / CLEARANCE_MARGIN) for c in clear]))
+    j = FAIL_WEIGHT * (1.0 - succ) + t / TIME_SCALE + f / FORCE_SCALE + CLEARANCE_WEIGHT * short
+    return j, {"success_rate": succ, "time_s": t, "internal_force_max_N": f,
+               "min_clearance_m": float(min(clear)), "clearance_shortfall": short}
 
 
 def scene_list(scenes: int, seed: int, n_agents: Sequence[int]) -> list[tuple[int, int]]:
@@ -226,9 +235,10 @@ def _write_outputs(study, args, argv: Sequence[str]) -> Path:
         f"- training scenes: {args.scenes} seeds 2k from k = {args.seed} "
         f"(`baselines.tune.scenes`, hard distribution), robots {list(args.n_agents)}",
         "- objective J = 10 (1 - success) + mean time / 20 s + mean peak internal force / 5 N"
-        " (`baselines/tune/__init__.py`)",
+        " + 2 mean(max(0, 1 - clearance / 0.1 m)) (`baselines/tune/__init__.py`)",
         f"- trials: {len(study.trials)} ({len(done)} finished, {n_pruned} pruned)", "",
-        "| trial | J | success | time [s] | peak internal force [N] |", "|---|---|---|---|---|",
+        "| trial | J | success | time [s] | peak internal force [N] | smallest clearance [m] |",
+        "|---|---|---|---|---|---|",
     ]
     for t, label in ((defaults, "defaults (trial 0)"), (best, f"best (trial {best.number})")):
         if t.value is None:
@@ -236,7 +246,8 @@ def _write_outputs(study, args, argv: Sequence[str]) -> Path:
         a = t.user_attrs
         lines.append(f"| {label} | {t.value:.3f} | {a.get('success_rate', math.nan):.2f} | "
                      f"{a.get('time_s', math.nan):.1f} | "
-                     f"{a.get('internal_force_max_N', math.nan):.2f} |")
+                     f"{a.get('internal_force_max_N', math.nan):.2f} | "
+                     f"{a.get('min_clearance_m', math.nan):.3f} |")
     lines += ["", "Best parameters:", "", "```json", json.dumps(params, indent=2), "```", ""]
     out.with_suffix(".md").write_text("\n".join(lines))
     return out

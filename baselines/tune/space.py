@@ -51,6 +51,7 @@ FULL: tuple[Param, ...] = (
     Param("obstacle_d_min", "task_params.obstacle_avoidance.d_min", low=0.05, high=0.25),
     Param("obstacle_delta", "task_params.obstacle_avoidance.delta", low=0.15, high=0.5),
     Param("obstacle_gain", "task_params.obstacle_avoidance.gain", low=0.3, high=3.0, log=True),
+    Param("obstacle_stop_time", "task_params.obstacle_avoidance.stop_time", low=0.0, high=1.2),
     Param("manipulability_mu_min", "task_params.manipulability.mu_min", low=0.002, high=0.005),
     Param("manipulability_delta", "task_params.manipulability.delta", low=0.002, high=0.008),
     Param("manipulability_gain", "task_params.manipulability.gain", low=0.3, high=3.0,
