@@ -72,9 +72,10 @@ def assert_nothing_left(data: dict) -> None:
         s.close()
 
 
-def assert_same_run(data: dict, tmp_path, scenario: str, n: int, cycles: int) -> None:
+def assert_same_run(data: dict, tmp_path, scenario: str, n: int, cycles: int,
+                    env_kwargs: dict | None = None) -> None:
     ref = evaluate(scenario, "tpik", 1, 0, n_agents=n, max_cycles=cycles, record_trace=True,
-                   progress=False)
+                   progress=False, env_kwargs=env_kwargs)
     assert data["episodes"] == ref["episodes"]
     assert data["summary"] == ref["summary"]
     trace = np.load(tmp_path / "trace.npz")
@@ -98,6 +99,34 @@ def test_lockstep_launch_is_the_in_process_run_bit_for_bit(tmp_path, scenario, n
         assert link["sent"] == link["accepted"] == cycles
     for a in la["agents"].values():
         assert not any(a["dropped"].values()) and a["deadline_misses"] == 0
+
+
+def test_driver_limits_reach_the_simulators_env_and_every_agent(tmp_path):
+    """``--driver-limits``: the simulator's env stops the arms at the driver's soft limits and
+    the agents' joint-limit task uses that set (the handshake's facts carry it), and the launch
+    is still ``coop-env evaluate --driver-limits`` bit for bit. (Its 150 cycles reach no joint
+    limit: the facts' check is what tells the two sets apart.)"""
+    import coop_env
+    from baselines.launch.simulator import RemoteTeam
+    from controllers.cooperation import DEFAULT_CONFIG, ControllerConfig
+
+    spec = {"policy": "tpik", "config": DEFAULT_CONFIG.to_dict(), "mode": "lockstep",
+            "run_id": "00000000000000aa", "lockstep_grace": 1.0, "watchdog": 1.0,
+            "first_step_s": 1.0}
+    for limits in ("driver", "mechanical"):
+        env = coop_env.parallel_env("obstacle", max_cycles=10, arm_limits=limits)
+        try:
+            facts = RemoteTeam(env, spec, None, None).facts()
+        finally:
+            env.close()
+        cfg = ControllerConfig.from_dict(facts["config"])
+        assert cfg == DEFAULT_CONFIG.with_joint_limits(limits)
+        assert cfg.task_params.get("joint_limits", {}).get("limits", "mechanical") == limits
+    cycles = 150
+    code, data = launch(tmp_path, "--driver-limits", "--max-cycles", str(cycles))
+    assert code == EXIT_OK and data["launch"]["status"] == "completed"
+    assert json.loads((tmp_path / "run" / "spec.json").read_text())["arm_limits"] == "driver"
+    assert_same_run(data, tmp_path, "obstacle", 2, cycles, env_kwargs={"arm_limits": "driver"})
 
 
 class Junk(threading.Thread):

@@ -203,6 +203,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=None, metavar="FILE",
                    help="controller parameters (JSON, controllers.cooperation.load_config)")
     p.add_argument("--no-arm-agreement", action="store_true")
+    p.add_argument("--driver-limits", action="store_true",
+                   help="the arms' drivers stop each joint at the KUKA driver's soft limits "
+                        "(as coop-env evaluate --driver-limits); the agents' joint-limit task "
+                        "follows the simulator's env unless --config names a set")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", dest="mode", action="store_const", const="lockstep",
                       help="advance when every live agent has answered (default; "
@@ -403,6 +407,7 @@ class Launch:
         spec = {"scenario": args.scenario, "n_agents": args.n_agents, "seed": args.seed,
                 "policy": args.policy, "max_cycles": args.max_cycles,
                 "randomize": args.randomize, "config": config, "mode": args.mode,
+                "arm_limits": "driver" if args.driver_limits else "mechanical",
                 "listen": f"{sim_addr[0]}:{sim_addr[1]}", "run_id": f"{run_id:016x}",
                 "key_file": key_file, "faults": faults,
                 "exchange_budget": args.exchange_budget,

@@ -130,7 +130,10 @@ class RemoteTeam:
         self.kind = "noncoop" if kind == "noncoop" else "cooperative"
         from controllers.cooperation import ControllerConfig
 
-        self.config = ControllerConfig.from_dict(spec["config"])
+        # the agents' joint-limit task on the set the env's drivers enforce, as ScriptedPolicy
+        # does in process (the facts carry it to every agent)
+        self.config = ControllerConfig.from_dict(spec["config"]).with_joint_limits(
+            getattr(u, "arm_limits", "mechanical"))
         self.mu0 = self.config.mu0
         self.lockstep = spec["mode"] == "lockstep"
         self.listener = listener
@@ -601,7 +604,8 @@ def run(spec: dict) -> int:
 
     try:
         env = make_env(spec["scenario"], n_agents=spec["n_agents"],
-                       randomize=spec.get("randomize", False), max_cycles=spec["max_cycles"])
+                       randomize=spec.get("randomize", False), max_cycles=spec["max_cycles"],
+                       arm_limits=spec.get("arm_limits", "mechanical"))
         agents = list(env.unwrapped.possible_agents)
         kind = parse_policy(spec["policy"], agents)[0]
         if kind == "centralized":
