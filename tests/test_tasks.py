@@ -340,6 +340,63 @@ def test_obstacle_arm_row_is_the_reach_segment_and_its_jacobian_is_exact():
     assert ObstacleAvoidanceTask(max_obstacles=3).dim == 6
 
 
+def test_obstacle_outer_pass_row_is_the_axis_seen_along_the_arm_and_its_jacobian_is_exact():
+    """``outer_pass``: row 2K+k is the gripper's coordinate along the arm's direction ``u``,
+    ``(p - c) . u``; its Jacobian predicts how it changes under any [qdot; v] (finite
+    differences); it is active only where the cylinder is near (the distance rows), with its
+    axis seen from the base centre, ``y = (p_b - c) . u``, on the object's side of
+    ``outer_y_min`` and not beyond the gripper, and it pushes y up."""
+    from controllers.youbot.params import ARM_BASE_OFFSET
+
+    task = ObstacleAvoidanceTask(max_obstacles=1, d_min=0.1, delta=0.25, outer_pass=True,
+                                 outer_y_min=0.05, outer_band=0.1)
+    assert task.dim == 3 and ObstacleAvoidanceTask(max_obstacles=2, outer_pass=True,
+                                                   arm=False).dim == 4
+    kin = YouBotKinematics()
+    rng = np.random.default_rng(8)
+    active = 0
+    for _ in range(30):
+        q = rng.uniform(-0.6, 0.6, 5) + np.array([0.0, 0.3, 0.6, 0.6, 0.0])
+        eta = np.array([0.2, -0.1, rng.uniform(-np.pi, np.pi)])
+        st = YouBotState(kin, max_obstacles=1)
+        st.update(q, eta, obstacles=np.zeros((1, 3)) + [0, 0, -1])
+        c, s = np.cos(eta[2]), np.sin(eta[2])
+        mount = eta[:2] + np.array([[c, -s], [s, c]]) @ ARM_BASE_OFFSET[:2]
+        site = st.site_position[:2].copy()
+        u = (site - mount) / np.linalg.norm(site - mount)
+        normal = np.array([-u[1], u[0]])
+        along = rng.uniform(-0.3, 0.3)  # where the axis lies along u, from the base centre
+        centre = eta[:2] + along * u + rng.choice([-1, 1]) * rng.uniform(0.4, 0.8) * normal
+        obs = np.array([[centre[0], centre[1], 0.15]])
+        st.update(q, eta, obstacles=obs)
+        rows = task.update(st)
+        x = task.x[2]
+        assert x == pytest.approx((site - centre) @ u, abs=1e-9)
+        reach = (site - eta[:2]) @ u
+        y = x - reach
+        assert y == pytest.approx(-along, abs=1e-9)
+        near = max(rows.activation[0], rows.activation[1])
+        if y <= -0.05 and y >= -(reach + 0.15):
+            assert rows.activation[2] == pytest.approx(near)
+            assert rows.reference_rate[2] > 0  # push the axis to the far side of the base
+            active += near > 0
+        if y >= 0.05:
+            assert rows.activation[2] == 0.0
+        ydot = rng.normal(size=8) * 0.1
+        h = 1e-6
+        R = np.array([[c, -s], [s, c]])
+        eta2 = eta + h * np.r_[R @ ydot[5:7], ydot[7]]
+        st.update(q + h * ydot[:5], eta2, obstacles=obs)
+        task.update(st)
+        assert (task.x[2] - x) / h == pytest.approx(rows.jacobian[2] @ ydot, abs=1e-5)
+    assert active >= 5
+    # beyond the gripper (the object between) the row is off
+    st.update(q, eta, obstacles=np.array([[*(site + 0.5 * u + 0.3 * normal), 0.15]]))
+    assert task.update(st).activation[2] == 0.0
+    with pytest.raises(ValueError, match="outer_band"):
+        ObstacleAvoidanceTask(outer_pass=True, outer_band=0.0)
+
+
 def test_obstacle_stop_time_moves_the_band_out_by_the_approach_distance():
     """With ``stop_time`` the vehicle row's band starts ``stop_time`` times the base's measured
     speed toward the obstacle further out; moving away, or stop_time = 0, leaves the paper's

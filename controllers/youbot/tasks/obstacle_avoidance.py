@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from controllers.tpik import Task, check_positive, saturate_compiled
@@ -114,6 +115,66 @@ def _arm_kernel(obs, eta, mount, site, Js, arm_radius, d_min, delta, gain, max_r
     saturate_compiled(xbar, max_rate)
 
 
+@njit(cache=True)
+def _inc_bell(v, lo, width):
+    """0 below ``lo``, 1 above ``lo + width``, a raised cosine between (eq. 2's bell)."""
+    if v <= lo:
+        return 0.0
+    if v >= lo + width:
+        return 1.0
+    return 0.5 * (1.0 - math.cos(math.pi * (v - lo) / width))
+
+
+@njit(cache=True)
+def _outer_pass_kernel(obs, eta, mount, site, Js, a_near, y_min, band, gain, max_rate, x, a,
+                       J, xbar):
+    """The outer-pass rows. With ``u = (p - m) / |p - m|`` (the arm's direction, mount to
+    gripper) the row is the gripper's coordinate along it, ``x = (p - c) . u``, kept above
+    ``(p - p_b) . u + y_min``: the cylinder's axis seen from the base centre, ``y = (p_b - c) .
+    u``, kept above ``y_min`` (> 0: on the far side of the base from the object). The row moves
+    the gripper, so that the robot's own tool velocity, and through the fusion the team's,
+    carries the shift. ``J = u^T J_site + w^T (J_site - J_mount)``, ``w = (I - u u^T)(p - c) /
+    |p - m|`` (the turn of ``u``). Activation: ``a_near`` (the obstacle's distance rows) times
+    keep-above on ``[y_min - band, y_min]`` times 0 beyond the gripper (there the object lies
+    in between; another robot's rows handle it)."""
+    c = math.cos(eta[2])
+    sn = math.sin(eta[2])
+    mx = eta[0] + c * mount[0] - sn * mount[1]
+    my = eta[1] + sn * mount[0] + c * mount[1]
+    ux = site[0] - mx
+    uy = site[1] - my
+    L = math.sqrt(ux * ux + uy * uy)
+    for k in range(obs.shape[0]):
+        for col in range(J.shape[1]):
+            J[k, col] = 0.0
+        r = obs[k, 2]
+        if r < 0.0 or L < 1e-9:
+            x[k] = 0.0
+            a[k] = 0.0
+            xbar[k] = 0.0
+            continue
+        ex = ux / L
+        ey = uy / L
+        px = site[0] - obs[k, 0]
+        py = site[1] - obs[k, 1]
+        x[k] = px * ex + py * ey
+        reach = (site[0] - eta[0]) * ex + (site[1] - eta[1]) * ey
+        y = x[k] - reach
+        a_y, xbar[k] = _keep_above(y, y_min - band, band, gain)
+        a[k] = a_near[k] * a_y * _inc_bell(y, -(reach + r) - band, band)
+        wx = (px - x[k] * ex) / L
+        wy = (py - x[k] * ey) / L
+        jm5x, jm5y = c, sn
+        jm6x, jm6y = -sn, c
+        jm7x, jm7y = -(my - eta[1]), mx - eta[0]
+        for col in range(5):
+            J[k, col] = (ex + wx) * Js[0, col] + (ey + wy) * Js[1, col]
+        J[k, 5] = (ex + wx) * Js[0, 5] + (ey + wy) * Js[1, 5] - wx * jm5x - wy * jm5y
+        J[k, 6] = (ex + wx) * Js[0, 6] + (ey + wy) * Js[1, 6] - wx * jm6x - wy * jm6y
+        J[k, 7] = (ex + wx) * Js[0, 7] + (ey + wy) * Js[1, 7] - wx * jm7x - wy * jm7y
+    saturate_compiled(xbar, max_rate)
+
+
 class ObstacleAvoidanceTask(Task):
     """Keep the base, and the arm's reach, away from vertical cylindrical obstacles: one row
     per obstacle slot for the base and, with ``arm`` (the default), one more per slot for the
@@ -147,19 +208,40 @@ class ObstacleAvoidanceTask(Task):
             with a 0.25 s servo behind a few cycles of fusion age needs about that much more
             room (three robots on hard scenes: collisions 3 in 50 -> 0); 0 is the paper's fixed
             band (``docs/results/obstacle_safety.md``).
+        outer_pass: one more row per obstacle slot (after the others) for a cylinder caught in
+            the arm's span. A robot that holds the object can pass a cylinder only on the far
+            side of its base from the object (between gripper and object lies the object), but
+            while the cylinder's axis is on the object's side of the base centre, the vehicle
+            row pushes the base outward, the arm row pushes the robot back, and the team stops
+            in front of it (``docs/results/obstacle_safety.md``). The row is the gripper's
+            coordinate along the arm's direction ``u``, ``(p - c) . u``, kept so that the
+            cylinder's axis seen from the base centre, ``y = (p_b - c) . u``, stays above
+            ``outer_y_min`` (> 0: on the far side); it moves the gripper, so the robot's tool
+            velocity, and through the fusion the team, carries the shift. Active with the
+            obstacle's distance rows (the larger of the two activations), over ``outer_band``
+            below ``outer_y_min``, and not beyond the gripper. Default off (the paper's
+            task).
+        outer_y_min [m], outer_band [m], outer_gain [1/s] (default ``gain``).
     """
 
     name = "obstacle_avoidance"
 
     def __init__(self, max_obstacles: int = 1, robot_radius: float = 0.34, d_min: float = 0.1,
                  delta: float = 0.25, gain: float = 1.0, max_rate: float = 0.3,
-                 arm: bool = True, arm_radius: float = 0.06, stop_time: float = 0.6):
+                 arm: bool = True, arm_radius: float = 0.06, stop_time: float = 0.6,
+                 outer_pass: bool = False, outer_y_min: float = 0.05, outer_band: float = 0.1,
+                 outer_gain: float | None = None):
         self.arm = bool(arm)
+        self.outer_pass = bool(outer_pass)
         self.stop_time = float(stop_time)
         if not (math.isfinite(self.stop_time) and self.stop_time >= 0.0):
             raise ValueError(f"stop_time must be finite and >= 0, got {stop_time!r}")
+        self.outer_y_min = float(outer_y_min)
+        if not math.isfinite(self.outer_y_min):
+            raise ValueError(f"outer_y_min must be finite, got {outer_y_min!r}")
+        self.outer_band = check_positive("outer_band", outer_band)
         self.max_obstacles = int(max_obstacles)
-        super().__init__(self.max_obstacles * (2 if self.arm else 1), N_DOF)
+        super().__init__(self.max_obstacles * (1 + self.arm + self.outer_pass), N_DOF)
         self.arm_radius = float(arm_radius)
         if not self.arm_radius >= 0.0:
             raise ValueError(f"arm_radius must be >= 0, got {arm_radius!r}")
@@ -170,6 +252,8 @@ class ObstacleAvoidanceTask(Task):
         self.delta = check_positive("delta", delta)
         self.gain = check_positive("gain", gain)
         self.max_rate = check_positive("max_rate", max_rate, allow_inf=True)
+        self.outer_gain = self.gain if outer_gain is None else check_positive("outer_gain",
+                                                                            outer_gain)
 
     def _fill(self, state, activation, jacobian, reference_rate) -> None:
         obs = state.obstacles
@@ -182,5 +266,13 @@ class ObstacleAvoidanceTask(Task):
         if self.arm:
             _arm_kernel(obs, state.eta, ARM_BASE_OFFSET, state.site_position,
                         state.site_jacobian, self.arm_radius, self.d_min, self.delta,
-                        self.gain, self.max_rate, self.x[k:], activation[k:], jacobian[k:],
-                        reference_rate[k:])
+                        self.gain, self.max_rate, self.x[k:2 * k], activation[k:2 * k],
+                        jacobian[k:2 * k], reference_rate[k:2 * k])
+        if self.outer_pass:
+            near = activation[:k] if not self.arm else np.maximum(activation[:k],
+                                                                  activation[k:2 * k])
+            o = k * (1 + self.arm)
+            _outer_pass_kernel(obs, state.eta, ARM_BASE_OFFSET, state.site_position,
+                               state.site_jacobian, near, self.outer_y_min, self.outer_band,
+                               self.outer_gain, self.max_rate, self.x[o:], activation[o:],
+                               jacobian[o:], reference_rate[o:])
