@@ -189,6 +189,27 @@ def test_default_obstacle_band_passes_where_the_fixed_band_collides(tmp_path):
     assert default["success"] and not default["collision"] and default["min_clearance"] > 0.03
 
 
+def test_outer_pass_rows_take_the_team_past_a_cylinder_in_the_arm_s_span(tmp_path):
+    """Held-out sloppy-base scene 3 (two robots): the cylinder's axis lies between youbot_b's
+    base centre and its gripper. Without the outer-pass rows (the previous release) the
+    vehicle row pushes the base outward, the arm row pushes it back, and the team stops in
+    front of the cylinder until the time limit; with them (the default) the team shifts
+    toward the object's side and reaches the goal in the usual time, without contact
+    (docs/results/obstacle_safety.md)."""
+    from pathlib import Path
+
+    off = f"tpik@{Path(__file__).parents[1] / 'docs/results/configs/outer_pass_off.json'}"
+    assert cmp.main(["--scenario", "obstacle", "--randomize", "--imperfect", "--episodes", "1",
+                     "--seed", "1", "--max-cycles", "2600", "--policies", f"tpik,{off}",
+                     "--out", str(tmp_path), "--no-plots"]) == 0
+    eps = json.loads((tmp_path / "episodes.json").read_text())
+    default, before = eps["tpik"][0], eps[off][0]
+    assert default["seed"] == before["seed"] == 3
+    assert before["end_reason"] == "max_cycles" and not before["collision"]
+    assert default["success"] and default["time_to_goal"] < 22.0
+    assert not default["collision"] and default["min_clearance"] > 0.1
+
+
 def test_pooled_halves_give_the_whole_run_s_table(tmp_path):
     """scripts/pool_episodes.py: the two halves of a run (seeds split over two processes),
     pooled, give the whole run's paired table; a policy from other seeds is refused; a bare

@@ -336,8 +336,9 @@ def test_obstacle_arm_row_is_the_reach_segment_and_its_jacobian_is_exact():
         checked += 1
     assert checked == 30
     # the arm rows can be left out: the base's K rows only
-    assert ObstacleAvoidanceTask(max_obstacles=3, arm=False).dim == 3
-    assert ObstacleAvoidanceTask(max_obstacles=3).dim == 6
+    assert ObstacleAvoidanceTask(max_obstacles=3, arm=False, outer_pass=False).dim == 3
+    assert ObstacleAvoidanceTask(max_obstacles=3, outer_pass=False).dim == 6
+    assert ObstacleAvoidanceTask(max_obstacles=3).dim == 9  # + the outer-pass rows
 
 
 def test_obstacle_outer_pass_row_is_the_axis_seen_along_the_arm_and_its_jacobian_is_exact():

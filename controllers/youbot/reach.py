@@ -89,12 +89,13 @@ class ReachTPIKPolicy:
         self.coordination = bool(coordination)
         self.kinematics = YouBotKinematics()
         self.state = YouBotState(self.kinematics, max_obstacles=self.max_obstacles)
-        # the base rows only: the arm's reach rows mix arm and base columns, and a partly
-        # active mixed row breaks Algorithm 1's premise even with eta = 0 (the regularization
-        # acts in the whole space in TPIK 1, with the base pinned in TPIK 2), which this
-        # policy relies on (docs/tpik.md section 7)
+        # the base rows only: the arm's reach rows (and the outer-pass rows, which are about
+        # a held object besides) mix arm and base columns, and a partly active mixed row
+        # breaks Algorithm 1's premise even with eta = 0 (the regularization acts in the
+        # whole space in TPIK 1, with the base pinned in TPIK 2), which this policy relies on
+        # (docs/tpik.md section 7)
         params = {"preferred_pose": dict(REACH_PREFERRED_POSE_PARAMS),
-                  "obstacle_avoidance": {"arm": False}}
+                  "obstacle_avoidance": {"arm": False, "outer_pass": False}}
         for name, kw in (task_params or {}).items():
             params[name] = {**params.get(name, {}), **dict(kw)}
         self.hierarchy = make_action_am(self.max_obstacles, task_params=params)
