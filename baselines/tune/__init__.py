@@ -176,7 +176,8 @@ def _worker(args, n_trials: int, worker: int, start: int) -> None:
     def progress(study, trial) -> None:
         if args.no_progress:
             return
-        best = study.best_trial if any(t.value is not None for t in study.trials) else None
+        best = study.best_trial if any(t.state.name == "COMPLETE" for t in study.trials) \
+            else None
         val = "pruned" if trial.value is None else f"J = {trial.value:.3f}"
         print(f"[worker {worker}] trial {trial.number}: {val}"
               + (f"  (best: trial {best.number}, J = {best.value:.3f})" if best else ""),
@@ -216,7 +217,8 @@ def run_study(args) -> object:
 def _write_outputs(study, args, argv: Sequence[str]) -> Path:
     from baselines.tune.space import SPACES, config_from_params
 
-    done = [t for t in study.trials if t.value is not None]
+    # a pruned trial keeps its last intermediate value: count the complete ones
+    done = [t for t in study.trials if t.state.name == "COMPLETE"]
     if not done:
         raise ValueError("the study has no finished trial yet")
     best = study.best_trial
