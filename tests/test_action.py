@@ -51,7 +51,7 @@ def test_am_factory_has_the_paper_levels_and_stacks_the_tasks():
     _set_targets(h, st)
     h.update(st)
     s = h.stack("Am")
-    assert s.level_sizes == (5, 2, 1, 3, 3, 5)  # obstacle: the base row and the arm row
+    assert s.level_sizes == (5, 3, 1, 3, 3, 5)  # obstacle: the base, arm and outer-pass rows
     expected = [h.tasks[n].update(st) for n in AM_LEVELS]  # fresh rows of every task
     np.testing.assert_array_equal(s.activation, np.concatenate([r.activation for r in expected]))
     np.testing.assert_array_equal(s.jacobian, np.vstack([r.jacobian for r in expected]))

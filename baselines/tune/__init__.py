@@ -178,7 +178,7 @@ def _worker(args, n_trials: int, worker: int, start: int) -> None:
             return
         best = study.best_trial if any(t.state.name == "COMPLETE" for t in study.trials) \
             else None
-        val = "pruned" if trial.value is None else f"J = {trial.value:.3f}"
+        val = "pruned" if trial.state.name == "PRUNED" else f"J = {trial.value:.3f}"
         print(f"[worker {worker}] trial {trial.number}: {val}"
               + (f"  (best: trial {best.number}, J = {best.value:.3f})" if best else ""),
               file=sys.stderr, flush=True)
