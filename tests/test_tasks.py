@@ -299,24 +299,43 @@ def test_every_task_overwrites_reused_rows():
             np.testing.assert_array_equal(got, want, err_msg=task.name)
 
 
+def _arm_pose(rng, kin):
+    """A random arm pose and base yaw with no obstacle yet: (q, eta, state, mount, site), the
+    arm's mount and gripper site in the world's horizontal plane."""
+    from controllers.youbot.params import ARM_BASE_OFFSET
+
+    q = rng.uniform(-0.6, 0.6, 5) + np.array([0.0, 0.3, 0.6, 0.6, 0.0])
+    eta = np.array([0.2, -0.1, rng.uniform(-np.pi, np.pi)])
+    st = YouBotState(kin, max_obstacles=1)
+    st.update(q, eta, obstacles=np.zeros((1, 3)) + [0, 0, -1])
+    c, s = np.cos(eta[2]), np.sin(eta[2])
+    mount = eta[:2] + np.array([[c, -s], [s, c]]) @ ARM_BASE_OFFSET[:2]
+    return q, eta, st, mount, st.site_position[:2].copy()
+
+
+def _fd_row_rate(task, st, q, eta, obs, ydot, row, h=1e-6):
+    """The finite-difference rate of ``task.x[row]`` under ``ydot`` ([qdot; v in the base
+    frame; wz]), from the state at (q, eta)."""
+    st.update(q, eta, obstacles=obs)
+    task.update(st)
+    x0 = task.x[row]
+    c, s = np.cos(eta[2]), np.sin(eta[2])
+    eta2 = eta + h * np.r_[np.array([[c, -s], [s, c]]) @ ydot[5:7], ydot[7]]
+    st.update(q + h * ydot[:5], eta2, obstacles=obs)
+    task.update(st)
+    return (task.x[row] - x0) / h
+
+
 def test_obstacle_arm_row_is_the_reach_segment_and_its_jacobian_is_exact():
     """The arm row's distance is the horizontal distance from the cylinder's axis to the segment
     from the arm's mount to the gripper (minus radii), and its Jacobian predicts how that
     distance changes under any [qdot; v] (finite differences of the kinematics)."""
-    from controllers.youbot.params import ARM_BASE_OFFSET
-
     task = ObstacleAvoidanceTask(max_obstacles=1, d_min=0.1, delta=0.25, arm_radius=0.06)
     kin = YouBotKinematics()
     rng = np.random.default_rng(5)
     checked = 0
     for _ in range(30):
-        q = rng.uniform(-0.6, 0.6, 5) + np.array([0.0, 0.3, 0.6, 0.6, 0.0])
-        eta = np.array([0.2, -0.1, rng.uniform(-np.pi, np.pi)])
-        st = YouBotState(kin, max_obstacles=1)
-        st.update(q, eta, obstacles=np.zeros((1, 3)) + [0, 0, -1])
-        c, s = np.cos(eta[2]), np.sin(eta[2])
-        mount = eta[:2] + np.array([[c, -s], [s, c]]) @ ARM_BASE_OFFSET[:2]
-        site = st.site_position[:2]
+        q, eta, st, mount, site = _arm_pose(rng, kin)
         t = rng.uniform(0.2, 0.8)
         normal = np.array([-(site - mount)[1], (site - mount)[0]])
         normal /= np.linalg.norm(normal)
@@ -324,15 +343,10 @@ def test_obstacle_arm_row_is_the_reach_segment_and_its_jacobian_is_exact():
         obs = np.array([[centre[0], centre[1], 0.15]])
         st.update(q, eta, obstacles=obs)
         rows = task.update(st)
-        d = task.x[1]
-        assert d == pytest.approx(0.35 - 0.15 - 0.06, abs=1e-9)
+        assert task.x[1] == pytest.approx(0.35 - 0.15 - 0.06, abs=1e-9)
+        J = rows.jacobian[1].copy()
         ydot = rng.normal(size=8) * 0.1
-        h = 1e-6
-        R = np.array([[c, -s], [s, c]])
-        eta2 = eta + h * np.r_[R @ ydot[5:7], ydot[7]]
-        st.update(q + h * ydot[:5], eta2, obstacles=obs)
-        task.update(st)
-        assert (task.x[1] - d) / h == pytest.approx(rows.jacobian[1] @ ydot, abs=1e-5)
+        assert _fd_row_rate(task, st, q, eta, obs, ydot, 1) == pytest.approx(J @ ydot, abs=1e-5)
         checked += 1
     assert checked == 30
     # the arm rows can be left out: the base's K rows only
@@ -347,8 +361,6 @@ def test_obstacle_outer_pass_row_is_the_axis_seen_along_the_arm_and_its_jacobian
     differences); it is active only where the cylinder is near (the distance rows), with its
     axis seen from the base centre, ``y = (p_b - c) . u``, on the object's side of
     ``outer_y_min`` and not beyond the gripper, and it pushes y up."""
-    from controllers.youbot.params import ARM_BASE_OFFSET
-
     task = ObstacleAvoidanceTask(max_obstacles=1, d_min=0.1, delta=0.25, outer_pass=True,
                                  outer_y_min=0.05, outer_band=0.1)
     assert task.dim == 3 and ObstacleAvoidanceTask(max_obstacles=2, outer_pass=True,
@@ -357,13 +369,7 @@ def test_obstacle_outer_pass_row_is_the_axis_seen_along_the_arm_and_its_jacobian
     rng = np.random.default_rng(8)
     active = 0
     for _ in range(30):
-        q = rng.uniform(-0.6, 0.6, 5) + np.array([0.0, 0.3, 0.6, 0.6, 0.0])
-        eta = np.array([0.2, -0.1, rng.uniform(-np.pi, np.pi)])
-        st = YouBotState(kin, max_obstacles=1)
-        st.update(q, eta, obstacles=np.zeros((1, 3)) + [0, 0, -1])
-        c, s = np.cos(eta[2]), np.sin(eta[2])
-        mount = eta[:2] + np.array([[c, -s], [s, c]]) @ ARM_BASE_OFFSET[:2]
-        site = st.site_position[:2].copy()
+        q, eta, st, mount, site = _arm_pose(rng, kin)
         u = (site - mount) / np.linalg.norm(site - mount)
         normal = np.array([-u[1], u[0]])
         along = rng.uniform(-0.3, 0.3)  # where the axis lies along u, from the base centre
@@ -383,13 +389,9 @@ def test_obstacle_outer_pass_row_is_the_axis_seen_along_the_arm_and_its_jacobian
             active += near > 0
         if y >= 0.05:
             assert rows.activation[2] == 0.0
+        J = rows.jacobian[2].copy()
         ydot = rng.normal(size=8) * 0.1
-        h = 1e-6
-        R = np.array([[c, -s], [s, c]])
-        eta2 = eta + h * np.r_[R @ ydot[5:7], ydot[7]]
-        st.update(q + h * ydot[:5], eta2, obstacles=obs)
-        task.update(st)
-        assert (task.x[2] - x) / h == pytest.approx(rows.jacobian[2] @ ydot, abs=1e-5)
+        assert _fd_row_rate(task, st, q, eta, obs, ydot, 2) == pytest.approx(J @ ydot, abs=1e-5)
     assert active >= 5
     # beyond the gripper (the object between) the row is off
     st.update(q, eta, obstacles=np.array([[*(site + 0.5 * u + 0.3 * normal), 0.15]]))
