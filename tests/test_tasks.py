@@ -396,6 +396,11 @@ def test_obstacle_outer_pass_row_is_the_axis_seen_along_the_arm_and_its_jacobian
     # beyond the gripper (the object between) the row is off
     st.update(q, eta, obstacles=np.array([[*(site + 0.5 * u + 0.3 * normal), 0.15]]))
     assert task.update(st).activation[2] == 0.0
+    # without the arm rows the vehicle row alone gates it
+    base_only = ObstacleAvoidanceTask(max_obstacles=1, arm=False, d_min=0.1, delta=0.25)
+    st.update(q, eta, obstacles=np.array([[*(eta[:2] + 0.2 * u + 0.6 * normal), 0.15]]))
+    rows = base_only.update(st)
+    assert 0.0 < rows.activation[1] <= rows.activation[0]
     with pytest.raises(ValueError, match="outer_band"):
         ObstacleAvoidanceTask(outer_pass=True, outer_band=0.0)
 

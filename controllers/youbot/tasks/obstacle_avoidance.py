@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 from controllers.tpik import Task, check_positive, saturate_compiled
@@ -63,16 +62,21 @@ def _obstacle_kernel(obs, eta, robot_radius, d_min0, delta, gain, max_rate, x, a
 
 
 @njit(cache=True)
+def _mount_world(eta, mount):
+    """cos, sin of the base's yaw and the arm's mount point in the world (x, y)."""
+    c = math.cos(eta[2])
+    sn = math.sin(eta[2])
+    return c, sn, eta[0] + c * mount[0] - sn * mount[1], eta[1] + sn * mount[0] + c * mount[1]
+
+
+@njit(cache=True)
 def _arm_kernel(obs, eta, mount, site, Js, arm_radius, d_min, delta, gain, max_rate, x, a, J,
                 xbar):
     """The arm rows: the horizontal segment from the arm's mount on the base to the tool site,
     its point q = m + s (p - m) closest to each obstacle's axis, d = |c - q| - r - arm_radius,
     J = -n^T ((1 - s) J_mount + s J_site) (the closest point's own motion along the segment
     does not change d to first order)."""
-    c = math.cos(eta[2])
-    sn = math.sin(eta[2])
-    mx = eta[0] + c * mount[0] - sn * mount[1]  # the mount point, world
-    my = eta[1] + sn * mount[0] + c * mount[1]
+    c, sn, mx, my = _mount_world(eta, mount)
     ux = site[0] - mx
     uy = site[1] - my
     uu = ux * ux + uy * uy
@@ -126,21 +130,19 @@ def _inc_bell(v, lo, width):
 
 
 @njit(cache=True)
-def _outer_pass_kernel(obs, eta, mount, site, Js, a_near, y_min, band, gain, max_rate, x, a,
-                       J, xbar):
+def _outer_pass_kernel(obs, eta, mount, site, Js, a_base, a_arm, y_min, band, gain, max_rate, x,
+                       a, J, xbar):
     """The outer-pass rows. With ``u = (p - m) / |p - m|`` (the arm's direction, mount to
     gripper) the row is the gripper's coordinate along it, ``x = (p - c) . u``, kept above
     ``(p - p_b) . u + y_min``: the cylinder's axis seen from the base centre, ``y = (p_b - c) .
     u``, kept above ``y_min`` (> 0: on the far side of the base from the object). The row moves
     the gripper, so that the robot's own tool velocity, and through the fusion the team's,
     carries the shift. ``J = u^T J_site + w^T (J_site - J_mount)``, ``w = (I - u u^T)(p - c) /
-    |p - m|`` (the turn of ``u``). Activation: ``a_near`` (the obstacle's distance rows) times
+    |p - m|`` (the turn of ``u``). Activation: the larger of the obstacle's distance rows'
+    activations (``a_base``, ``a_arm``; pass ``a_base`` twice without arm rows) times
     keep-above on ``[y_min - band, y_min]`` times 0 beyond the gripper (there the object lies
     in between; another robot's rows handle it)."""
-    c = math.cos(eta[2])
-    sn = math.sin(eta[2])
-    mx = eta[0] + c * mount[0] - sn * mount[1]
-    my = eta[1] + sn * mount[0] + c * mount[1]
+    c, sn, mx, my = _mount_world(eta, mount)
     ux = site[0] - mx
     uy = site[1] - my
     L = math.sqrt(ux * ux + uy * uy)
@@ -161,7 +163,7 @@ def _outer_pass_kernel(obs, eta, mount, site, Js, a_near, y_min, band, gain, max
         reach = (site[0] - eta[0]) * ex + (site[1] - eta[1]) * ey
         y = x[k] - reach
         a_y, xbar[k] = _keep_above(y, y_min - band, band, gain)
-        a[k] = a_near[k] * a_y * _inc_bell(y, -(reach + r) - band, band)
+        a[k] = max(a_base[k], a_arm[k]) * a_y * _inc_bell(y, -(reach + r) - band, band)
         wx = (px - x[k] * ex) / L
         wy = (py - x[k] * ey) / L
         jm5x, jm5y = c, sn
@@ -271,10 +273,10 @@ class ObstacleAvoidanceTask(Task):
                         self.gain, self.max_rate, self.x[k:2 * k], activation[k:2 * k],
                         jacobian[k:2 * k], reference_rate[k:2 * k])
         if self.outer_pass:
-            near = activation[:k] if not self.arm else np.maximum(activation[:k],
-                                                                  activation[k:2 * k])
             o = k * (1 + self.arm)
             _outer_pass_kernel(obs, state.eta, ARM_BASE_OFFSET, state.site_position,
-                               state.site_jacobian, near, self.outer_y_min, self.outer_band,
+                               state.site_jacobian, activation[:k],
+                               activation[k:o] if self.arm else activation[:k],
+                               self.outer_y_min, self.outer_band,
                                self.outer_gain, self.max_rate, self.x[o:], activation[o:],
                                jacobian[o:], reference_rate[o:])
