@@ -346,6 +346,16 @@ class MuCorrectionPolicy(res._CorrectedPolicy):
         return self.inner.act(observations)
 
 
+def _load_config(source: str | Path):
+    """The controller config of a profile name (``"tuned"``: ``coop-env compare --config
+    tuned``) or a JSON file: a profile name keeps a saved training config valid from any
+    working directory."""
+    from baselines.experiments.episode import config_file
+    from controllers.cooperation import load_config
+
+    return load_config(config_file(str(source)))
+
+
 def make_mu_correction_policy(path: str | Path, env, **kw: Any) -> MuCorrectionPolicy:
     """A :class:`MuCorrectionPolicy` for ``--policy mu-learned:PATH`` (``coop-env evaluate``,
     ``coop-env compare``).
@@ -376,9 +386,7 @@ def make_mu_correction_policy(path: str | Path, env, **kw: Any) -> MuCorrectionP
     if "config" not in kw and env_kw.get("config") is not None:
         kw["config"] = env_kw["config"]
     if isinstance(kw.get("config"), str | Path):
-        from controllers.cooperation import load_config
-
-        kw["config"] = load_config(kw["config"])
+        kw["config"] = _load_config(kw["config"])
     device = kw.pop("device", "cpu")
     deterministic = kw.pop("deterministic", True)
     model = load_model(p, device=device)
@@ -401,7 +409,8 @@ class MuCorrectionEnv(ParallelEnv):
         conditions: ``"hard"``, ``"imperfect"`` or ``"nominal"`` (module docstring).
         randomize: ``CoopTransportEnv``'s scene randomization.
         mu0: eq. 19's ``mu0`` (``None``: the controller config's).
-        config: a ``ControllerConfig`` or the path of one (JSON) for every agent.
+        config: a ``ControllerConfig``, the path of one (JSON) or a profile name (``"tuned"``)
+            for every agent.
         channel_loss, channel_delay, channel_jitter: the channel of ``"imperfect"`` and
             ``"nominal"`` (the hard distribution draws its own).
         reward_weights: overrides of :data:`DEFAULT_REWARD_WEIGHTS`.
@@ -462,9 +471,7 @@ class MuCorrectionEnv(ParallelEnv):
         pk = dict(policy_kwargs or {})
         if config is not None:
             if isinstance(config, str | Path):
-                from controllers.cooperation import load_config
-
-                config = load_config(config)
+                config = _load_config(config)
             pk["config"] = config
         pk.update(self.channel)
         self.team = MuCorrectionPolicy(None, self.par, hold=hold, beta=beta, mu0=mu0, **pk)
