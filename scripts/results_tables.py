@@ -59,8 +59,9 @@ def accel(d: Path) -> None:
 def continuity(d: Path) -> None:
     print("| configuration | obstacle: jump max [m/s] | at t [s] | teleop: jump max [m/s] | "
           "randomized: worst jump [m/s] | randomized: success | "
-          "min manipulability (obstacle) |")
-    print("|---|---|---|---|---|---|---|")
+          "min manipulability (obstacle / randomized worst) | obstacle: T [s], peak F [N] | "
+          "randomized: mean T [s], mean peak F [N] |")
+    print("|---|---|---|---|---|---|---|---|---|")
     names = sorted({f.name.split(".")[0] for f in d.glob("*.json")})
     for cfg in names:
         row = {}
@@ -69,12 +70,16 @@ def continuity(d: Path) -> None:
             row[part] = json.loads(f.read_text()) if f.exists() else None
         ob, te, ra = row["obstacle"], row["teleop"], row["rand"]
         e = ob["episodes"][0] if ob else None
+        s = ra["summary"] if ra else None
         print(f"| `{cfg}` | {_num(e and e['xdot_coop_jump_max'], '.4f')} | "
               f"{_num(e and e['xdot_coop_jump_time_s'])} | "
               f"{_num(te and te['episodes'][0]['xdot_coop_jump_max'], '.4f')} | "
-              f"{_num(ra and ra['summary']['worst_xdot_coop_jump'], '.4f')} | "
-              f"{_num(ra and ra['summary']['success_rate'])} | "
-              f"{_num(e and min(e['min_manipulability'].values()), '.4f')} |")
+              f"{_num(s and s['worst_xdot_coop_jump'], '.4f')} | "
+              f"{_num(s and s['success_rate'])} | "
+              f"{_num(e and min(e['min_manipulability'].values()), '.4f')} / "
+              f"{_num(s and s['worst_manipulability'], '.4f')} | "
+              f"{_num(e and e['time_to_goal_s'])}, {_num(e and e['internal_force_max_N'])} | "
+              f"{_num(s and s['time_to_goal_s'])}, {_num(s and s['internal_force_max_N'])} |")
 
 
 if __name__ == "__main__":

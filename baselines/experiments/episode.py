@@ -26,7 +26,8 @@ POLICY_CHOICES = ("tpik", "equal", "leader-youbot_a", "leader-youbot_b", "noncoo
 
 
 #: named parameter profiles of ``--config`` and of the ``tuned`` policy spec
-PROFILES = {"tuned": Path(__file__).resolve().parents[1] / "pretrained" / "kcl_tuned.json"}
+PROFILES = {"tuned": Path(__file__).resolve().parents[1] / "pretrained" / "kcl_tuned.json",
+            "smooth": Path(__file__).resolve().parents[1] / "profiles" / "smooth.json"}
 
 
 def config_file(name: str) -> str:
