@@ -8,19 +8,26 @@
 # (odd seeds > 2,000,000). Criterion, fixed before looking: the tune objective
 # J = 10 (1 - success rate) + mean T / 20 s + mean peak internal force / 5 N, with T the time
 # to the goal (45 s, the episode limit, for a failed scene); lowest J wins.
-# Usage: bash scripts/compare_mu_correction.sh validate RUN_DIR
+# Usage: bash scripts/compare_mu_correction.sh validate RUN_DIR [RUN_DIR ...]
 #        bash scripts/compare_mu_correction.sh test MODEL.zip
+# (validate: every checkpoint, the final model and the periodic evaluation's best model of each
+# run compete; the rule and the tuned profile are played for reference, not picked)
 set -euo pipefail
 what=$1
 case "$what" in
 validate)
-  R=$2
+  shift
   specs=tpik; names=tpik
-  for c in checkpoints/model_50000_steps checkpoints/model_100000_steps \
-           checkpoints/model_150000_steps checkpoints/model_200000_steps model eval/best_model; do
-    if [ -f "$R/$c.zip" ]; then
-      specs="$specs,mu-learned:$R/$c.zip"; names="$names,$(basename "$c")"
-    fi
+  if [ -f baselines/pretrained/kcl_tuned.json ]; then specs="$specs,tuned"; names="$names,tuned"; fi
+  for R in "$@"; do
+    # a candidate's name: its file, prefixed by its run's folder when several runs compete
+    pre=""; [ $# -gt 1 ] && pre="$(basename "$(dirname "$R")")/"
+    for c in checkpoints/model_50000_steps checkpoints/model_100000_steps \
+             checkpoints/model_150000_steps checkpoints/model_200000_steps model eval/best_model; do
+      if [ -f "$R/$c.zip" ]; then
+        specs="$specs,mu-learned:$R/$c.zip"; names="$names,$pre$(basename "$c")"
+      fi
+    done
   done
   coop-env compare --hard --episodes 20 --seed 500000 --no-plots --policies "$specs" \
       --names "$names" --out out/mu_correction_validation
@@ -41,7 +48,7 @@ print("| candidate | J | success | mean T [s] | mean peak internal force [N] |")
 print("|---|---|---|---|---|")
 for j, name, spec, succ, t, f in rows:
     print(f"| {name} | {j:.3f} | {succ:.2f} | {t:.2f} | {f:.2f} |")
-best = min((r for r in rows if r[2] != "tpik"), key=lambda r: r[0])
+best = min((r for r in rows if r[2].startswith("mu-learned:")), key=lambda r: r[0])
 print(f"picked: {best[1]} ({best[2]}), J = {best[0]:.3f}")
 PY
   ;;
@@ -55,5 +62,5 @@ test)
       --out out/mu_correction_compare
   ;;
 *)
-  echo "usage: $0 validate RUN_DIR | test MODEL.zip" >&2; exit 2 ;;
+  echo "usage: $0 validate RUN_DIR [RUN_DIR ...] | test MODEL.zip" >&2; exit 2 ;;
 esac

@@ -19,7 +19,7 @@ import argparse
 
 import numpy as np
 
-from baselines.experiments.episode import make_env, make_policy
+from baselines.experiments.episode import config_file, make_env, make_policy
 from controllers.cooperation import load_config
 from controllers.tpik import TPIKSolver
 
@@ -27,14 +27,15 @@ from controllers.tpik import TPIKSolver
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="obstacle", choices=("obstacle", "teleop"))
-    ap.add_argument("--config", default=None, help="controller config (JSON)")
+    ap.add_argument("--config", default=None,
+                    help="controller config: a profile name (smooth, tuned) or a JSON file")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--time", type=float, default=None,
                     help="cycle to analyse [s] (default: the largest jump's)")
     args = ap.parse_args()
 
     env = make_env(args.scenario)
-    kw = {} if args.config is None else {"config": load_config(args.config)}
+    kw = {} if args.config is None else {"config": load_config(config_file(args.config))}
     policy = make_policy("tpik", env, **kw)
     agents = policy.cooperative_agents
     obs, _ = env.reset(seed=args.seed)

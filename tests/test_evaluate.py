@@ -192,3 +192,21 @@ def test_driver_limits_reach_the_env_and_the_scripted_controller(tmp_path, monke
     np.testing.assert_array_equal(
         ScriptedPolicy(driver_env, "tpik", config=mech).tpiks[0].joint_upper, JOINT_UPPER)
     assert ScriptedPolicy(coop_env.parallel_env("teleop"), "tpik").config == DEFAULT_CONFIG
+
+
+@pytest.mark.parametrize("scenario", ["obstacle", "teleop"])
+def test_smooth_profile_meets_the_continuity_target_in_the_paper_scenarios(scenario):
+    # docs/results/continuity.md: the wider manipulability and joint-limit bands slow the
+    # activations that make the tool-velocity level give up its weak direction, so the paper's
+    # scenarios keep xdot_coop_jump_max within 0.01 m/s per cycle (the default: 0.034 and 0.012)
+    from controllers.cooperation import load_config
+
+    cfg = load_config(ep.config_file("smooth"))
+    assert cfg.task_params["manipulability"]["delta"] == 0.012
+    assert cfg.task_params["joint_limits"]["delta"] == 0.5
+    env = ep.make_env(scenario)
+    metrics, _ = ep.run_episode(env, ep.make_policy("tpik", env, config=cfg), seed=0)
+    assert metrics["success"] and not metrics["collision"]
+    assert 0 < metrics["xdot_coop_jump_max"] <= 0.01
+    # the manipulability task stays in charge: the arms keep further from the singular poses
+    assert min(metrics["min_manipulability"].values()) > 0.008

@@ -192,10 +192,22 @@ def test_bad_actions_raise_naming_the_agent(actions, match):
     ({"hold": 0}, "hold"), ({"beta": float("nan")}, "beta"), ({"seed_split": "test"}, "split"),
     ({"conditions": "easy"}, "conditions"), ({"channel_loss": 0.1}, "hard distribution"),
     ({"reward_weights": {"speed": 1.0}}, "reward_weights"),
+    ({"config": "no-such-profile"}, "config: no such file 'no-such-profile'"),
 ])
 def test_bad_arguments_raise(kw, match):
     with pytest.raises(ValueError, match=match):
         muc.MuCorrectionEnv("obstacle", **kw)
+
+
+def test_config_may_be_a_profile_name():
+    """A saved training config names the profile, so it stays valid from any directory."""
+    from baselines.experiments.episode import config_file
+    from controllers.cooperation import load_config
+
+    want = load_config(config_file("tuned"))
+    env = muc.MuCorrectionEnv("obstacle", config="tuned")
+    assert all(a.config == want for a in env.team.inner.cooperative_agents)
+    assert env.team.inner.cooperative_agents[0].config.mu0 != load_config(None).mu0
 
 
 def test_episode_end_and_step_after_end():
