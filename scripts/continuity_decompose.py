@@ -11,6 +11,7 @@ regularization's bell: docs/tpik.md section 4.1).
 
     python scripts/continuity_decompose.py --scenario obstacle
     python scripts/continuity_decompose.py --config docs/results/configs/wide_bands.json
+    python scripts/continuity_decompose.py --config smooth --randomize --seed 143
 """
 
 from __future__ import annotations
@@ -30,11 +31,13 @@ def main() -> None:
     ap.add_argument("--config", default=None,
                     help="controller config: a profile name (smooth, tuned) or a JSON file")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--randomize", action="store_true",
+                    help="a randomized scene (the seed of `coop-env evaluate --randomize`)")
     ap.add_argument("--time", type=float, default=None,
                     help="cycle to analyse [s] (default: the largest jump's)")
     args = ap.parse_args()
 
-    env = make_env(args.scenario)
+    env = make_env(args.scenario, randomize=args.randomize)
     kw = {} if args.config is None else {"config": load_config(config_file(args.config))}
     policy = make_policy("tpik", env, **kw)
     agents = policy.cooperative_agents

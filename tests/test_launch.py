@@ -406,3 +406,18 @@ def test_the_simulator_link_carries_a_record_exactly():
             pr.unpack_step(b"short", 55)
     finally:
         env.close()
+
+
+def test_config_may_be_a_profile_name():
+    """``--config smooth`` names the shipped profile, as for ``coop-env evaluate``; the agents
+    get its activation bands and the rest of the defaults."""
+    import argparse
+
+    from baselines.launch.launcher import _config_dict
+    from controllers.cooperation import DEFAULT_CONFIG, ControllerConfig
+
+    args = argparse.Namespace(config="smooth", mu0=None, timeout=None, no_arm_agreement=False)
+    cfg = ControllerConfig.from_dict(_config_dict(args))
+    assert cfg.task_params["manipulability"]["delta"] == 0.012
+    assert cfg.task_params["joint_limits"]["delta"] == 0.5
+    assert cfg.replace(task_params=DEFAULT_CONFIG.task_params) == DEFAULT_CONFIG

@@ -409,9 +409,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hard", action="store_true",
                    help="the hard distribution of coop-env tune: per held-out seed a sluggish "
                         "noisy base and a lossy delayed channel (baselines.tune.scenes)")
-    add_config_option(p, "controller parameters of every policy (JSON, "
-                         "controllers.cooperation.load_config; 'tuned': "
-                         "baselines/pretrained/kcl_tuned.json)")
+    add_config_option(p, "controller parameters of every policy: a JSON file (controllers."
+                         "cooperation.load_config) or a profile name (tuned, smooth)")
     p.add_argument("--env-kwargs", type=json.loads, default={},
                    help="JSON dict of further CoopTransportEnv keyword arguments")
     p.add_argument("--n-resamples", type=int, default=10_000, help="bootstrap resamples")

@@ -201,7 +201,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=None,
                    help="the agents' channel time-out [s] (default 0.2)")
     p.add_argument("--config", default=None, metavar="FILE",
-                   help="controller parameters (JSON, controllers.cooperation.load_config)")
+                   help="controller parameters: a JSON file (controllers.cooperation."
+                        "load_config) or a profile name (tuned, smooth)")
     p.add_argument("--no-arm-agreement", action="store_true")
     p.add_argument("--driver-limits", action="store_true",
                    help="the arms' drivers stop each joint at the KUKA driver's soft limits "
@@ -244,10 +245,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _config_dict(args) -> dict:
+    from baselines.experiments.episode import config_file
     from controllers.cooperation import load_config
 
     try:
-        cfg = load_config(args.config)
+        # a profile name (tuned, smooth) or a file, as for coop-env evaluate --config
+        cfg = load_config(None if args.config is None else config_file(args.config))
         changes = {k: v for k, v in (("mu0", args.mu0), ("timeout", args.timeout))
                    if v is not None}
         if args.no_arm_agreement:
