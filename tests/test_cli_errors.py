@@ -42,6 +42,7 @@ def _run(capsys, argv):
     (["demo", "--n-agents", "1"], "--n-agents must be >= 2"),
     (["stress", "--episodes", "0"], "--episodes"),
     (["stress", "--groups", "weather"], "invalid choice: 'weather'"),
+    (["stress", "--config", "/no/such.json", "--quick"], "no such file"),
     (["tune", "--trials", "0"], "--trials must be >= 1"),
     (["launch", "--n-agents", "1"], "--n-agents must be >= 2"),
 ])

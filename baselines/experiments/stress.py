@@ -24,7 +24,10 @@ Per cell: success, collision, stop and broken-grasp rates, the peak internal for
 per-episode maxima, and its ratio to the same seed's ideal-channel / two-robot / good-base
 episode where the group has one), the continuity metric and, for faults, the reaction times.
 ``--plots`` draws heat maps of success and peak internal force per grid; ``--json`` keeps every
-episode. ``--quick`` runs a reduced grid (the tests use it).
+episode. ``--quick`` runs a reduced grid (the tests use it). ``--config`` (a profile name such as
+``tuned`` or ``smooth``, or a JSON file) runs every cell with those controller parameters; the
+channel grids still set the fusion rule per cell, and every other grid runs the consistent
+fusion, so the grids stay comparable between configs.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines._cli import ArgumentParser, one_line_errors, output_path
+from baselines.experiments._options import add_config_option, load_controller_config
 
 __all__ = ["GROUPS", "build_cells", "main", "run_cell", "stress"]
 
@@ -109,14 +113,16 @@ _EVAL_KEYS = ("n_agents", "channel_delay", "channel_jitter", "channel_loss",
               "base_time_constant", "base_noise", "faults")
 
 
-def run_cell(cell: dict, episodes: int, seed: int, max_cycles: int | None = None) -> dict:
-    """One cell: ``evaluate`` with the cell's arguments; returns the cell with ``episodes``
+def run_cell(cell: dict, episodes: int, seed: int, max_cycles: int | None = None,
+             config=None) -> dict:
+    """One cell: ``evaluate`` with the cell's arguments and ``config`` (a ``ControllerConfig``;
+    None: the defaults) with the cell's fusion rule; returns the cell with ``episodes``
     (per-episode metrics) and ``summary``."""
     from baselines.experiments.evaluate import evaluate
     from controllers import ControllerConfig
 
     kw = {k: cell[k] for k in _EVAL_KEYS if k in cell}
-    cfg = ControllerConfig(fusion=cell["fusion"])
+    cfg = (ControllerConfig() if config is None else config).replace(fusion=cell["fusion"])
     res = evaluate(cell["scenario"], "tpik", episodes, seed, randomize=cell["randomize"],
                    max_cycles=max_cycles, progress=False, policy_kwargs={"config": cfg}, **kw)
     out = dict(cell)
@@ -263,8 +269,10 @@ def plot(cells: list[dict], out_dir: str | Path) -> list[Path]:
 
 def stress(groups: Sequence[str] = GROUPS, episodes: int = 5, seed: int = 300, *,
            fusions: Sequence[str] = FUSIONS, quick: bool = False, jobs: int = 1,
-           max_cycles: int | None = None, progress: bool = True) -> list[dict]:
-    """Run the campaign (module docstring); returns the cells with their episodes."""
+           max_cycles: int | None = None, progress: bool = True,
+           config=None) -> list[dict]:
+    """Run the campaign (module docstring) with the controller parameters ``config`` (a
+    ``ControllerConfig``; None: the defaults); returns the cells with their episodes."""
     if int(episodes) != episodes or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     for f in fusions:
@@ -280,14 +288,15 @@ def stress(groups: Sequence[str] = GROUPS, episodes: int = 5, seed: int = 300, *
     try:
         if jobs > 1:
             with ProcessPoolExecutor(max_workers=jobs) as pool:
-                futs = [pool.submit(run_cell, c, episodes, seed, max_cycles) for c in cells]
+                futs = [pool.submit(run_cell, c, episodes, seed, max_cycles, config)
+                        for c in cells]
                 for fut in futs:
                     done.append(fut.result())
                     if bar is not None:
                         bar.update(1)
         else:
             for c in cells:
-                done.append(run_cell(c, episodes, seed, max_cycles))
+                done.append(run_cell(c, episodes, seed, max_cycles, config))
                 if bar is not None:
                     bar.update(1)
     finally:
@@ -312,6 +321,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default=None, metavar="FILE", help="write every cell here")
     p.add_argument("--plots", default=None, metavar="DIR", help="heat maps into this folder")
     p.add_argument("--markdown", default=None, metavar="FILE", help="the tables, as markdown")
+    add_config_option(p, "controller parameters of every cell: a profile name (tuned, smooth) "
+                         "or a JSON file (controllers.cooperation.load_config); the channel "
+                         "grids set the fusion rule per cell, the others run the consistent one")
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -322,9 +334,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.episodes < 1 or args.jobs < 1:
         print("coop-env stress: error: --episodes and --jobs must be >= 1", file=sys.stderr)
         return 2
+    config = None if args.config is None else load_controller_config(args.config)
     cells = stress(args.groups, args.episodes, args.seed, fusions=args.fusion,
                    quick=args.quick, jobs=args.jobs, max_cycles=args.max_cycles,
-                   progress=not args.no_progress)
+                   progress=not args.no_progress, config=config)
+    for c in cells:  # which parameters played the cells, in the JSON
+        c["config"] = args.config
     text = markdown(cells)
     print(text)
     if args.markdown:

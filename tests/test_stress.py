@@ -1,0 +1,63 @@
+"""``coop-env stress``: the cells run with the given controller parameters, and the campaign's
+pairing (each cell's peak force over the same seed's baseline cell) holds."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from baselines.experiments import stress as stress_mod
+from baselines.experiments.episode import config_file
+from controllers.cooperation import DEFAULT_CONFIG, load_config
+
+
+def _record_configs(monkeypatch):
+    seen = []
+
+    def fake_evaluate(scenario, policy, episodes, seed, **kw):
+        seen.append(kw["policy_kwargs"]["config"])
+        eps = [{"seed": seed + k, "success": True, "collision": False, "grasp_broken": False,
+                "cooperation_stopped": False,
+                # a force that tells the cells apart: seed, robots and loss
+                "internal_force_max_N": (1.0 + k) * kw.get("n_agents", 2)
+                * (1.0 + kw.get("channel_loss", 0.0)),
+                "xdot_coop_jump_max": 0.0, "fusion_age_mean_cycles": 0.0}
+               for k in range(episodes)]
+        return {"episodes": eps, "summary": {}}
+
+    import baselines.experiments.evaluate as ev
+
+    monkeypatch.setattr(ev, "evaluate", fake_evaluate)
+    return seen
+
+
+@pytest.mark.parametrize("profile", [None, "smooth"])
+def test_every_cell_gets_the_config_with_its_own_fusion_rule(monkeypatch, profile):
+    seen = _record_configs(monkeypatch)
+    config = None if profile is None else load_config(config_file(profile))
+    cells = stress_mod.stress(["channel", "agents"], 2, quick=True, progress=False,
+                              config=config)
+    assert len(seen) == len(cells) and seen
+    base = DEFAULT_CONFIG if config is None else config
+    for cell, cfg in zip(cells, seen, strict=True):
+        assert cfg.fusion == cell["fusion"]
+        assert cfg.replace(fusion=base.fusion) == base  # nothing else of the config changed
+    assert {c["fusion"] for c in cells if c["group"] == "channel"} == {"consistent", "latest"}
+    # each cell is paired with its grid's baseline cell, seed by seed
+    for c in cells:
+        want = c.get("n_agents", 2) / 2 * (1.0 + c.get("channel_loss", 0.0))
+        assert c["internal_force_ratio"] == pytest.approx({"mean": want, "max": want})
+
+
+def test_the_cli_runs_a_profile_and_says_so_in_the_json(tmp_path, capsys):
+    out = tmp_path / "stress.json"
+    code = stress_mod.main(["--groups", "agents", "--quick", "--episodes", "1",
+                            "--max-cycles", "40", "--config", "smooth", "--json", str(out),
+                            "--no-progress"])
+    assert code == 0
+    cells = json.loads(out.read_text())
+    assert [(c["y"][1], c["n_agents"]) for c in cells] == [
+        ("teleop", 2), ("teleop", 3), ("obstacle", 2), ("obstacle", 3)]
+    assert all(c["config"] == "smooth" and len(c["episodes"]) == 1 for c in cells)
+    assert "agents" in capsys.readouterr().out
