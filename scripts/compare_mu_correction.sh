@@ -12,7 +12,10 @@
 #        bash scripts/compare_mu_correction.sh test MODEL.zip
 # (validate: every checkpoint, the final model and the periodic evaluation's best model of each
 # run compete; the rule and the tuned profile are played for reference, not picked)
+# N_AGENTS=3 plays three robots (default 2); OUT=DIR writes there (default
+# out/mu_correction_validation or out/mu_correction_compare).
 set -euo pipefail
+n=${N_AGENTS:-2}
 what=$1
 case "$what" in
 validate)
@@ -22,16 +25,19 @@ validate)
   for R in "$@"; do
     # a candidate's name: its file, prefixed by its run's folder when several runs compete
     pre=""; [ $# -gt 1 ] && pre="$(basename "$(dirname "$R")")/"
-    for c in checkpoints/model_50000_steps checkpoints/model_100000_steps \
-             checkpoints/model_150000_steps checkpoints/model_200000_steps model eval/best_model; do
-      if [ -f "$R/$c.zip" ]; then
-        specs="$specs,mu-learned:$R/$c.zip"; names="$names,$pre$(basename "$c")"
+    # every checkpoint (its step count depends on the vector slots: 49998 with three robots),
+    # in step order, then the final and the best model
+    ckpts=$(ls "$R"/checkpoints/model_[0-9]*_steps.zip 2>/dev/null | sort -V || true)
+    for f in $ckpts "$R/model.zip" "$R/eval/best_model.zip"; do
+      if [ -f "$f" ]; then
+        specs="$specs,mu-learned:$f"; names="$names,$pre$(basename "$f" .zip)"
       fi
     done
   done
-  coop-env compare --hard --episodes 20 --seed 500000 --no-plots --policies "$specs" \
-      --names "$names" --out out/mu_correction_validation
-  python - out/mu_correction_validation <<'PY'
+  out=${OUT:-out/mu_correction_validation}
+  coop-env compare --hard --n-agents "$n" --episodes 20 --seed 500000 --no-plots \
+      --policies "$specs" --names "$names" --out "$out"
+  python - "$out" <<'PY'
 import json, math, sys
 from pathlib import Path
 eps = json.loads((Path(sys.argv[1]) / "episodes.json").read_text())
@@ -58,8 +64,8 @@ test)
   if [ -f baselines/pretrained/kcl_tuned.json ]; then
     specs="tpik,tuned,mu-learned:$M"; names="tpik,tuned,mu-learned"
   fi
-  coop-env compare --hard --episodes 50 --seed 0 --policies "$specs" --names "$names" \
-      --out out/mu_correction_compare
+  coop-env compare --hard --n-agents "$n" --episodes 50 --seed 0 --policies "$specs" \
+      --names "$names" --out "${OUT:-out/mu_correction_compare}"
   ;;
 *)
   echo "usage: $0 validate RUN_DIR [RUN_DIR ...] | test MODEL.zip" >&2; exit 2 ;;

@@ -51,8 +51,11 @@ def plot_runs(runs: Sequence[str | Path], out: str | Path, labels: Sequence[str]
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    data = [read_scalars(r) for r in runs]
     labels = list(labels) if labels else [Path(r).name for r in runs]
+    if len(labels) != len(runs):
+        raise ValueError(f"labels: {len(labels)} given ({labels}) for {len(runs)} runs; one "
+                         "label per run (--labels is comma-separated)")
+    data = [read_scalars(r) for r in runs]
     panels = [(t, name) for t, name in PANELS if any(t in d for d in data)]
     if not panels:
         raise ValueError(f"runs: none of {[t for t, _ in PANELS]} was logged")
