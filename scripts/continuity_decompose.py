@@ -20,8 +20,7 @@ import argparse
 
 import numpy as np
 
-from baselines.experiments.episode import config_file, make_env, make_policy
-from controllers.cooperation import load_config
+from baselines.experiments.episode import load_named_config, make_env, make_policy
 from controllers.tpik import TPIKSolver
 
 
@@ -38,7 +37,7 @@ def main() -> None:
     args = ap.parse_args()
 
     env = make_env(args.scenario, randomize=args.randomize)
-    kw = {} if args.config is None else {"config": load_config(config_file(args.config))}
+    kw = {} if args.config is None else {"config": load_named_config(args.config)}
     policy = make_policy("tpik", env, **kw)
     agents = policy.cooperative_agents
     obs, _ = env.reset(seed=args.seed)

@@ -65,3 +65,25 @@ def test_level_regularization_reaches_every_solve():
     assert am.level_lams[names.index("manipulability")] == 9e-8
     assert am.level_thetas[names.index("manipulability")] == 3e-4
     assert am.level_lams[names.index("tool_velocity")] is None  # the solver's own
+
+
+def test_load_named_config_takes_a_profile_a_file_or_what_load_config_takes(tmp_path):
+    """One resolver for every ``--config``: profile names (``smooth``), JSON paths, mappings,
+    configs and None; a name that is neither a profile nor a file is an error naming it."""
+    import json
+
+    import pytest
+
+    from baselines.experiments.episode import PROFILES, load_named_config
+    from controllers.cooperation import DEFAULT_CONFIG, ControllerConfig
+
+    smooth = json.loads(PROFILES["smooth"].read_text())
+    assert load_named_config("smooth") == ControllerConfig.from_dict(smooth)
+    f = tmp_path / "c.json"
+    f.write_text(json.dumps({"mu0": 0.3}))
+    assert load_named_config(f).mu0 == 0.3 == load_named_config(str(f)).mu0
+    assert load_named_config({"mu0": 0.3}).mu0 == 0.3
+    assert load_named_config(None) is DEFAULT_CONFIG
+    assert load_named_config(DEFAULT_CONFIG) is DEFAULT_CONFIG
+    with pytest.raises(ValueError, match="nosuchprofile"):
+        load_named_config("nosuchprofile")

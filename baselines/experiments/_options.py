@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 
 from baselines._cli import UserError
-from baselines.experiments.episode import config_file
+from baselines.experiments.episode import load_named_config
 
 __all__ = ["CONFIG_HELP", "add_config_option", "add_episode_options", "load_controller_config"]
 
@@ -38,9 +38,7 @@ def load_controller_config(name: str):
     :data:`baselines.experiments.episode.PROFILES` or a JSON file). A file it cannot use
     raises UserError, which the command's ``one_line_errors`` turns into its one-line error and
     exit status 2 (what each command printed itself before)."""
-    from controllers.cooperation import load_config
-
     try:
-        return load_config(config_file(name))
+        return load_named_config(name)
     except ValueError as exc:
         raise UserError(str(exc)) from None

@@ -18,8 +18,8 @@ from baselines.experiments.metrics import EpisodeMetrics
 from baselines.experiments.trace import TraceRecorder
 from coop_env.transport_env import END_REASONS
 
-__all__ = ["POLICY_CHOICES", "PROFILES", "config_file", "make_env", "make_policy", "run_episode",
-           "teleop_cycles"]
+__all__ = ["POLICY_CHOICES", "PROFILES", "config_file", "load_named_config", "make_env",
+           "make_policy", "run_episode", "teleop_cycles"]
 
 POLICY_CHOICES = ("tpik", "equal", "leader-youbot_a", "leader-youbot_b", "noncoop",
                   "centralized", "residual:PATH", "mu-learned:PATH")
@@ -38,6 +38,18 @@ def config_file(name: str) -> str:
             raise ValueError(f"config profile {name!r}: {path} is not shipped in this tree")
         return str(path)
     return name
+
+
+def load_named_config(source):
+    """The ``ControllerConfig`` of a ``--config`` value: a profile name of :data:`PROFILES` or
+    a JSON file path; anything else :func:`controllers.cooperation.load_config` takes (a
+    mapping, a config, None for the defaults) passes through. Bad input raises ValueError
+    naming it. A profile name keeps a saved config valid from any working directory."""
+    from controllers.cooperation import load_config
+
+    if isinstance(source, str | Path):
+        source = config_file(str(source))
+    return load_config(source)
 
 
 def make_policy(spec: str, env, **kw):

@@ -245,12 +245,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _config_dict(args) -> dict:
-    from baselines.experiments.episode import config_file
-    from controllers.cooperation import load_config
+    from baselines.experiments.episode import load_named_config
 
     try:
         # a profile name (tuned, smooth) or a file, as for coop-env evaluate --config
-        cfg = load_config(None if args.config is None else config_file(args.config))
+        cfg = load_named_config(args.config)
         changes = {k: v for k, v in (("mu0", args.mu0), ("timeout", args.timeout))
                    if v is not None}
         if args.no_arm_agreement:

@@ -103,6 +103,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from baselines.experiments.episode import load_named_config
 from baselines.rl import residual as res
 from coop_env.transport_env import END_REASONS
 
@@ -346,16 +347,6 @@ class MuCorrectionPolicy(res._CorrectedPolicy):
         return self.inner.act(observations)
 
 
-def _load_config(source: str | Path):
-    """The controller config of a profile name (``"tuned"``: ``coop-env compare --config
-    tuned``) or a JSON file: a profile name keeps a saved training config valid from any
-    working directory."""
-    from baselines.experiments.episode import config_file
-    from controllers.cooperation import load_config
-
-    return load_config(config_file(str(source)))
-
-
 def make_mu_correction_policy(path: str | Path, env, **kw: Any) -> MuCorrectionPolicy:
     """A :class:`MuCorrectionPolicy` for ``--policy mu-learned:PATH`` (``coop-env evaluate``,
     ``coop-env compare``).
@@ -385,8 +376,8 @@ def make_mu_correction_policy(path: str | Path, env, **kw: Any) -> MuCorrectionP
     settings = {k: kw.pop(k, env_kw.get(k, defaults[k])) for k in defaults}
     if "config" not in kw and env_kw.get("config") is not None:
         kw["config"] = env_kw["config"]
-    if isinstance(kw.get("config"), str | Path):
-        kw["config"] = _load_config(kw["config"])
+    if kw.get("config") is not None:
+        kw["config"] = load_named_config(kw["config"])
     device = kw.pop("device", "cpu")
     deterministic = kw.pop("deterministic", True)
     model = load_model(p, device=device)
@@ -470,9 +461,7 @@ class MuCorrectionEnv(ParallelEnv):
         self.agents: list[str] = []
         pk = dict(policy_kwargs or {})
         if config is not None:
-            if isinstance(config, str | Path):
-                config = _load_config(config)
-            pk["config"] = config
+            pk["config"] = load_named_config(config)
         pk.update(self.channel)
         self.team = MuCorrectionPolicy(None, self.par, hold=hold, beta=beta, mu0=mu0, **pk)
         self.hold, self.beta = self.team.hold, self.team.beta
