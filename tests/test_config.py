@@ -87,3 +87,19 @@ def test_load_named_config_takes_a_profile_a_file_or_what_load_config_takes(tmp_
     assert load_named_config(DEFAULT_CONFIG) is DEFAULT_CONFIG
     with pytest.raises(ValueError, match="nosuchprofile"):
         load_named_config("nosuchprofile")
+
+
+def test_the_tuned_ablation_config_is_the_tuned_profile_but_one_value():
+    """docs/results/configs/tuned_tpik1_theta_1e-2.json (kcl_tuned.md's ablation) must follow
+    the shipped profile: the same file but the first TPIK's theta."""
+    import json
+    from pathlib import Path
+
+    from baselines.experiments.episode import PROFILES
+
+    root = Path(__file__).resolve().parents[1]
+    variant = json.loads((root / "docs/results/configs/tuned_tpik1_theta_1e-2.json").read_text())
+    tuned = json.loads(PROFILES["tuned"].read_text())
+    assert variant["tpik1"].pop("theta") == 0.01
+    tuned["tpik1"].pop("theta")
+    assert variant == tuned
