@@ -16,22 +16,24 @@ from controllers.cooperation._core import IDENTITY6
 from controllers.cooperation.datagram import HEADER, MAX_SIZE, VERSION
 
 
-def sample(k: int = 1, *, identity: bool = False, seed: int = 0, wrench: bool = True
-           ) -> Datagram:
+def sample(k: int = 1, *, identity: bool = False, seed: int = 0, wrench: bool = True,
+           m: int | None = None) -> Datagram:
     g = np.random.default_rng(seed)
     H = IDENTITY6 if identity else np.diag([1.0, 1, 1, 1, 1, 0])
     arm = None if k == 0 else (g.normal(size=(k, 6)), g.normal(size=k))
+    damp = None if m is None else (g.normal(size=(m, 6)), g.normal(size=m))
     return Datagram("youbot_b", 41, 40, 0.4, g.normal(size=6), H, -0.3, g.normal(size=6),
-                    True, arm, g.normal(size=6) if wrench else None)
+                    True, arm, g.normal(size=6) if wrench else None, damp)
 
 
 @pytest.mark.parametrize("k", [0, 1, 3, 6])
 @pytest.mark.parametrize("identity", [True, False])
 @pytest.mark.parametrize("wrench", [True, False])
-def test_bytes_round_trip_is_exact(k, identity, wrench):
-    d = sample(k, identity=identity, wrench=wrench)
+@pytest.mark.parametrize("m", [None, 0, 2, 5])
+def test_bytes_round_trip_is_exact(k, identity, wrench, m):
+    d = sample(k, identity=identity, wrench=wrench, m=m)
     b = d.to_bytes()
-    assert len(b) == HEADER + 56 * k
+    assert len(b) == HEADER + 56 * (k + (m or 0))
     e = Datagram.from_bytes(b)
     for name in ("sender", "seq", "cycle", "send_time", "log_correction", "cooperating",
                  "motion_space_is_identity", "has_wrench_request"):
@@ -47,6 +49,12 @@ def test_bytes_round_trip_is_exact(k, identity, wrench):
         np.testing.assert_array_equal(e.wrench, d.wrench)
     else:
         assert e.wrench is None and d.wrench is None
+    if m is None:
+        assert e.arm_damping is None
+    else:  # sent with no rows (no weak direction) is not the same as not sent
+        assert e.arm_damping[0].shape == (m, 6)
+        for x, y in zip(e.arm_damping, d.arm_damping, strict=True):
+            np.testing.assert_array_equal(x, y)
     assert e.to_bytes() == b
     assert (e.motion_space is IDENTITY6) == identity
 
@@ -64,8 +72,31 @@ def test_the_layout_is_the_documented_one():
     np.testing.assert_array_equal(np.frombuffer(b, "<f8", 36, 140).reshape(6, 6), d.motion_space)
     np.testing.assert_array_equal(np.frombuffer(b, "<f8", 6, 428), d.wrench)
     assert b[3] == 1 | 4  # cooperating, a wrench reading
-    assert b[476] == 1 and HEADER == 477
-    np.testing.assert_array_equal(np.frombuffer(b, "<f8", 6, 477), d.arm_constraint[0][0])
+    assert b[476] == 1 and b[477] == 0 and HEADER == 478
+    np.testing.assert_array_equal(np.frombuffer(b, "<f8", 6, 478), d.arm_constraint[0][0])
+    d = sample(1, m=2)
+    b = d.to_bytes()
+    assert b[3] == 1 | 4 | 8 and b[477] == 2  # + arm damping rows
+    np.testing.assert_array_equal(np.frombuffer(b, "<f8", 12, 478 + 56).reshape(2, 6),
+                                  d.arm_damping[0])
+    np.testing.assert_array_equal(np.frombuffer(b, "<f8", 2, 478 + 56 + 96), d.arm_damping[1])
+
+
+def test_arm_damping_rows_are_checked():
+    b = bytearray(sample(1, m=2).to_bytes())
+    b[3] &= ~8  # rows without the flag
+    with pytest.raises(DatagramError, match="without the damping flag") as e:
+        Datagram.from_bytes(bytes(b))
+    assert e.value.reason == "malformed"
+    b = bytearray(sample(1, m=2).to_bytes())
+    b[477] = 6
+    with pytest.raises(DatagramError, match="6 arm damping rows, at most 5"):
+        Datagram.from_bytes(bytes(b))
+    with pytest.raises(ValueError, match="arm_damping: S must have 0..5 rows"):
+        Datagram("youbot_a", 1, 1, 0.0, np.zeros(6), IDENTITY6, arm_damping=(np.zeros((6, 6)),
+                                                                            np.zeros(6)))
+    with pytest.raises(ValueError, match="arm_damping: expected None or a pair"):
+        Datagram("youbot_a", 1, 1, 0.0, np.zeros(6), IDENTITY6, arm_damping=np.zeros(6))
 
 
 def test_a_message_cannot_change_in_flight():

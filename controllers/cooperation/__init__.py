@@ -19,6 +19,7 @@ from controllers.cooperation.agent import AgentRecord, CooperativeAgent, JointHo
 from controllers.cooperation.arm_agreement import (
     ARM_AGREEMENT_RTOL,
     agree_on_arm_motion,
+    arm_damping,
     arm_motion_constraint,
 )
 from controllers.cooperation.channel import Channel, LinkStats
@@ -92,6 +93,7 @@ __all__ = [
     "WireError",
     "agent_tpik",
     "agree_on_arm_motion",
+    "arm_damping",
     "arm_motion_constraint",
     "blkdiag",
     "constrained_motion_projector",

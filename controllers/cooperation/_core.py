@@ -46,6 +46,11 @@ ARM_AGREEMENT_RTOL = 0.1
 #: The compiled arm normal is used when ``lambda_min(J_a^T J_a) > 1e-8 trace`` (``s_min >
 #: 1e-4 s_max``): the projector it is read from is then accurate to ~1e-8; else the SVD decides.
 ARM_GRAM_RTOL = 1e-8
+#: ``(lam, theta)`` of TPIK 2's constrained-tool-velocity level under shared damping
+#: (``ControllerConfig.shared_damping``): the agreed twist already carries the arms' damping, so
+#: TPIK 2 only keeps a floor far below the YouBot arm's weakest squared singular value at its
+#: working poses (about 1e-4), which still bounds the joint rates at an exact singularity.
+SHARED_DAMPING_TOOL_LEVEL = (1e-6, 1e-5)
 #: Number of arm columns of the 6 x 8 tool Jacobian (the base's three follow).
 N_ARM_COLUMNS = 5
 
@@ -350,6 +355,75 @@ def agree(x: np.ndarray, constraints: Sequence[tuple[np.ndarray, np.ndarray]],
         if _agree(x, np.ascontiguousarray(N), np.ascontiguousarray(c), float(rtol), out):
             return out
     return x + moore_penrose(N, rtol) @ (c - N @ x)
+
+
+def bell(s2: np.ndarray, lam: float, theta: float) -> np.ndarray:
+    """The regularization the TPIK solver adds to an eigenvalue ``s2`` of ``X^T X``:
+    ``lam 0.5 (1 + cos(pi s2 / theta))`` inside the band ``s2 < theta``, 0 above
+    (``docs/tpik.md`` section 3)."""
+    return np.where(s2 < theta, lam * 0.5 * (1.0 + np.cos(np.pi * np.minimum(s2, theta) / theta)),
+                    0.0)
+
+
+def arm_damping(J: np.ndarray, v: np.ndarray, lam: float, theta: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """``(S, d)``: the cost the regularized solve of the arm alone puts on a tool twist ``x``,
+    ``||S x - d||^2`` with ``d = S J_b v``.
+
+    The regularized least-squares solve ``min ||J_a qdot - r||^2 + qdot^T V P V^T qdot`` (the
+    bell ``P`` on the squared singular values ``s_j^2`` of ``J_a``, right singular vectors
+    ``V``) returns the arm twist ``a`` that minimizes ``||a - r||^2 + sum_j (p_j / s_j^2)
+    (u_j^T a)^2``: one row ``sqrt(p_j) / s_j u_j^T`` per singular direction inside the band
+    (k rows, 0 <= k <= 5; ``u_j`` the left singular vectors), applied to ``a = x - J_b v``.
+    """
+    U, s, _ = np.linalg.svd(J[:, :N_ARM_COLUMNS], full_matrices=False)
+    s2 = s * s
+    inside = s2 < theta
+    if not inside.any():
+        return np.zeros((0, 6)), np.zeros(0)
+    # a singular arm (s = 0) gets a very large but finite weight: that direction is then
+    # effectively a hard constraint of the agreement, as it is for the arm
+    w = np.sqrt(bell(s2[inside], lam, theta) / np.maximum(s2[inside], 1e-24))
+    S = (U[:, inside] * w).T.copy()
+    return S, S @ (J[:, N_ARM_COLUMNS:] @ v)
+
+
+def agree_damped(x: np.ndarray, constraints: Sequence[tuple[np.ndarray, np.ndarray]],
+                 damping: Sequence[tuple[np.ndarray, np.ndarray]],
+                 rtol: float = ARM_AGREEMENT_RTOL) -> np.ndarray:
+    """The arm agreement with the arms' damping shared (:func:`arm_damping`): the twist ``z``
+    that minimizes ``||z - x||^2 + sum_i ||S_i z - d_i||^2`` subject to every ``N_i z = c_i``
+    (in least squares, rank tolerance ``rtol``, when the stacked constraints cannot all hold).
+
+    With ``M = I + sum S_i^T S_i`` and ``z0 = M^-1 (x + sum S_i^T d_i)``:
+    ``z = z0 + M^-1 N^T (N M^-1 N^T)^# (c - N z0)``. Without damping rows it is :func:`agree`.
+    """
+    N = np.concatenate([N_i for N_i, _ in constraints])
+    c = np.concatenate([c_i for _, c_i in constraints])
+    M = np.eye(6)
+    r = x.copy()
+    for S, d in damping:
+        M += S.T @ S
+        r += S.T @ d
+    Mi = np.linalg.inv(M)  # M >= I: well conditioned from below
+    z0 = Mi @ r
+    MiNt = Mi @ N.T
+    K = N @ MiNt
+    # the rank decision is the one agree() makes on N (its singular values squared in K),
+    # so the damped agreement reduces to agree() without damping rows
+    lam_ = moore_penrose_psd(K, rtol * rtol) @ (c - N @ z0)
+    return z0 + MiNt @ lam_
+
+
+def moore_penrose_psd(K: np.ndarray, rtol: float) -> np.ndarray:
+    """Pseudo-inverse of a symmetric positive semi-definite ``K``: eigenvalues below ``rtol``
+    times the largest count as zero."""
+    ev, E = np.linalg.eigh(K)
+    top = ev[-1] if ev.size else 0.0
+    if top <= RANK_ATOL:
+        return np.zeros_like(K)
+    keep = ev > rtol * top
+    return (E[:, keep] / ev[keep]) @ E[:, keep].T
 
 
 # ---------------------------------------------------------------------------------------------

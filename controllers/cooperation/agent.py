@@ -244,11 +244,13 @@ class CooperativeAgent:
             if n > 1e-9:  # a grasp at the object centre has no squeeze direction
                 xw[:3] += cfg.squeeze * d / n
         arm = _core.arm_constraint(J, view.base_vel) if cfg.arm_agreement else None
+        damping = _core.arm_damping(J, view.base_vel, cfg.tpik2.lam, cfg.tpik2.theta) \
+            if cfg.shared_damping else None
         self._seq += 1
         self._cycle += 1
         dg = Datagram(self.name, self._seq, self._cycle, float(now), rec.xdot_noncoop,
                       _core.motion_space(J), self.correction, xw, not self.stopped, arm,
-                      view.wrist_wrench_world())
+                      view.wrist_wrench_world(), damping)
         self._own = (obs, rec, dg)
         self._remember(self.name, dg)
         self._xref_history[dg.cycle] = view.xdot_ref
@@ -354,7 +356,11 @@ class CooperativeAgent:
         if self.config.arm_agreement and all(arm is not None for arm in arms):
             # the same correction in every agent (same data, same order): eq. 7 holds for the
             # twists the arms command against their bases' measured velocities
-            rec.xdot_arm = _core.agree(step.xtilde, arms)
+            damping = [dg.arm_damping for dg in team]
+            if self.config.shared_damping and all(d is not None for d in damping):
+                rec.xdot_arm = _core.agree_damped(step.xtilde, arms, damping)
+            else:
+                rec.xdot_arm = _core.agree(step.xtilde, arms)
             ydot = self.tpik.solve_ac(ref, ref + (rec.xdot_arm - step.xtilde))
         else:
             ydot = self.tpik.solve_ac(ref)

@@ -22,10 +22,15 @@ from collections.abc import Sequence
 import numpy as np
 
 from controllers.cooperation import _core
-from controllers.cooperation._core import ARM_AGREEMENT_RTOL, RANK_RTOL
+from controllers.cooperation._core import (
+    ARM_AGREEMENT_RTOL,
+    RANK_RTOL,
+    SHARED_DAMPING_TOOL_LEVEL,
+)
 from controllers.cooperation.equations import as_array
 
-__all__ = ["ARM_AGREEMENT_RTOL", "agree_on_arm_motion", "arm_motion_constraint"]
+__all__ = ["ARM_AGREEMENT_RTOL", "SHARED_DAMPING_TOOL_LEVEL", "agree_on_arm_motion", "arm_damping",
+           "arm_motion_constraint"]
 
 
 def arm_motion_constraint(tool_jacobian, base_velocity, *, rtol: float = RANK_RTOL,
@@ -51,8 +56,27 @@ def arm_motion_constraint(tool_jacobian, base_velocity, *, rtol: float = RANK_RT
     return _core.arm_constraint(J, v, rtol, fast)
 
 
+def arm_damping(tool_jacobian, base_velocity, *, lam: float = 1e-4, theta: float = 1e-3
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The cost this agent's arm puts on a tool twist ``x`` when solved alone (TPIK 2's
+    regularization ``lam``, ``theta``; the defaults are the cooperative policy's): ``||S x -
+    d||^2``.
+
+    The regularized solve of the arm for a twist ``r`` returns the arm twist ``a`` minimizing
+    ``||a - r||^2 + sum_j (p_j / s_j^2) (u_j^T a)^2`` (``s_j``, ``u_j``: the arm's singular
+    values and left singular vectors, ``p_j`` the bell of ``s_j^2``): ``S`` has one row
+    ``sqrt(p_j) / s_j u_j^T`` per direction inside the band (0 to 5 rows), ``d = S J_b v``.
+    """
+    J = as_array("tool_jacobian", tool_jacobian, (6, 8))
+    v = as_array("base_velocity", base_velocity, (3,))
+    lam, theta = float(lam), float(theta)
+    if not (np.isfinite(lam) and lam >= 0.0 and np.isfinite(theta) and theta > 0.0):
+        raise ValueError(f"lam, theta: need lam >= 0 and theta > 0 (finite), got {lam}, {theta}")
+    return _core.arm_damping(J, v, lam, theta)
+
+
 def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGREEMENT_RTOL,
-                        fast: bool = True) -> np.ndarray:
+                        fast: bool = True, damping: Sequence | None = None) -> np.ndarray:
     """The twist closest to ``xtilde`` that every agent's arm can produce this cycle.
 
     ``constraints`` holds each agent's ``(N_i, c_i)`` of :func:`arm_motion_constraint`. The
@@ -63,6 +87,11 @@ def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGRE
 
     ``fast`` (default): a compiled Cholesky solve of the normal equations when it certifies
     that the pseudo-inverse truncates nothing; the SVD otherwise (and with ``fast=False``).
+
+    ``damping`` (shared damping): each agent's ``(S_i, d_i)`` of :func:`arm_damping`, in the
+    order of ``constraints``. The result is then the twist ``z`` minimizing ``||z - xtilde||^2
+    + sum_i ||S_i z - d_i||^2`` subject to the constraints: the arms' damping applied once, to
+    the team's twist, instead of by each arm to its own.
     """
     x = as_array("xtilde", xtilde, (6,))
     if not isinstance(constraints, Sequence) or len(constraints) < 1:
@@ -78,4 +107,19 @@ def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGRE
     rtol = float(rtol)
     if not (np.isfinite(rtol) and 0.0 < rtol < 1.0):
         raise ValueError(f"rtol: must lie in (0, 1), got {rtol}")
-    return _core.agree(x, checked, rtol, fast)
+    if damping is None:
+        return _core.agree(x, checked, rtol, fast)
+    if not isinstance(damping, Sequence) or len(damping) != len(checked):
+        raise ValueError(f"damping: expected one (S_i, d_i) per constraint ({len(checked)})")
+    rows = []
+    for i, item in enumerate(damping):
+        try:
+            S_i, d_i = item
+        except (TypeError, ValueError):
+            raise ValueError(f"damping[{i}]: expected a pair (S_i, d_i)") from None
+        if np.shape(S_i) == (0, 6) and np.shape(d_i) == (0,):  # no weak direction
+            rows.append((np.zeros((0, 6)), np.zeros(0)))
+            continue
+        S_i = as_array(f"damping[{i}][0]", S_i, (None, 6))
+        rows.append((S_i, as_array(f"damping[{i}][1]", d_i, (S_i.shape[0],))))
+    return _core.agree_damped(x, checked, rows, rtol)

@@ -43,6 +43,13 @@ class ControllerConfig:
         timeout: silence [s] after which an agent stops cooperating (section 4): 20 cycles.
         arm_agreement: Algorithm 1 across agents (:mod:`~controllers.cooperation.arm_agreement`;
             False: Algorithm 2 exactly as the paper states it).
+        shared_damping: the arm agreement damps the arms' weak directions for the whole team
+            (:func:`~controllers.cooperation.arm_agreement.agree_on_arm_motion`'s
+            ``damping``): every agent sends the cost its arm's regularized solve (``tpik2``'s
+            lam and theta) puts on tool twists, the agreed twist is the one that trades the
+            cooperative velocity against every arm's cost, and TPIK 2 tracks it without damping
+            of its own (:data:`SHARED_DAMPING_TOOL_LEVEL`), so that every arm produces the same
+            twist. Needs ``arm_agreement``. Off by default (``docs/cooperation.md``).
         fusion: ``"consistent"``: fuse the newest control cycle held from every agent, so
             agents with the same data agree bitwise under delay and loss; ``"latest"``: the
             agent's own current datagram with each peer's latest, the paper's rule as stated
@@ -68,6 +75,7 @@ class ControllerConfig:
     mu0: float = 0.01
     timeout: float = 0.2
     arm_agreement: bool = True
+    shared_damping: bool = False
     fusion: str = "consistent"
     squeeze: float = 0.0
     hold_gain: float = 0.0
@@ -97,6 +105,10 @@ class ControllerConfig:
                                  f", got {getattr(self, key)!r}")
             put(self, key, v)
         put(self, "arm_agreement", bool(self.arm_agreement))
+        put(self, "shared_damping", bool(self.shared_damping))
+        if self.shared_damping and not self.arm_agreement:
+            raise ValueError("shared_damping: needs arm_agreement (the damping is shared "
+                             "through the arm agreement)")
         if self.fusion not in FUSIONS:
             raise ValueError(f"fusion: expected one of {FUSIONS}, got {self.fusion!r}")
         for key, kind in (("force_regulation", ForceRegulation),

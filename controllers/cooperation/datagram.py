@@ -24,6 +24,10 @@ field                  type        meaning
 ``arm_constraint``     None or     ``(N_i (k, 6), c_i (k,))``: the tool twists the sender's arm
                        pair        can produce this cycle (``N_i x = c_i``), for the arm
                                    agreement (:mod:`~controllers.cooperation.arm_agreement`)
+``arm_damping``        None or     ``(S_i (m, 6), d_i (m,))``: the cost ``||S_i x - d_i||^2``
+                       pair        the sender's arm puts on a tool twist (its weak directions,
+                                   m <= 5), for the arm agreement with shared damping
+                                   (:func:`~controllers.cooperation.arm_agreement.arm_damping`)
 ``wrench``             None or     the sender's wrist force/torque reading ``[f; tau]``: what
                        (6,)        its gripper applies to the object [N, N m], world frame;
                                    None without a sensor (the internal-force regulation,
@@ -33,13 +37,13 @@ field                  type        meaning
 Adding a field: add it here with a default, to :meth:`Datagram.to_bytes` and
 :meth:`Datagram.from_bytes` (this module only), and bump :data:`VERSION`.
 
-Byte layout, version 2 (little-endian; :data:`HEADER` is the fixed part)::
+Byte layout, version 3 (little-endian; :data:`HEADER` is the fixed part)::
 
     offset  size  field
     0       2     magic b"CM"
-    2       1     version (2)
+    2       1     version (3)
     3       1     flags: bit 0 cooperating, bit 1 motion_space is exactly the identity,
-                  bit 2 a wrench reading is present
+                  bit 2 a wrench reading is present, bit 3 arm damping rows are present
     4       16    sender, ASCII, NUL-padded
     20      4     seq (uint32)
     24      4     cycle (uint32)
@@ -50,9 +54,12 @@ Byte layout, version 2 (little-endian; :data:`HEADER` is the fixed part)::
     140     288   motion_space (36 float64, row-major)
     428     48    wrench (6 float64; zeros when bit 2 is clear)
     476     1     k, rows of the arm constraint (0: none, at most 6)
-    477     56 k  N (k x 6 float64, row-major), then c (k float64)
+    477     1     m, arm damping rows (at most 5; 0 unless bit 3 is set, and it may be 0 then)
+    478     56 k  N (k x 6 float64, row-major), then c (k float64)
+    ...     56 m  S (m x 6 float64, row-major), then d (m float64)
 
-Version 1 had no wrench (a 429-byte header); this decoder reads version 2 only and says so.
+Version 1 had no wrench (a 429-byte header), version 2 no arm damping (a 477-byte header);
+this decoder reads version 3 only and says so.
 
 Decoding checks everything (length, magic, version, flags, name, k, finiteness, the identity
 flag) and raises :class:`DatagramError` with a ``reason`` (for counting what was dropped).
@@ -71,20 +78,23 @@ from controllers.cooperation._core import IDENTITY6
 __all__ = ["HEADER", "MAX_SIZE", "VERSION", "Datagram", "DatagramError"]
 
 MAGIC = b"CM"
-VERSION = 2
+VERSION = 3
 NAME_BYTES = 16
 _IDS = struct.Struct("<2sBB16sII")  # magic, version, flags, sender, seq, cycle
 # send_time, log_correction, xdot (6), wrench_request (6), motion_space (36), wrench (6)
 _FLOATS = 56
 _K_AT = _IDS.size + 8 * _FLOATS
-HEADER = _K_AT + 1
-"""Size of the fixed part (477 bytes); the arm constraint adds 56 bytes per row."""
+HEADER = _K_AT + 2
+"""Size of the fixed part (478 bytes); the arm constraint and the arm damping add 56 bytes per
+row."""
 MAX_ROWS = 6
-MAX_SIZE = HEADER + 56 * MAX_ROWS
+MAX_DAMPING_ROWS = 5
+MAX_SIZE = HEADER + 56 * (MAX_ROWS + MAX_DAMPING_ROWS)
 _FLAG_COOPERATING = 1
 _FLAG_IDENTITY = 2
 _FLAG_WRENCH = 4
-_KNOWN_FLAGS = _FLAG_COOPERATING | _FLAG_IDENTITY | _FLAG_WRENCH
+_FLAG_DAMPING = 8
+_KNOWN_FLAGS = _FLAG_COOPERATING | _FLAG_IDENTITY | _FLAG_WRENCH | _FLAG_DAMPING
 _U32 = 2**32
 
 
@@ -105,9 +115,9 @@ _NO_C = np.zeros(0)
 
 
 @njit(cache=True)
-def _fill_payload(out, send_time, log_correction, xdot, xw, H, wrench, N, c):
-    """Write ``[send_time, log_correction, xdot, xw, H (row-major), wrench, N (row-major), c]``
-    into
+def _fill_payload(out, send_time, log_correction, xdot, xw, H, wrench, N, c, S, d):
+    """Write ``[send_time, log_correction, xdot, xw, H (row-major), wrench, N (row-major), c,
+    S (row-major), d]`` into
     ``out``; returns (every entry finite, xw not all zero)."""
     out[0] = send_time
     out[1] = log_correction
@@ -124,6 +134,12 @@ def _fill_payload(out, send_time, log_correction, xdot, xw, H, wrench, N, c):
         for j in range(6):
             out[56 + 6 * r + j] = N[r, j]
         out[56 + 6 * k + r] = c[r]
+    m = S.shape[0]
+    o = 56 + 7 * k
+    for r in range(m):
+        for j in range(6):
+            out[o + 6 * r + j] = S[r, j]
+        out[o + 6 * m + r] = d[r]
     for v in out:
         if not math.isfinite(v):
             return False, any_xw
@@ -174,11 +190,12 @@ class Datagram:
 
     __slots__ = ("sender", "seq", "cycle", "send_time", "xdot", "motion_space",
                  "log_correction", "wrench_request", "cooperating", "arm_constraint", "wrench",
-                 "motion_space_is_identity", "has_wrench_request", "_payload")
+                 "arm_damping", "motion_space_is_identity", "has_wrench_request", "_payload")
 
     def __init__(self, sender: str, seq: int, cycle: int, send_time: float, xdot, motion_space,
                  log_correction: float = 0.0, wrench_request=None, cooperating: bool = True,
-                 arm_constraint: tuple | None = None, wrench=None) -> None:
+                 arm_constraint: tuple | None = None, wrench=None,
+                 arm_damping: tuple | None = None) -> None:
         put = object.__setattr__
         put(self, "sender", _check_name(sender))
         put(self, "seq", _check_u32("seq", seq))
@@ -201,15 +218,28 @@ class Datagram:
                                  f"got shape {np.shape(N)}")
             N = _as_shaped("arm_constraint N", N, (k, 6))
             c = _as_shaped("arm_constraint c", c, (k,))
-        k = N.shape[0]
-        payload = np.empty(_FLOATS + 7 * k)
+        S, d = _NO_ROWS, _NO_C
+        if arm_damping is not None:
+            try:
+                S, d = arm_damping
+            except (TypeError, ValueError):
+                raise ValueError("Datagram.arm_damping: expected None or a pair (S, d)") \
+                    from None
+            m = np.shape(S)[0] if np.ndim(S) == 2 else -1
+            if not 0 <= m <= MAX_DAMPING_ROWS:
+                raise ValueError(f"Datagram.arm_damping: S must have 0..{MAX_DAMPING_ROWS} rows "
+                                 f"of 6, got shape {np.shape(S)}")
+            S = _as_shaped("arm_damping S", S, (m, 6))
+            d = _as_shaped("arm_damping d", d, (m,))
+        k, m = N.shape[0], S.shape[0]
+        payload = np.empty(_FLOATS + 7 * (k + m))
         try:
             finite, any_xw = _fill_payload(payload, float(send_time), float(log_correction),
-                                           xdot, xw, H, w, N, c)
+                                           xdot, xw, H, w, N, c, S, d)
         except TypeError:  # e.g. an integer array: convert once and retry
             finite, any_xw = _fill_payload(payload, float(send_time), float(log_correction),
                                            *(np.ascontiguousarray(v, dtype=np.float64)
-                                             for v in (xdot, xw, H, w, N, c)))
+                                             for v in (xdot, xw, H, w, N, c, S, d)))
         if not finite:
             raise ValueError("Datagram: a field contains NaN or inf")
         payload.setflags(write=False)
@@ -225,7 +255,10 @@ class Datagram:
         put(self, "cooperating", bool(cooperating))
         put(self, "wrench", None if wrench is None else payload[50:56])
         put(self, "arm_constraint", None if not k else (
-            payload[56:56 + 6 * k].reshape(k, 6), payload[56 + 6 * k:]))
+            payload[56:56 + 6 * k].reshape(k, 6), payload[56 + 6 * k:56 + 7 * k]))
+        o = 56 + 7 * k
+        put(self, "arm_damping", None if arm_damping is None else (
+            payload[o:o + 6 * m].reshape(m, 6), payload[o + 6 * m:]))
 
     def __setattr__(self, name, value):
         raise AttributeError(f"Datagram is immutable: cannot set {name!r}")
@@ -236,7 +269,8 @@ class Datagram:
     def __reduce__(self):
         return (Datagram, (self.sender, self.seq, self.cycle, self.send_time, self.xdot,
                            self.motion_space, self.log_correction, self.wrench_request,
-                           self.cooperating, self.arm_constraint, self.wrench))
+                           self.cooperating, self.arm_constraint, self.wrench,
+                           self.arm_damping))
 
     @property
     def payload(self) -> np.ndarray:
@@ -245,15 +279,17 @@ class Datagram:
 
     # ------------------------------------------------------------------------- bytes
     def to_bytes(self) -> bytes:
-        """The version-1 byte layout (module docstring)."""
+        """The version-3 byte layout (module docstring)."""
         flags = (_FLAG_COOPERATING if self.cooperating else 0) | (
             _FLAG_IDENTITY if self.motion_space_is_identity else 0) | (
-            _FLAG_WRENCH if self.wrench is not None else 0)
-        arm = self.arm_constraint
+            _FLAG_WRENCH if self.wrench is not None else 0) | (
+            _FLAG_DAMPING if self.arm_damping is not None else 0)
+        arm, damp = self.arm_constraint, self.arm_damping
         k = 0 if arm is None else arm[0].shape[0]
+        m = 0 if damp is None else damp[0].shape[0]
         p = self._payload.astype("<f8", copy=False)
         return b"".join((_IDS.pack(MAGIC, VERSION, flags, self.sender.encode("ascii"),
-                                   self.seq, self.cycle), p[:_FLOATS].tobytes(), bytes((k,)),
+                                   self.seq, self.cycle), p[:_FLOATS].tobytes(), bytes((k, m)),
                          p[_FLOATS:].tobytes()))
 
     @classmethod
@@ -273,13 +309,18 @@ class Datagram:
             raise DatagramError("version", f"version {version}, this decoder reads {VERSION}")
         if flags & ~_KNOWN_FLAGS:
             raise DatagramError("malformed", f"unknown flag bits {flags:#04x}")
-        k = buf[_K_AT]
+        k, m = buf[_K_AT], buf[_K_AT + 1]
         if k > MAX_ROWS:
             raise DatagramError("malformed", f"{k} arm-constraint rows, at most {MAX_ROWS}")
-        want = HEADER + 56 * k
+        if m > MAX_DAMPING_ROWS:
+            raise DatagramError("malformed", f"{m} arm damping rows, at most {MAX_DAMPING_ROWS}")
+        if m and not flags & _FLAG_DAMPING:
+            raise DatagramError("malformed", f"{m} arm damping rows without the damping flag")
+        want = HEADER + 56 * (k + m)
         if size != want:
             raise DatagramError("truncated" if size < want else "malformed",
-                                f"{size} bytes, {want} for {k} arm-constraint rows")
+                                f"{size} bytes, {want} for {k} arm-constraint and {m} arm "
+                                f"damping rows")
         name = raw_name.rstrip(b"\0")
         if not name or b"\0" in name or not name.isascii():
             raise DatagramError("malformed", f"sender name {raw_name!r}")
@@ -288,17 +329,19 @@ class Datagram:
         identity = bool(np.array_equal(H, IDENTITY6))
         if bool(flags & _FLAG_IDENTITY) != identity:
             raise DatagramError("malformed", "the identity flag disagrees with H")
-        arm = None
+        arm = damp = None
+        tail = np.frombuffer(buf, dtype="<f8", offset=HEADER)
         if k:
-            tail = np.frombuffer(buf, dtype="<f8", offset=HEADER)
-            arm = (tail[:6 * k].reshape(k, 6), tail[6 * k:])
+            arm = (tail[:6 * k].reshape(k, 6), tail[6 * k:7 * k])
+        if flags & _FLAG_DAMPING:
+            damp = (tail[7 * k:7 * k + 6 * m].reshape(m, 6), tail[7 * k + 6 * m:])
         try:
             if not flags & _FLAG_WRENCH and f[50:56].any():
                 raise DatagramError("malformed", "a wrench without the wrench flag")
             return cls(name.decode("ascii"), seq, cycle, f[0], f[2:8],
                        IDENTITY6 if identity else H, f[1], f[8:14] if f[8:14].any() else None,
                        bool(flags & _FLAG_COOPERATING), arm,
-                       f[50:56] if flags & _FLAG_WRENCH else None)
+                       f[50:56] if flags & _FLAG_WRENCH else None, damp)
         except ValueError as exc:  # e.g. NaN in a field
             raise DatagramError("malformed", str(exc)) from None
 

@@ -25,6 +25,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from controllers.cooperation import _core
 from controllers.cooperation.agent import CooperativeAgent, JointHold, solve_alone
 from controllers.cooperation.channel import Channel
 from controllers.cooperation.config import DEFAULT_CONFIG, ControllerConfig
@@ -66,7 +67,9 @@ def agent_tpik(max_obstacles: int, config: ControllerConfig = DEFAULT_CONFIG
     c = config
     return CooperativeYouBotTPIK(max_obstacles, task_params=c.task_params,
                                  level_regularization=c.level_regularization, am=c.am,
-                                 tpik1=c.tpik1, tpik2=c.tpik2, vehicle_period=c.vehicle_period)
+                                 tpik1=c.tpik1, tpik2=c.tpik2, vehicle_period=c.vehicle_period,
+                                 tpik2_tool_level=_core.SHARED_DAMPING_TOOL_LEVEL
+                                 if c.shared_damping else None)
 
 
 class NoncoopAgent:

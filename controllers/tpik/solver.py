@@ -228,6 +228,19 @@ class TPIKSolver:
         self._limits = np.ones(n) if self.velocity_limits is None else self.velocity_limits
         self._flags[1] = int(self.velocity_limits is not None)
 
+    def set_level_regularization(self, level: int, lam: float, theta: float) -> None:
+        """Give level ``level`` (0: the highest) its own ``lam`` and ``theta`` (checked as the
+        constructor's ``level_lams``/``level_thetas``)."""
+        if int(level) != level or not 0 <= level < len(self.level_sizes):
+            raise ValueError(f"level: an index in [0, {len(self.level_sizes)}), got {level!r}")
+        level = int(level)
+        lam = _positive_finite(lam, f"level_lams[{level}]", True)
+        theta = _positive_finite(theta, f"level_thetas[{level}]", False)
+        self.level_lams = tuple(lam if k == level else v for k, v in enumerate(self.level_lams))
+        self.level_thetas = tuple(theta if k == level else v
+                                  for k, v in enumerate(self.level_thetas))
+        self._lams[level], self._thetas[level] = lam, theta
+
     def __repr__(self) -> str:
         return (f"TPIKSolver(n={self.n}, level_sizes={self.level_sizes}, lam={self.lam}, "
                 f"theta={self.theta}, eta={self.eta}, damping_level={self.damping_level}, "

@@ -50,6 +50,9 @@ class CooperativeYouBotTPIK:
             Algorithm 1 (:class:`controllers.tpik.SolverSettings`; None: its defaults).
         velocity_limits: None or the (8,) velocity budget of every solve.
         vehicle_period: Algorithm 1's multi-rate option (TPIK 1 every this many cycles).
+        tpik2_tool_level: None or ``(lam, theta)`` of TPIK 2's constrained-tool-velocity level
+            alone (the cooperative policy's shared damping: TPIK 2 then tracks the agreed twist
+            without the arm's own damping); None: ``tpik2``'s.
 
     A cycle: :meth:`observe` (the agent's parsed observation), then :meth:`solve_am` and/or
     :meth:`solve_ac`. ``state`` (:class:`controllers.youbot.YouBotState`) and ``hierarchy``
@@ -60,7 +63,8 @@ class CooperativeYouBotTPIK:
                  level_regularization: Mapping[str, Mapping] | None = None,
                  am: SolverSettings | None = None, tpik1: SolverSettings | None = None,
                  tpik2: SolverSettings | None = None, velocity_limits=None,
-                 vehicle_period: int = 1) -> None:
+                 vehicle_period: int = 1,
+                 tpik2_tool_level: tuple[float, float] | None = None) -> None:
         am, tpik1, tpik2 = (SolverSettings() if s is None else s for s in (am, tpik1, tpik2))
         self.max_obstacles = int(max_obstacles)
         self.kinematics = YouBotKinematics()
@@ -73,6 +77,10 @@ class CooperativeYouBotTPIK:
             self.hierarchy, "Ac", vehicle_columns=BASE_COLUMNS,
             tpik1={**tpik1.kwargs(), **limits}, tpik2={**tpik2.kwargs(), **limits},
             vehicle_period=vehicle_period)
+        if tpik2_tool_level is not None:
+            # TPIK 2's levels: the vehicle constrained velocity, then Ac's (this one first)
+            assert self.coordination.tpik2.level_sizes[1] == 6
+            self.coordination.tpik2.set_level_regularization(1, *tpik2_tool_level)
         self._tool_velocity = self.hierarchy.tasks["tool_velocity"]
         self._ctv = self.hierarchy.tasks[_CTV]
         self._ctv_rows = self.hierarchy.stack("Ac", top=3).level_rows(_CTV)
