@@ -477,6 +477,99 @@ def test_arm_agreement_compiled_paths_equal_the_svd():
 
 
 # ---------------------------------------------------------------------------------------------
+# shared damping (the arm agreement with the arms' regularization applied to the team twist)
+# ---------------------------------------------------------------------------------------------
+def weak_arm_jacobian(g: np.random.Generator, weakest: float) -> np.ndarray:
+    """A random 6 x 8 tool Jacobian whose arm columns have the smallest singular value
+    ``weakest`` (the others 0.5 to 2)."""
+    J = jacobian(g)
+    U, _ = np.linalg.qr(g.normal(size=(6, 5)))
+    V, _ = np.linalg.qr(g.normal(size=(5, 5)))
+    J[:, :5] = U @ np.diag([2.0, 1.4, 1.0, 0.5, weakest]) @ V.T
+    return J
+
+
+def literal_bell(s2: np.ndarray, lam: float, theta: float) -> np.ndarray:
+    return np.array([lam * 0.5 * (1 + np.cos(np.pi * x / theta)) if x < theta else 0.0
+                     for x in s2])
+
+
+@pytest.mark.parametrize("weakest", [0.011, 0.02, 0.05])
+def test_arm_damping_is_the_cost_that_the_regularized_arm_solve_minimizes(weakest):
+    """Independent reference: the regularized least-squares arm rates (the solver's bell on
+    the squared singular values) and the arm twist they give; the shared-damping cost must have
+    that twist as its minimizer over the arm's range."""
+    g = rng(40)
+    lam, theta = 1e-4, 1e-3
+    for _ in range(10):
+        J = weak_arm_jacobian(g, weakest)
+        Ja, Jb = J[:, :5], J[:, 5:]
+        v, r = g.standard_normal(3), g.standard_normal(6)
+        _, s, Vt = np.linalg.svd(Ja)
+        P = Vt.T @ np.diag(literal_bell(s * s, lam, theta)) @ Vt
+        qdot = np.linalg.solve(Ja.T @ Ja + P, Ja.T @ (r - Jb @ v))
+        achieved = Jb @ v + Ja @ qdot
+        S, d = coop.arm_damping(J, v, lam=lam, theta=theta)
+        assert S.shape == ((1, 6) if weakest ** 2 < theta else (0, 6))
+        # minimize ||x - r||^2 + ||S x - d||^2 over the twists the arm can produce, x = Jb v +
+        # Ja y: numpy's least squares on the stacked system
+        A = np.vstack([Ja, S @ Ja])
+        y = np.linalg.lstsq(A, np.concatenate([r - Jb @ v, d - S @ Jb @ v]), rcond=None)[0]
+        np.testing.assert_allclose(Jb @ v + Ja @ y, achieved, atol=1e-9)
+
+
+@pytest.mark.parametrize("n_agents", [2, 3, 4])
+def test_shared_damping_agreement_solves_its_kkt_system(n_agents):
+    g = rng(50 + n_agents)
+    for _ in range(10):
+        Js = [weak_arm_jacobian(g, 0.01 + 0.01 * i) for i in range(n_agents)]
+        vs = [g.standard_normal(3) for _ in range(n_agents)]
+        cons = [coop.arm_motion_constraint(J, v) for J, v in zip(Js, vs, strict=True)]
+        damp = [coop.arm_damping(J, v) for J, v in zip(Js, vs, strict=True)]
+        xt = g.standard_normal(6)
+        z = coop.agree_on_arm_motion(xt, cons, damping=damp)
+        # independent reference: the KKT system of min ||z - xt||^2 + sum ||S z - d||^2 s.t.
+        # N z = c, solved by numpy
+        N = np.vstack([n for n, _ in cons])
+        c = np.concatenate([c for _, c in cons])
+        M = np.eye(6) + sum(S.T @ S for S, _ in damp)
+        rhs = xt + sum(S.T @ d for S, d in damp)
+        K = np.block([[M, N.T], [N, np.zeros((n_agents, n_agents))]])
+        ref = np.linalg.solve(K, np.concatenate([rhs, c]))[:6]
+        np.testing.assert_allclose(z, ref, atol=1e-9)
+        np.testing.assert_allclose(N @ z, c, atol=1e-9)  # every arm can still produce it
+        # the arms' weak directions are asked for less than by the plain agreement
+        plain = coop.agree_on_arm_motion(xt, cons)
+        cost = sum(float(np.sum((S @ x - d) ** 2)) for S, d in damp for x in [z])
+        assert cost <= sum(float(np.sum((S @ plain - d) ** 2)) for S, d in damp) + 1e-12
+
+
+def test_shared_damping_without_weak_directions_is_the_plain_agreement():
+    g = rng(60)
+    Js = [weak_arm_jacobian(g, 0.5) for _ in range(3)]  # 0.25 > theta: no damping row
+    vs = [g.standard_normal(3) for _ in range(3)]
+    cons = [coop.arm_motion_constraint(J, v) for J, v in zip(Js, vs, strict=True)]
+    damp = [coop.arm_damping(J, v) for J, v in zip(Js, vs, strict=True)]
+    assert all(S.shape == (0, 6) for S, _ in damp)
+    xt = g.standard_normal(6)
+    np.testing.assert_allclose(coop.agree_on_arm_motion(xt, cons, damping=damp),
+                               coop.agree_on_arm_motion(xt, cons), atol=1e-12)
+
+
+def test_shared_damping_inputs_are_checked():
+    J = weak_arm_jacobian(rng(61), 0.01)
+    cons = [coop.arm_motion_constraint(J, np.zeros(3))]
+    with pytest.raises(ValueError, match="one .S_i, d_i. per constraint"):
+        coop.agree_on_arm_motion(np.zeros(6), cons, damping=[])
+    with pytest.raises(ValueError, match=r"damping\[0\]"):
+        coop.agree_on_arm_motion(np.zeros(6), cons, damping=[(np.ones((1, 5)), np.ones(1))])
+    with pytest.raises(ValueError, match="lam, theta"):
+        coop.arm_damping(J, np.zeros(3), theta=0.0)
+    with pytest.raises(ValueError, match="shared_damping: needs arm_agreement"):
+        coop.ControllerConfig(shared_damping=True, arm_agreement=False)
+
+
+# ---------------------------------------------------------------------------------------------
 # the compiled full-rank certificate of eq. 9 (the agent's per-cycle path)
 # ---------------------------------------------------------------------------------------------
 def jacobian_with_singular_values(g, s):

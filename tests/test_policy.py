@@ -473,3 +473,23 @@ def test_a_serializing_channel_changes_nothing():
     for (ya, _, _), (yb, _, _) in zip(a, b, strict=True):
         for k in ya:
             np.testing.assert_array_equal(ya[k], yb[k])
+
+
+def test_shared_damping_makes_every_arm_produce_the_same_twist():
+    """Each arm's own regularized solve damps its weak direction (and lets lower levels use
+    it): the arms then command different tool twists and the object is squeezed. With the
+    damping shared through the arm agreement, the commanded twists agree (docs/cooperation.md,
+    'Shared damping'); three robots on the tray, where it matters most."""
+    from controllers.cooperation import ControllerConfig
+
+    env = coop_env.parallel_env("obstacle", n_agents=3)
+    worst = {}
+    for shared in (False, True):
+        policy = ScriptedPolicy(env, config=ControllerConfig(shared_damping=shared))
+        steps = run(env, policy, 300)
+        worst[shared] = np.median([d.tool_velocity_mismatch for _, d, _ in steps[50:]])
+        forces = [max(i[a]["internal_force"] for a in i) for _, _, i in steps]
+        assert all(np.isfinite(forces))
+    # measured: 0.011 m/s against 3e-4 (what is left is where a base lags more than its arm
+    # can make up, and the least-squares residual of the constraints)
+    assert worst[True] < 0.1 * worst[False], worst
