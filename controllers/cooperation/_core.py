@@ -365,8 +365,18 @@ def bell(s2: np.ndarray, lam: float, theta: float) -> np.ndarray:
                     0.0)
 
 
-def arm_damping(J: np.ndarray, v: np.ndarray, lam: float, theta: float
-                ) -> tuple[np.ndarray, np.ndarray]:
+#: The joint-stop cost of the shared damping: a joint whose joint-limit activation ``a`` is
+#: above :data:`JOINT_STOP_ACTIVATION` (its last stretch before the mechanical stop) adds
+#: ``JOINT_STOP_COST beta^2 / (1.01 - a) qdot_j^2`` to its arm's cost, ``beta`` rising from 0
+#: to 1 over that stretch. TPIK 2's joint-limit level sits below the constrained tool velocity
+#: and has no room left once TPIK 2 tracks the agreed twist: without this the team can drive a
+#: joint into its stop (docs/results/shared_damping.md).
+JOINT_STOP_COST = 0.01
+JOINT_STOP_ACTIVATION = 0.5
+
+
+def arm_damping(J: np.ndarray, v: np.ndarray, lam: float, theta: float,
+                joint_activation: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(S, d)``: the cost the regularized solve of the arm alone puts on a tool twist ``x``,
     ``||S x - d||^2`` with ``d = S J_b v``.
 
@@ -375,17 +385,35 @@ def arm_damping(J: np.ndarray, v: np.ndarray, lam: float, theta: float
     ``V``) returns the arm twist ``a`` that minimizes ``||a - r||^2 + sum_j (p_j / s_j^2)
     (u_j^T a)^2``: one row ``sqrt(p_j) / s_j u_j^T`` per singular direction inside the band
     (k rows, 0 <= k <= 5; ``u_j`` the left singular vectors), applied to ``a = x - J_b v``.
+
+    ``joint_activation`` (5,): the joint-limit task's activations; joints near their stop add
+    the joint-stop cost (:data:`JOINT_STOP_COST`) on their rate ``qdot_j = e_j^T J_a^+ a``. The
+    cost is then ``a^T J_a^+T W J_a^+ a`` with ``W = V P V^T + diag(w)``, as five rows
+    ``W^(1/2) J_a^+``.
     """
-    U, s, _ = np.linalg.svd(J[:, :N_ARM_COLUMNS], full_matrices=False)
+    U, s, Vt = np.linalg.svd(J[:, :N_ARM_COLUMNS], full_matrices=False)
     s2 = s * s
+    Jb_v = J[:, N_ARM_COLUMNS:] @ v
+    w = None
+    if joint_activation is not None:
+        a = np.asarray(joint_activation, dtype=np.float64)
+        beta = np.clip((a - JOINT_STOP_ACTIVATION) / (1.0 - JOINT_STOP_ACTIVATION), 0.0, 1.0)
+        if beta.any():
+            w = JOINT_STOP_COST * beta * beta / (1.01 - a)
+    if w is not None:
+        W = (Vt.T * bell(s2, lam, theta)) @ Vt + np.diag(w)
+        ev, E = np.linalg.eigh(W)
+        # J_a^+ = V S^-1 U^T; a singular arm (s = 0) gets a very large but finite factor
+        S = ((E * np.sqrt(np.maximum(ev, 0.0))) @ E.T) @ ((Vt.T / np.maximum(s, 1e-12)) @ U.T)
+        return S, S @ Jb_v
     inside = s2 < theta
     if not inside.any():
         return np.zeros((0, 6)), np.zeros(0)
     # a singular arm (s = 0) gets a very large but finite weight: that direction is then
     # effectively a hard constraint of the agreement, as it is for the arm
-    w = np.sqrt(bell(s2[inside], lam, theta) / np.maximum(s2[inside], 1e-24))
-    S = (U[:, inside] * w).T.copy()
-    return S, S @ (J[:, N_ARM_COLUMNS:] @ v)
+    wr = np.sqrt(bell(s2[inside], lam, theta) / np.maximum(s2[inside], 1e-24))
+    S = (U[:, inside] * wr).T.copy()
+    return S, S @ Jb_v
 
 
 def agree_damped(x: np.ndarray, constraints: Sequence[tuple[np.ndarray, np.ndarray]],

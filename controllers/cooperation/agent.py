@@ -43,8 +43,8 @@ sensor (:mod:`~controllers.cooperation.monitor`), :meth:`act` returns zero veloc
 
 The robot's kinematic layer is injected (``tpik``): an object with ``observe(view)``,
 ``solve_am() -> ydot``, ``tool_jacobian``, ``solve_ac(xtilde, xtilde_arm=None) -> ydot``,
-``activations()``, ``joint_limit_margin()``, ``joints_at_limit(q)``, ``state.mu`` and
-``reset()``
+``activations()``, ``joint_limit_margin()``, ``joint_limit_activations()``,
+``joints_at_limit(q)``, ``state.mu`` and ``reset()``
 (:class:`controllers.youbot.CooperativeYouBotTPIK`).
 """
 
@@ -244,7 +244,8 @@ class CooperativeAgent:
             if n > 1e-9:  # a grasp at the object centre has no squeeze direction
                 xw[:3] += cfg.squeeze * d / n
         arm = _core.arm_constraint(J, view.base_vel) if cfg.arm_agreement else None
-        damping = _core.arm_damping(J, view.base_vel, cfg.tpik2.lam, cfg.tpik2.theta) \
+        damping = _core.arm_damping(J, view.base_vel, cfg.tpik2.lam, cfg.tpik2.theta,
+                                    self.tpik.joint_limit_activations()) \
             if cfg.shared_damping else None
         self._seq += 1
         self._cycle += 1

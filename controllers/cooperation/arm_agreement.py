@@ -56,8 +56,8 @@ def arm_motion_constraint(tool_jacobian, base_velocity, *, rtol: float = RANK_RT
     return _core.arm_constraint(J, v, rtol, fast)
 
 
-def arm_damping(tool_jacobian, base_velocity, *, lam: float = 1e-4, theta: float = 1e-3
-                ) -> tuple[np.ndarray, np.ndarray]:
+def arm_damping(tool_jacobian, base_velocity, *, lam: float = 1e-4, theta: float = 1e-3,
+                joint_activation=None) -> tuple[np.ndarray, np.ndarray]:
     """The cost this agent's arm puts on a tool twist ``x`` when solved alone (TPIK 2's
     regularization ``lam``, ``theta``; the defaults are the cooperative policy's): ``||S x -
     d||^2``.
@@ -66,13 +66,23 @@ def arm_damping(tool_jacobian, base_velocity, *, lam: float = 1e-4, theta: float
     ``||a - r||^2 + sum_j (p_j / s_j^2) (u_j^T a)^2`` (``s_j``, ``u_j``: the arm's singular
     values and left singular vectors, ``p_j`` the bell of ``s_j^2``): ``S`` has one row
     ``sqrt(p_j) / s_j u_j^T`` per direction inside the band (0 to 5 rows), ``d = S J_b v``.
+
+    ``joint_activation`` (5,) in [0, 1], optional: the joint-limit task's activations. A joint
+    in the last stretch before its stop adds a cost on its rate (the joint-stop cost,
+    ``controllers.cooperation._core.JOINT_STOP_COST``); the rows are then the five of
+    ``W^(1/2) J_a^+``.
     """
     J = as_array("tool_jacobian", tool_jacobian, (6, 8))
     v = as_array("base_velocity", base_velocity, (3,))
     lam, theta = float(lam), float(theta)
     if not (np.isfinite(lam) and lam >= 0.0 and np.isfinite(theta) and theta > 0.0):
         raise ValueError(f"lam, theta: need lam >= 0 and theta > 0 (finite), got {lam}, {theta}")
-    return _core.arm_damping(J, v, lam, theta)
+    a = None
+    if joint_activation is not None:
+        a = as_array("joint_activation", joint_activation, (5,))
+        if not ((a >= 0.0).all() and (a <= 1.0).all()):
+            raise ValueError(f"joint_activation: must lie in [0, 1], got {a}")
+    return _core.arm_damping(J, v, lam, theta, a)
 
 
 def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGREEMENT_RTOL,

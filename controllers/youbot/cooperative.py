@@ -177,6 +177,10 @@ class CooperativeYouBotTPIK:
         # max of a few Python floats: cheaper than three numpy reductions every cycle
         return am[0], max(ao.tolist(), default=0.0), max(aj.tolist())
 
+    def joint_limit_activations(self) -> np.ndarray:
+        """(5,) the joint-limit task's activations at the last update (a view: copy to keep)."""
+        return self._rows[2].activation
+
     def joints_at_limit(self, q: np.ndarray, margin: float = 0.02) -> np.ndarray:
         """(5,) bool: arm joints within ``margin`` [rad] of (or beyond) a limit of the
         joint-limit task (mechanical, or the driver's with ``limits="driver"``)."""
