@@ -518,6 +518,35 @@ def test_arm_damping_is_the_cost_that_the_regularized_arm_solve_minimizes(weakes
         np.testing.assert_allclose(Jb @ v + Ja @ y, achieved, atol=1e-9)
 
 
+def test_the_joint_stop_cost_weighs_the_joint_rate_that_a_twist_needs():
+    """Independent reference: the cost of a twist is the damped arm's cost plus the joint-stop
+    weight times the squared rate of that joint in the arm's exact solution."""
+    from controllers.cooperation._core import JOINT_STOP_ACTIVATION, JOINT_STOP_COST
+
+    g = rng(45)
+    lam, theta = 1e-4, 1e-3
+    J = weak_arm_jacobian(g, 0.011)
+    Ja, Jb = J[:, :5], J[:, 5:]
+    v = g.standard_normal(3)
+    act = np.array([0.0, 0.3, 0.95, 0.0, 0.7])  # joints 2 and 4 beyond the stretch's start
+    S, d = coop.arm_damping(J, v, lam=lam, theta=theta, joint_activation=act)
+    _, s, Vt = np.linalg.svd(Ja)
+    P = Vt.T @ np.diag(literal_bell(s * s, lam, theta)) @ Vt
+    beta = np.clip((act - JOINT_STOP_ACTIVATION) / (1 - JOINT_STOP_ACTIVATION), 0, 1)
+    w = JOINT_STOP_COST * beta ** 2 / (1.01 - act)
+    assert w[2] > w[4] > 0 and w[0] == w[1] == w[3] == 0
+    for _ in range(5):
+        qdot = g.standard_normal(5)
+        x = Jb @ v + Ja @ qdot  # a twist the arm produces with these rates
+        want = qdot @ P @ qdot + np.sum(w * qdot ** 2)
+        assert float(np.sum((S @ x - d) ** 2)) == pytest.approx(want, rel=1e-8)
+    # without a joint near its stop: the weak-direction rows alone
+    S0, _ = coop.arm_damping(J, v, lam=lam, theta=theta, joint_activation=np.full(5, 0.4))
+    assert S0.shape == (1, 6)
+    with pytest.raises(ValueError, match="joint_activation"):
+        coop.arm_damping(J, v, joint_activation=np.full(5, 1.5))
+
+
 @pytest.mark.parametrize("n_agents", [2, 3, 4])
 def test_shared_damping_agreement_solves_its_kkt_system(n_agents):
     g = rng(50 + n_agents)

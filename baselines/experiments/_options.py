@@ -14,7 +14,8 @@ from baselines.experiments.episode import load_named_config
 __all__ = ["CONFIG_HELP", "add_config_option", "add_episode_options", "load_controller_config"]
 
 CONFIG_HELP = ("controller parameters: a JSON file (controllers.cooperation.load_config) or a "
-               "profile name (tuned, smooth: baselines.experiments.episode.PROFILES)")
+               "profile name (tuned, smooth, shared_damping: "
+               "baselines.experiments.episode.PROFILES)")
 
 
 def add_episode_options(p: argparse.ArgumentParser, *, episodes_help: str, seed_help: str,

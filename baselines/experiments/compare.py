@@ -410,7 +410,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the hard distribution of coop-env tune: per held-out seed a sluggish "
                         "noisy base and a lossy delayed channel (baselines.tune.scenes)")
     add_config_option(p, "controller parameters of every policy: a JSON file (controllers."
-                         "cooperation.load_config) or a profile name (tuned, smooth)")
+                         "cooperation.load_config) or a profile name (tuned, smooth, "
+                         "shared_damping)")
     p.add_argument("--env-kwargs", type=json.loads, default={},
                    help="JSON dict of further CoopTransportEnv keyword arguments")
     p.add_argument("--n-resamples", type=int, default=10_000, help="bootstrap resamples")

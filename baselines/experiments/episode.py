@@ -27,7 +27,9 @@ POLICY_CHOICES = ("tpik", "equal", "leader-youbot_a", "leader-youbot_b", "noncoo
 
 #: named parameter profiles of ``--config`` and of the ``tuned`` policy spec
 PROFILES = {"tuned": Path(__file__).resolve().parents[1] / "pretrained" / "kcl_tuned.json",
-            "smooth": Path(__file__).resolve().parents[1] / "profiles" / "smooth.json"}
+            "smooth": Path(__file__).resolve().parents[1] / "profiles" / "smooth.json",
+            "shared_damping": Path(__file__).resolve().parents[1] / "profiles"
+            / "shared_damping.json"}
 
 
 def config_file(name: str) -> str:

@@ -321,9 +321,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default=None, metavar="FILE", help="write every cell here")
     p.add_argument("--plots", default=None, metavar="DIR", help="heat maps into this folder")
     p.add_argument("--markdown", default=None, metavar="FILE", help="the tables, as markdown")
-    add_config_option(p, "controller parameters of every cell: a profile name (tuned, smooth) "
-                         "or a JSON file (controllers.cooperation.load_config); the channel "
-                         "grids set the fusion rule per cell, the others run the consistent one")
+    add_config_option(p, "controller parameters of every cell: a profile name (tuned, smooth, "
+                         "shared_damping) or a JSON file (controllers.cooperation.load_config); "
+                         "the channel grids set the fusion rule per cell, the others run the "
+                         "consistent one")
     p.add_argument("--no-progress", action="store_true")
     return p
 
