@@ -42,7 +42,8 @@ sensor (:mod:`~controllers.cooperation.monitor`), :meth:`act` returns zero veloc
 :attr:`CooperativeAgent.record` says why.
 
 The robot's kinematic layer is injected (``tpik``): an object with ``observe(view)``,
-``solve_am() -> ydot``, ``tool_jacobian``, ``solve_ac(xtilde, xtilde_arm=None) -> ydot``,
+``solve_am() -> ydot``, ``tool_jacobian``, ``solve_ac(xtilde, xtilde_arm=None[,
+base_velocity]) -> ydot`` (the third argument only with ``config.base_lead``),
 ``activations()``, ``joint_limit_margin()``, ``joint_limit_activations()``,
 ``joints_at_limit(q)``, ``state.mu`` and ``reset()``
 (:class:`controllers.youbot.CooperativeYouBotTPIK`).
@@ -210,6 +211,7 @@ class CooperativeAgent:
         self.fault: str | None = None  # what the monitor saw, once it stopped the agent
         self.fault_time: float | None = None
         self._last_command = np.zeros(8)
+        self._v_arm = None  # the base velocity the arm compensates (send, for act)
         self.record: AgentRecord | None = None
         self.tpik.reset()
 
@@ -243,8 +245,12 @@ class CooperativeAgent:
             n = np.linalg.norm(d)
             if n > 1e-9:  # a grasp at the object centre has no squeeze direction
                 xw[:3] += cfg.squeeze * d / n
-        arm = _core.arm_constraint(J, view.base_vel) if cfg.arm_agreement else None
-        damping = _core.arm_damping(J, view.base_vel, cfg.tpik2.lam, cfg.tpik2.theta,
+        # the base velocity the arm compensates this cycle (config.base_lead)
+        v_arm = view.base_vel if cfg.base_lead == 0.0 else \
+            view.base_vel + cfg.base_lead * (self._last_command[5:] - view.base_vel)
+        self._v_arm = v_arm
+        arm = _core.arm_constraint(J, v_arm) if cfg.arm_agreement else None
+        damping = _core.arm_damping(J, v_arm, cfg.tpik2.lam, cfg.tpik2.theta,
                                     self.tpik.joint_limit_activations()) \
             if cfg.shared_damping else None
         self._seq += 1
@@ -297,6 +303,13 @@ class CooperativeAgent:
         team = [own if i == self.index else latest[a] for i, a in enumerate(self.team)]
         rec.fusion_age = max(0, own.cycle - min(dg.cycle for dg in team))
         return team, rec.view.xdot_ref
+
+    def _solve_ac(self, ref: np.ndarray, ref_arm: np.ndarray | None) -> np.ndarray:
+        """Algorithm 1 with action Ac; the arm against ``config.base_lead``'s base velocity
+        (the kinematic layer's own measured one when it is 0)."""
+        if self.config.base_lead == 0.0:
+            return self.tpik.solve_ac(ref, ref_arm)
+        return self.tpik.solve_ac(ref, ref_arm, self._v_arm)
 
     def act(self, obs, received: Iterable[Datagram] | Mapping[str, Datagram],
             now: float) -> np.ndarray:
@@ -362,9 +375,9 @@ class CooperativeAgent:
                 rec.xdot_arm = _core.agree_damped(step.xtilde, arms, damping)
             else:
                 rec.xdot_arm = _core.agree(step.xtilde, arms)
-            ydot = self.tpik.solve_ac(ref, ref + (rec.xdot_arm - step.xtilde))
+            ydot = self._solve_ac(ref, ref + (rec.xdot_arm - step.xtilde))
         else:
-            ydot = self.tpik.solve_ac(ref)
+            ydot = self._solve_ac(ref, None)
         rec.command = ydot
         self.record = rec
         cmd = self.hold(ydot, view.q)

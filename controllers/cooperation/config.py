@@ -50,6 +50,10 @@ class ControllerConfig:
             cooperative velocity against every arm's cost, and TPIK 2 tracks it without damping
             of its own (:data:`SHARED_DAMPING_TOOL_LEVEL`), so that every arm produces the same
             twist. Needs ``arm_agreement``. Off by default (``docs/cooperation.md``).
+        base_lead: Algorithm 1's arm (TPIK 2) and the arm constraint compensate the base
+            velocity ``v + base_lead (v1 - v)`` instead of the measured ``v`` (``v1``: the
+            base set-point the agent sent last cycle, which the base is catching up with while
+            the arm moves), in [0, 1]; 0 is the paper's Algorithm 1 (``docs/cooperation.md``).
         fusion: ``"consistent"``: fuse the newest control cycle held from every agent, so
             agents with the same data agree bitwise under delay and loss; ``"latest"``: the
             agent's own current datagram with each peer's latest, the paper's rule as stated
@@ -76,6 +80,7 @@ class ControllerConfig:
     timeout: float = 0.2
     arm_agreement: bool = True
     shared_damping: bool = False
+    base_lead: float = 0.0
     fusion: str = "consistent"
     squeeze: float = 0.0
     hold_gain: float = 0.0
@@ -106,6 +111,10 @@ class ControllerConfig:
             put(self, key, v)
         put(self, "arm_agreement", bool(self.arm_agreement))
         put(self, "shared_damping", bool(self.shared_damping))
+        lead = float(self.base_lead)
+        if not (math.isfinite(lead) and 0.0 <= lead <= 1.0):
+            raise ValueError(f"base_lead: must lie in [0, 1], got {self.base_lead!r}")
+        put(self, "base_lead", lead)
         if self.shared_damping and not self.arm_agreement:
             raise ValueError("shared_damping: needs arm_agreement (the damping is shared "
                              "through the arm agreement)")

@@ -136,13 +136,15 @@ class CooperativeYouBotTPIK:
         :meth:`observe`)."""
         return self.state.tool_jacobian
 
-    def solve_ac(self, xtilde: np.ndarray, xtilde_arm: np.ndarray | None = None) -> np.ndarray:
+    def solve_ac(self, xtilde: np.ndarray, xtilde_arm: np.ndarray | None = None,
+                 base_velocity: np.ndarray | None = None) -> np.ndarray:
         """Algorithm 2 line 12: Algorithm 1 with action Ac tracking ``xtilde`` (6, the world
         twist of the object frame); a fresh (8,) array ``[qdot2; v1]``.
 
         ``xtilde_arm`` (optional): the twist TPIK 2 (the arm against the measured base
         velocity) tracks instead, TPIK 1 (the base) still tracking ``xtilde`` (the cooperative
-        policy's arm agreement)."""
+        policy's arm agreement). ``base_velocity`` (optional): the base velocity TPIK 2
+        compensates instead of the measured one (the cooperative policy's ``base_lead``)."""
         h, st = self.hierarchy, self.state
         self._ctv.twist[:] = xtilde  # finite: the TPIK kernel rejects anything else
         h.update_task(_CTV, st)
@@ -153,7 +155,8 @@ class CooperativeYouBotTPIK:
             rows = self._ctv.update(st, self._scratch)
             arm_reference = stack.reference_rate.copy()
             arm_reference[self._ctv_rows] = rows.reference_rate
-        ydot = self.coordination.solve(stack, st.base_velocity, arm_reference).copy()
+        v = st.base_velocity if base_velocity is None else base_velocity
+        ydot = self.coordination.solve(stack, v, arm_reference).copy()
         # what the drivers take: the arm's rates (TPIK 2, against the measured base) and the
         # base set-point (TPIK 1) each scaled into their limits, directions kept
         over = float(np.max(np.abs(ydot[:N_ARM]) / JOINT_VELOCITY_LIMIT))
