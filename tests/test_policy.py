@@ -493,3 +493,34 @@ def test_shared_damping_makes_every_arm_produce_the_same_twist():
     # measured: 0.011 m/s against 3e-4 (what is left is where a base lags more than its arm
     # can make up, and the least-squares residual of the constraints)
     assert worst[True] < 0.1 * worst[False], worst
+
+
+@pytest.mark.parametrize("lead", [0.0, 0.5])
+def test_base_lead_is_the_base_velocity_the_arm_compensates(lead):
+    """``base_lead``: the arm constraint (and TPIK 2) use ``v + lead (v1_prev - v)``, the base
+    catching up with the set-point the agent sent in the previous cycle; 0 is Algorithm 1's
+    measured velocity."""
+    from controllers.cooperation import ControllerConfig
+
+    env = coop_env.parallel_env("obstacle")
+    policy = ScriptedPolicy(env, config=ControllerConfig(base_lead=lead))
+    obs, _ = env.reset(seed=0)
+    policy.reset(obs, seed=0)
+    prev = {a: np.zeros(8) for a in env.possible_agents}
+    checked = 0
+    for k in range(60):
+        act = policy.act(obs)
+        for ag in policy.cooperative_agents:
+            rec = ag.record
+            dg = ag.history[ag.name][max(ag.history[ag.name])]
+            v = rec.view.base_vel
+            N, c = dg.arm_constraint
+            want = N @ (rec.tool_jacobian[:, 5:] @ (v + lead * (prev[ag.name][5:] - v)))
+            if k > 10 and np.linalg.norm(prev[ag.name][5:] - v) > 1e-4:  # a base that lags
+                np.testing.assert_allclose(c, want, atol=1e-12)
+                checked += 1
+        prev = {a: np.array(u) for a, u in act.items()}
+        obs, *_ = env.step(act)
+    assert checked > 50
+    with pytest.raises(ValueError, match="base_lead"):
+        ControllerConfig(base_lead=1.5)

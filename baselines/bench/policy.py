@@ -22,6 +22,11 @@ single_thread()  # before numpy/numba load their thread pools
 import time  # noqa: E402
 
 from baselines._cli import ArgumentParser, check_ranges, one_line_errors  # noqa: E402
+from baselines.experiments._options import (  # noqa: E402
+    CONFIG_HELP,
+    add_config_option,
+    load_controller_config,
+)
 
 POLICIES = ("tpik", "equal", "noncoop", "centralized")
 #: The target of ``docs/architecture.md``: a full cycle of 2 agents at most 4x its physics.
@@ -84,6 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-pin", action="store_true", help="do not pin to one core")
     parser.add_argument("--no-arm-agreement", action="store_true",
                         help="the paper's Algorithm 2 as stated (default: the arm agreement)")
+    add_config_option(parser, CONFIG_HELP)
     args = parser.parse_args(argv)
     check_ranges(args, {"n_agents": (2, None, False), "cycles": (1, None, False),
                         "warmup": (0, None, False), "repeats": (1, None, False)})
@@ -102,7 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     # long episodes: the obstacle episode reaches its goal in ~20-40 s and is then reset
     env = coop_env.parallel_env(args.scenario, n_agents=args.n_agents, max_cycles=100_000)
     obs, _ = env.reset(seed=args.seed)
-    policy = ScriptedPolicy(env, args.policy, seed=args.seed,
+    config = load_controller_config(args.config) if args.config else None
+    policy = ScriptedPolicy(env, args.policy, seed=args.seed, config=config,
                             arm_agreement=False if args.no_arm_agreement else None)
     policy.reset(obs, seed=args.seed)
     scratch = mujoco.MjData(env.unwrapped.model)
@@ -123,7 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     lo, hi = ((r[0] + r[1]) / r[2] for r in (rows[0], rows[-1]))
     agreement = "off" if args.no_arm_agreement else "on"
     print(f"scenario={args.scenario} policy={args.policy} n_agents={args.n_agents} "
-          f"arm_agreement={agreement} control {hz:g} Hz, {args.repeats} x {n} timed cycles "
+          f"arm_agreement={agreement} config={args.config or 'defaults'} control {hz:g} Hz, "
+          f"{args.repeats} x {n} timed cycles "
           f"after {args.warmup} warm-up (startup + JIT + warm-up {startup:.1f} s), single "
           f"thread, {pin}")
     print(f"raw physics (mj_step x{env.unwrapped.n_substeps}, same model, same states): "
