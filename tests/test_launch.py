@@ -73,9 +73,9 @@ def assert_nothing_left(data: dict) -> None:
 
 
 def assert_same_run(data: dict, tmp_path, scenario: str, n: int, cycles: int,
-                    env_kwargs: dict | None = None) -> None:
+                    env_kwargs: dict | None = None, policy_kwargs: dict | None = None) -> None:
     ref = evaluate(scenario, "tpik", 1, 0, n_agents=n, max_cycles=cycles, record_trace=True,
-                   progress=False, env_kwargs=env_kwargs)
+                   progress=False, env_kwargs=env_kwargs, policy_kwargs=policy_kwargs)
     assert data["episodes"] == ref["episodes"]
     assert data["summary"] == ref["summary"]
     trace = np.load(tmp_path / "trace.npz")
@@ -99,6 +99,19 @@ def test_lockstep_launch_is_the_in_process_run_bit_for_bit(tmp_path, scenario, n
         assert link["sent"] == link["accepted"] == cycles
     for a in la["agents"].values():
         assert not any(a["dropped"].values()) and a["deadline_misses"] == 0
+
+
+def test_shared_damping_over_the_wire_is_the_in_process_run_bit_for_bit(tmp_path):
+    """``--config shared_damping``: the arm damping rows travel in every datagram (version 3)
+    and the three agents, one process each, agree exactly as they do in one process."""
+    from baselines.experiments.episode import load_named_config
+
+    cycles = 150
+    code, data = launch(tmp_path, "--n-agents", "3", "--config", "shared_damping",
+                        "--max-cycles", str(cycles))
+    assert code == EXIT_OK and data["launch"]["status"] == "completed"
+    assert_same_run(data, tmp_path, "obstacle", 3, cycles,
+                    policy_kwargs={"config": load_named_config("shared_damping")})
 
 
 def test_driver_limits_reach_the_simulators_env_and_every_agent(tmp_path):
