@@ -69,11 +69,12 @@ def test_bench_policy_prints_figures(capsys):
     from baselines.bench import main
 
     for extra in ([], ["--no-arm-agreement"]):
-        assert main(["policy", "--cycles", "20", "--warmup", "5", "--repeats", "2", "--no-pin",
+        assert main(["policy", "--cycles", "20", "--warmup", "10", "--repeats", "3", "--no-pin",
                      *extra]) == 0
         text = capsys.readouterr().out
         assert "raw physics" in text and "real-time factor" in text and "policy.act" in text
-        # the ratio to the same run's raw physics is printed and is a sane number
+        # the ratio to the same run's raw physics is printed and is a sane number (the median
+        # of three repeats: one repeat of 20 cycles can catch a pause of the shared machine)
         line = next(ln for ln in text.splitlines() if ln.startswith("full cycle"))
         ratio = float(line.split("=", 1)[1].split("x raw physics")[0])
         assert 1.0 < ratio < 100.0
