@@ -154,6 +154,25 @@ def _as_shaped(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     return a
 
 
+def _row_pair(field: str, names: tuple[str, str], value, fewest: int, most: int
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """``(A (k, 6), b (k,))`` of a rows field (``arm_constraint``, ``arm_damping``), ``fewest
+    <= k <= most``; None gives no rows."""
+    if value is None:
+        return _NO_ROWS, _NO_C
+    try:
+        A, b = value
+    except (TypeError, ValueError):
+        raise ValueError(f"Datagram.{field}: expected None or a pair ({names[0]}, {names[1]})") \
+            from None
+    k = np.shape(A)[0] if np.ndim(A) == 2 else -1
+    if not fewest <= k <= most:
+        raise ValueError(f"Datagram.{field}: {names[0]} must have {fewest}..{most} rows of 6, "
+                         f"got shape {np.shape(A)}")
+    return (_as_shaped(f"{field} {names[0]}", A, (k, 6)),
+            _as_shaped(f"{field} {names[1]}", b, (k,)))
+
+
 _VALID_NAMES: set[str] = set()  # sender names already checked (a team has a few)
 
 
@@ -205,32 +224,8 @@ class Datagram:
         xw = _ZEROS6 if wrench_request is None else _as_shaped("wrench_request",
                                                                 wrench_request, (6,))
         w = _ZEROS6 if wrench is None else _as_shaped("wrench", wrench, (6,))
-        N, c = _NO_ROWS, _NO_C
-        if arm_constraint is not None:
-            try:
-                N, c = arm_constraint
-            except (TypeError, ValueError):
-                raise ValueError("Datagram.arm_constraint: expected None or a pair (N, c)") \
-                    from None
-            k = np.shape(N)[0] if np.ndim(N) == 2 else -1
-            if not 1 <= k <= MAX_ROWS:
-                raise ValueError(f"Datagram.arm_constraint: N must have 1..{MAX_ROWS} rows of 6, "
-                                 f"got shape {np.shape(N)}")
-            N = _as_shaped("arm_constraint N", N, (k, 6))
-            c = _as_shaped("arm_constraint c", c, (k,))
-        S, d = _NO_ROWS, _NO_C
-        if arm_damping is not None:
-            try:
-                S, d = arm_damping
-            except (TypeError, ValueError):
-                raise ValueError("Datagram.arm_damping: expected None or a pair (S, d)") \
-                    from None
-            m = np.shape(S)[0] if np.ndim(S) == 2 else -1
-            if not 0 <= m <= MAX_DAMPING_ROWS:
-                raise ValueError(f"Datagram.arm_damping: S must have 0..{MAX_DAMPING_ROWS} rows "
-                                 f"of 6, got shape {np.shape(S)}")
-            S = _as_shaped("arm_damping S", S, (m, 6))
-            d = _as_shaped("arm_damping d", d, (m,))
+        N, c = _row_pair("arm_constraint", ("N", "c"), arm_constraint, 1, MAX_ROWS)
+        S, d = _row_pair("arm_damping", ("S", "d"), arm_damping, 0, MAX_DAMPING_ROWS)
         k, m = N.shape[0], S.shape[0]
         payload = np.empty(_FLOATS + 7 * (k + m))
         try:
