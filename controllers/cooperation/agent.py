@@ -369,7 +369,10 @@ class CooperativeAgent:
         arms = [dg.arm_constraint for dg in team]
         if self.config.arm_agreement and all(arm is not None for arm in arms):
             # the same correction in every agent (same data, same order): eq. 7 holds for the
-            # twists the arms command against their bases' measured velocities
+            # twists the arms command against their bases' velocities (measured, or with
+            # config.base_lead the expected ones). Shared damping needs every agent's rows; a
+            # team configured differently (a peer without them) falls back to the plain
+            # agreement
             damping = [dg.arm_damping for dg in team]
             if self.config.shared_damping and all(d is not None for d in damping):
                 rec.xdot_arm = _core.agree_damped(step.xtilde, arms, damping)

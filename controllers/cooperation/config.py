@@ -48,8 +48,9 @@ class ControllerConfig:
             ``damping``): every agent sends the cost its arm's regularized solve (``tpik2``'s
             lam and theta) puts on tool twists, the agreed twist is the one that trades the
             cooperative velocity against every arm's cost, and TPIK 2 tracks it without damping
-            of its own (:data:`SHARED_DAMPING_TOOL_LEVEL`), so that every arm produces the same
-            twist. Needs ``arm_agreement``. Off by default (``docs/cooperation.md``).
+            of its own (:data:`~controllers.cooperation.arm_agreement.SHARED_DAMPING_TOOL_LEVEL`),
+            so that every arm produces the same twist. Needs ``arm_agreement``. Off by default
+            (``docs/cooperation.md``).
         base_lead: Algorithm 1's arm (TPIK 2) and the arm constraint compensate the base
             velocity ``v + base_lead (v1 - v)`` instead of the measured ``v`` (``v1``: the
             base set-point the agent sent last cycle, which the base is catching up with while
