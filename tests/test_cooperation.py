@@ -573,6 +573,30 @@ def test_shared_damping_agreement_solves_its_kkt_system(n_agents):
         assert cost <= sum(float(np.sum((S @ plain - d) ** 2)) for S, d in damp) + 1e-12
 
 
+def test_shared_damping_compiled_paths_equal_numpys():
+    """The compiled kernels against the numpy references: the same cost (rows may differ in
+    order and sign), the same agreed twist; with and without joints near their stops."""
+    g = rng(70)
+    for trial in range(40):
+        n_agents = 2 + trial % 3
+        Js = [weak_arm_jacobian(g, float(g.uniform(0.003, 0.05))) for _ in range(n_agents)]
+        vs = [g.standard_normal(3) for _ in range(n_agents)]
+        acts = [None if trial % 2 else g.uniform(0, 1, 5) for _ in range(n_agents)]
+        damp, ref = [], []
+        for J, v, a in zip(Js, vs, acts, strict=True):
+            S, d = coop.arm_damping(J, v, joint_activation=a)
+            Sr, dr = coop.arm_damping(J, v, joint_activation=a, fast=False)
+            np.testing.assert_allclose(S.T @ S, Sr.T @ Sr, rtol=1e-7, atol=1e-9)
+            np.testing.assert_allclose(S.T @ d, Sr.T @ dr, rtol=1e-7, atol=1e-9)
+            damp.append((S, d))
+            ref.append((Sr, dr))
+        cons = [coop.arm_motion_constraint(J, v) for J, v in zip(Js, vs, strict=True)]
+        xt = g.standard_normal(6)
+        np.testing.assert_allclose(coop.agree_on_arm_motion(xt, cons, damping=damp),
+                                   coop.agree_on_arm_motion(xt, cons, damping=ref, fast=False),
+                                   rtol=1e-7, atol=1e-9)
+
+
 def test_shared_damping_without_weak_directions_is_the_plain_agreement():
     g = rng(60)
     Js = [weak_arm_jacobian(g, 0.5) for _ in range(3)]  # 0.25 > theta: no damping row

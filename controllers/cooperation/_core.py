@@ -18,13 +18,14 @@ singularity to an arbitrary place.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
-from controllers._linalg import chol, chol_solve, gram
+from controllers._linalg import chol, chol_solve, gram, jacobi, tridiag_qr
 
 #: Relative rank tolerance of every SVD-based pseudo-inverse of the cooperation.
 RANK_RTOL = 1e-9
@@ -376,7 +377,140 @@ JOINT_STOP_ACTIVATION = 0.5
 
 
 def arm_damping(J: np.ndarray, v: np.ndarray, lam: float, theta: float,
-                joint_activation: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                joint_activation: np.ndarray | None = None, fast: bool = True
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`arm_damping_reference` through a compiled kernel (``fast``, the default; the
+    reference when the kernel declines: an arm singular to working precision). The rows are
+    those of the reference up to their order and signs: the cost ``S^T S``, ``S^T d`` is the
+    same."""
+    if fast:
+        S = np.empty((N_ARM_COLUMNS, 6))
+        d = np.empty(N_ARM_COLUMNS)
+        use = joint_activation is not None
+        a = joint_activation if use else _NO_ACTIVATION
+        m = _arm_damping(J, v, float(lam), float(theta), a, use, JOINT_STOP_COST,
+                         JOINT_STOP_ACTIVATION, S, d)
+        if m >= 0:
+            return S[:m].copy(), d[:m].copy()
+    return arm_damping_reference(J, v, lam, theta, joint_activation)
+
+
+_NO_ACTIVATION = np.zeros(N_ARM_COLUMNS)
+
+
+@njit(cache=True)
+def _sym_eig(A, k, w, V, T, hv):
+    """``A = V diag(w) V^T`` of the symmetric k x k ``A`` (kept): QR steps, Jacobi if they do
+    not converge."""
+    for i in range(k):
+        for j in range(k):
+            T[i, j] = A[i, j]
+    if not tridiag_qr(T, k, w, V, hv):
+        for i in range(k):
+            for j in range(k):
+                T[i, j] = A[i, j]
+        jacobi(T, k, w, V)
+
+
+@njit(cache=True)
+def _arm_damping(J, v, lam, theta, a, use_a, stop_cost, stop_act, S, d):
+    """Compiled :func:`arm_damping_reference`: writes the rows into ``S`` (5, 6) and ``d`` (5,),
+    returns their number, or -1 (declined: an arm direction with s^2 below 1e-20)."""
+    n = 5
+    G = np.empty((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            acc = 0.0
+            for r in range(6):
+                acc += J[r, i] * J[r, j]
+            G[i, j] = acc
+            G[j, i] = acc
+    w = np.empty(n)
+    V = np.empty((n, n))
+    T = np.empty((n, n))
+    hv = np.empty(n)
+    _sym_eig(G, n, w, V, T, hv)
+    p = np.zeros(n)
+    for j in range(n):
+        if w[j] < 1e-20:
+            return -1
+        if w[j] < theta:
+            p[j] = lam * 0.5 * (1.0 + math.cos(math.pi * w[j] / theta))
+    jb = np.zeros(6)  # J_b v
+    for r in range(6):
+        acc = 0.0
+        for c in range(3):
+            acc += J[r, n + c] * v[c]
+        jb[r] = acc
+    wj = np.zeros(n)
+    any_stop = False
+    if use_a:
+        for j in range(n):
+            beta = (a[j] - stop_act) / (1.0 - stop_act)
+            if beta > 0.0:
+                beta = min(beta, 1.0)
+                wj[j] = stop_cost * beta * beta / (1.01 - a[j])
+                any_stop = True
+    if not any_stop:
+        m = 0
+        for j in range(n):
+            if w[j] < theta:
+                # the row sqrt(p / s^2) u^T with u = J_a v_j / s
+                f = math.sqrt(p[j]) / w[j]
+                for r in range(6):
+                    acc = 0.0
+                    for c in range(n):
+                        acc += J[r, c] * V[c, j]
+                    S[m, r] = f * acc
+                m += 1
+    else:
+        # W = V diag(p) V^T + diag(wj); S = W^(1/2) J_a^+, J_a^+ = V diag(1/s^2) V^T J_a^T
+        W = np.empty((n, n))
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for q in range(n):
+                    acc += V[i, q] * p[q] * V[j, q]
+                W[i, j] = acc
+            W[i, i] += wj[i]
+        om = np.empty(n)
+        E = np.empty((n, n))
+        _sym_eig(W, n, om, E, T, hv)
+        R = np.empty((n, n))  # W^(1/2) V diag(1/s^2)
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for q in range(n):
+                    acc += E[i, q] * math.sqrt(max(om[q], 0.0)) * E[j, q]
+                R[i, j] = acc  # W^(1/2)
+        RV = np.empty((n, n))
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for q in range(n):
+                    acc += R[i, q] * V[q, j]
+                RV[i, j] = acc / w[j]
+        for i in range(n):  # S = RV V^T J_a^T
+            for r in range(6):
+                acc = 0.0
+                for j in range(n):
+                    vj = 0.0
+                    for c in range(n):
+                        vj += V[c, j] * J[r, c]
+                    acc += RV[i, j] * vj
+                S[i, r] = acc
+        m = n
+    for i in range(m):
+        acc = 0.0
+        for r in range(6):
+            acc += S[i, r] * jb[r]
+        d[i] = acc
+    return m
+
+
+def arm_damping_reference(J: np.ndarray, v: np.ndarray, lam: float, theta: float,
+                          joint_activation: np.ndarray | None = None
+                          ) -> tuple[np.ndarray, np.ndarray]:
     """``(S, d)``: the cost the regularized solve of the arm alone puts on a tool twist ``x``,
     ``||S x - d||^2`` with ``d = S J_b v``.
 
@@ -418,7 +552,77 @@ def arm_damping(J: np.ndarray, v: np.ndarray, lam: float, theta: float,
 
 def agree_damped(x: np.ndarray, constraints: Sequence[tuple[np.ndarray, np.ndarray]],
                  damping: Sequence[tuple[np.ndarray, np.ndarray]],
-                 rtol: float = ARM_AGREEMENT_RTOL) -> np.ndarray:
+                 rtol: float = ARM_AGREEMENT_RTOL, fast: bool = True) -> np.ndarray:
+    """:func:`agree_damped_reference` through a compiled Cholesky solve when it certifies that
+    the pseudo-inverse truncates nothing (``fast``), the reference otherwise."""
+    if fast:
+        N = np.concatenate([N_i for N_i, _ in constraints])
+        c = np.concatenate([c_i for _, c_i in constraints])
+        if N.shape[0] <= 6:
+            S = np.concatenate([S_i for S_i, _ in damping]) if damping else np.zeros((0, 6))
+            d = np.concatenate([d_i for _, d_i in damping]) if damping else np.zeros(0)
+            out = np.empty(6)
+            if _agree_damped(x, np.ascontiguousarray(N), np.ascontiguousarray(c),
+                             np.ascontiguousarray(S), np.ascontiguousarray(d), float(rtol), out):
+                return out
+    return agree_damped_reference(x, constraints, damping, rtol)
+
+
+@njit(cache=True)
+def _agree_damped(x, N, c, S, d, rtol, out):
+    """Compiled :func:`agree_damped_reference` when ``lambda_min(N M^-1 N^T) > rtol^2
+    trace`` (no singular value truncated); False (out untouched) otherwise."""
+    M = np.zeros((6, 6))
+    r = np.empty((6, 1))
+    for i in range(6):
+        M[i, i] = 1.0
+        r[i, 0] = x[i]
+    for q in range(S.shape[0]):
+        for i in range(6):
+            r[i, 0] += S[q, i] * d[q]
+            for j in range(6):
+                M[i, j] += S[q, i] * S[q, j]
+    L = np.empty((6, 6))
+    if not chol(M, 6, 0.0, L):
+        return False
+    chol_solve(L, 6, r, 1)  # z0
+    k = N.shape[0]
+    B = np.empty((6, k))  # M^-1 N^T
+    for i in range(6):
+        for j in range(k):
+            B[i, j] = N[j, i]
+    chol_solve(L, 6, B, k)
+    K = np.empty((k, k))
+    tr = 0.0
+    for i in range(k):
+        for j in range(k):
+            acc = 0.0
+            for q in range(6):
+                acc += N[i, q] * B[q, j]
+            K[i, j] = acc
+        tr += K[i, i]
+    LK = np.empty((k, k))
+    if not (tr > 0.0 and chol(K, k, rtol * rtol * tr, LK)):
+        return False
+    chol(K, k, 0.0, LK)
+    lam = np.empty((k, 1))
+    for i in range(k):
+        acc = c[i]
+        for q in range(6):
+            acc -= N[i, q] * r[q, 0]
+        lam[i, 0] = acc
+    chol_solve(LK, k, lam, 1)
+    for i in range(6):
+        acc = r[i, 0]
+        for j in range(k):
+            acc += B[i, j] * lam[j, 0]
+        out[i] = acc
+    return True
+
+
+def agree_damped_reference(x: np.ndarray, constraints: Sequence[tuple[np.ndarray, np.ndarray]],
+                           damping: Sequence[tuple[np.ndarray, np.ndarray]],
+                           rtol: float = ARM_AGREEMENT_RTOL) -> np.ndarray:
     """The arm agreement with the arms' damping shared (:func:`arm_damping`): the twist ``z``
     that minimizes ``||z - x||^2 + sum_i ||S_i z - d_i||^2`` subject to every ``N_i z = c_i``
     (in least squares, rank tolerance ``rtol``, when the stacked constraints cannot all hold).

@@ -57,7 +57,7 @@ def arm_motion_constraint(tool_jacobian, base_velocity, *, rtol: float = RANK_RT
 
 
 def arm_damping(tool_jacobian, base_velocity, *, lam: float = 1e-4, theta: float = 1e-3,
-                joint_activation=None) -> tuple[np.ndarray, np.ndarray]:
+                joint_activation=None, fast: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """The cost this agent's arm puts on a tool twist ``x`` when solved alone (TPIK 2's
     regularization ``lam``, ``theta``; the defaults are the cooperative policy's): ``||S x -
     d||^2``.
@@ -71,6 +71,9 @@ def arm_damping(tool_jacobian, base_velocity, *, lam: float = 1e-4, theta: float
     in the last stretch before its stop adds a cost on its rate (the joint-stop cost,
     ``controllers.cooperation._core.JOINT_STOP_COST``); the rows are then the five of
     ``W^(1/2) J_a^+``.
+
+    ``fast`` (default): a compiled kernel (its rows may differ from the SVD's in order and
+    sign; the cost is the same); ``fast=False``: numpy's SVD.
     """
     J = as_array("tool_jacobian", tool_jacobian, (6, 8))
     v = as_array("base_velocity", base_velocity, (3,))
@@ -82,7 +85,7 @@ def arm_damping(tool_jacobian, base_velocity, *, lam: float = 1e-4, theta: float
         a = as_array("joint_activation", joint_activation, (5,))
         if not ((a >= 0.0).all() and (a <= 1.0).all()):
             raise ValueError(f"joint_activation: must lie in [0, 1], got {a}")
-    return _core.arm_damping(J, v, lam, theta, a)
+    return _core.arm_damping(J, v, lam, theta, a, fast)
 
 
 def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGREEMENT_RTOL,
@@ -132,4 +135,4 @@ def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGRE
             continue
         S_i = as_array(f"damping[{i}][0]", S_i, (None, 6))
         rows.append((S_i, as_array(f"damping[{i}][1]", d_i, (S_i.shape[0],))))
-    return _core.agree_damped(x, checked, rows, rtol)
+    return _core.agree_damped(x, checked, rows, rtol, fast)
