@@ -241,15 +241,7 @@ def f_apply(M, k, B, c, lam, theta, L, E, V, w, T, hv):
         chol(M, k, 0.0, L)
         chol_solve(L, k, B, c)
         return 0
-    for i in range(k):
-        for j in range(k):
-            E[i, j] = M[i, j]
-    if not tridiag_qr(E, k, w, V, hv):
-        # never seen in practice; Jacobi always converges (more slowly)
-        for i in range(k):
-            for j in range(k):
-                E[i, j] = M[i, j]
-        jacobi(E, k, w, V)
+    sym_eig(M, k, w, V, E, hv)
     for i in range(k):
         s = abs(w[i])  # singular value of the symmetric M
         if s <= SINGULAR_VALUE_CUTOFF:
@@ -274,6 +266,21 @@ def f_apply(M, k, B, c, lam, theta, L, E, V, w, T, hv):
                 t += V[r, i] * T[i, col]
             B[r, col] = t
     return 1
+
+
+@nb.njit(cache=True)
+def sym_eig(A, k, w, V, T, hv):
+    """``A = V diag(w) V^T`` of the symmetric k x k ``A`` (kept; ``T`` k x k and ``hv`` (k,) are
+    workspace): :func:`tridiag_qr` on a copy, :func:`jacobi` on a fresh one if the QR steps do
+    not converge (never seen in practice; Jacobi always converges, more slowly)."""
+    for i in range(k):
+        for j in range(k):
+            T[i, j] = A[i, j]
+    if not tridiag_qr(T, k, w, V, hv):
+        for i in range(k):
+            for j in range(k):
+                T[i, j] = A[i, j]
+        jacobi(T, k, w, V)
 
 
 @nb.njit(cache=True)

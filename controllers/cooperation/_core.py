@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from controllers._linalg import chol, chol_solve, gram, jacobi, tridiag_qr
+from controllers._linalg import chol, chol_solve, gram, sym_eig
 
 #: Relative rank tolerance of every SVD-based pseudo-inverse of the cooperation.
 RANK_RTOL = 1e-9
@@ -315,6 +315,19 @@ def arm_constraint(J: np.ndarray, v: np.ndarray, rtol: float = RANK_RTOL,
 
 
 @njit(cache=True)
+def _certified_solve(G, m, tr, rtol, b):
+    """``b <- G^-1 b`` for the symmetric m x m ``G`` (trace ``tr``) when ``lambda_min(G) >
+    rtol^2 tr`` (no singular value below ``rtol s_max``: the pseudo-inverse truncates nothing);
+    False (b untouched) otherwise."""
+    L = np.empty((m, m))
+    if not (tr > 0.0 and chol(G, m, rtol * rtol * tr, L)):
+        return False
+    chol(G, m, 0.0, L)
+    chol_solve(L, m, b, 1)
+    return True
+
+
+@njit(cache=True)
 def _agree(x, N, c, rtol, out):
     """``out = x + N^T (N N^T)^-1 (c - N x)`` when ``lambda_min(N N^T) > rtol^2 trace`` (then
     no singular value of N is below ``rtol s_max`` and this is the pseudo-inverse solution).
@@ -322,17 +335,14 @@ def _agree(x, N, c, rtol, out):
     m = N.shape[0]
     G = np.empty((m, m))
     tr = gram(N, G)
-    L = np.empty((m, m))
-    if not (tr > 0.0 and chol(G, m, rtol * rtol * tr, L)):
-        return False
-    chol(G, m, 0.0, L)
     lam = np.empty((m, 1))
     for i in range(m):
         acc = c[i]
         for k in range(6):
             acc -= N[i, k] * x[k]
         lam[i, 0] = acc
-    chol_solve(L, m, lam, 1)
+    if not _certified_solve(G, m, tr, rtol, lam):
+        return False
     for k in range(6):
         acc = x[k]
         for i in range(m):
@@ -399,20 +409,6 @@ _NO_ACTIVATION = np.zeros(N_ARM_COLUMNS)
 
 
 @njit(cache=True)
-def _sym_eig(A, k, w, V, T, hv):
-    """``A = V diag(w) V^T`` of the symmetric k x k ``A`` (kept): QR steps, Jacobi if they do
-    not converge."""
-    for i in range(k):
-        for j in range(k):
-            T[i, j] = A[i, j]
-    if not tridiag_qr(T, k, w, V, hv):
-        for i in range(k):
-            for j in range(k):
-                T[i, j] = A[i, j]
-        jacobi(T, k, w, V)
-
-
-@njit(cache=True)
 def _arm_damping(J, v, lam, theta, a, use_a, stop_cost, stop_act, S, d):
     """Compiled :func:`arm_damping_reference`: writes the rows into ``S`` (5, 6) and ``d`` (5,),
     returns their number, or -1 (declined: an arm direction with s^2 below 1e-20)."""
@@ -429,7 +425,7 @@ def _arm_damping(J, v, lam, theta, a, use_a, stop_cost, stop_act, S, d):
     V = np.empty((n, n))
     T = np.empty((n, n))
     hv = np.empty(n)
-    _sym_eig(G, n, w, V, T, hv)
+    sym_eig(G, n, w, V, T, hv)
     p = np.zeros(n)
     for j in range(n):
         if w[j] < 1e-20:
@@ -475,7 +471,7 @@ def _arm_damping(J, v, lam, theta, a, use_a, stop_cost, stop_act, S, d):
             W[i, i] += wj[i]
         om = np.empty(n)
         E = np.empty((n, n))
-        _sym_eig(W, n, om, E, T, hv)
+        sym_eig(W, n, om, E, T, hv)
         R = np.empty((n, n))  # W^(1/2) V diag(1/s^2)
         for i in range(n):
             for j in range(n):
@@ -601,17 +597,14 @@ def _agree_damped(x, N, c, S, d, rtol, out):
                 acc += N[i, q] * B[q, j]
             K[i, j] = acc
         tr += K[i, i]
-    LK = np.empty((k, k))
-    if not (tr > 0.0 and chol(K, k, rtol * rtol * tr, LK)):
-        return False
-    chol(K, k, 0.0, LK)
     lam = np.empty((k, 1))
     for i in range(k):
         acc = c[i]
         for q in range(6):
             acc -= N[i, q] * r[q, 0]
         lam[i, 0] = acc
-    chol_solve(LK, k, lam, 1)
+    if not _certified_solve(K, k, tr, rtol, lam):
+        return False
     for i in range(6):
         acc = r[i, 0]
         for j in range(k):
