@@ -26,6 +26,7 @@ import numpy as np
 from numba import njit
 
 from controllers._linalg import chol, chol_solve, gram, sym_eig
+from controllers.tpik.reference import bell
 
 #: Relative rank tolerance of every SVD-based pseudo-inverse of the cooperation.
 RANK_RTOL = 1e-9
@@ -368,14 +369,6 @@ def agree(x: np.ndarray, constraints: Sequence[tuple[np.ndarray, np.ndarray]],
     return x + moore_penrose(N, rtol) @ (c - N @ x)
 
 
-def bell(s2: np.ndarray, lam: float, theta: float) -> np.ndarray:
-    """The regularization the TPIK solver adds to an eigenvalue ``s2`` of ``X^T X``:
-    ``lam 0.5 (1 + cos(pi s2 / theta))`` inside the band ``s2 < theta``, 0 above
-    (``docs/tpik.md`` section 3)."""
-    return np.where(s2 < theta, lam * 0.5 * (1.0 + np.cos(np.pi * np.minimum(s2, theta) / theta)),
-                    0.0)
-
-
 #: The joint-stop cost of the shared damping: a joint whose joint-limit activation ``a`` is
 #: above :data:`JOINT_STOP_ACTIVATION` (its last stretch before the mechanical stop) adds
 #: ``JOINT_STOP_COST beta^2 / (1.01 - a) qdot_j^2`` to its arm's cost, ``beta`` rising from 0
@@ -414,13 +407,7 @@ def _arm_damping(J, v, lam, theta, a, use_a, stop_cost, stop_act, S, d):
     returns their number, or -1 (declined: an arm direction with s^2 below 1e-20)."""
     n = 5
     G = np.empty((n, n))
-    for i in range(n):
-        for j in range(i + 1):
-            acc = 0.0
-            for r in range(6):
-                acc += J[r, i] * J[r, j]
-            G[i, j] = acc
-            G[j, i] = acc
+    gram(J[:, :n].T, G)  # J_a^T J_a
     w = np.empty(n)
     V = np.empty((n, n))
     T = np.empty((n, n))
@@ -486,14 +473,18 @@ def _arm_damping(J, v, lam, theta, a, use_a, stop_cost, stop_act, S, d):
                 for q in range(n):
                     acc += R[i, q] * V[q, j]
                 RV[i, j] = acc / w[j]
+        VJ = np.empty((n, 6))  # V^T J_a^T
+        for j in range(n):
+            for r in range(6):
+                acc = 0.0
+                for c in range(n):
+                    acc += V[c, j] * J[r, c]
+                VJ[j, r] = acc
         for i in range(n):  # S = RV V^T J_a^T
             for r in range(6):
                 acc = 0.0
                 for j in range(n):
-                    vj = 0.0
-                    for c in range(n):
-                        vj += V[c, j] * J[r, c]
-                    acc += RV[i, j] * vj
+                    acc += RV[i, j] * VJ[j, r]
                 S[i, r] = acc
         m = n
     for i in range(m):
@@ -634,21 +625,11 @@ def agree_damped_reference(x: np.ndarray, constraints: Sequence[tuple[np.ndarray
     z0 = Mi @ r
     MiNt = Mi @ N.T
     K = N @ MiNt
-    # the rank decision is the one agree() makes on N (its singular values squared in K),
-    # so the damped agreement reduces to agree() without damping rows
-    lam_ = moore_penrose_psd(K, rtol * rtol) @ (c - N @ z0)
+    # K is symmetric positive semi-definite: its singular values are its eigenvalues, N's
+    # squared when M = I, so the rank decision is agree()'s and the damped agreement reduces
+    # to agree() without damping rows
+    lam_ = moore_penrose(K, rtol * rtol) @ (c - N @ z0)
     return z0 + MiNt @ lam_
-
-
-def moore_penrose_psd(K: np.ndarray, rtol: float) -> np.ndarray:
-    """Pseudo-inverse of a symmetric positive semi-definite ``K``: eigenvalues below ``rtol``
-    times the largest count as zero."""
-    ev, E = np.linalg.eigh(K)
-    top = ev[-1] if ev.size else 0.0
-    if top <= RANK_ATOL:
-        return np.zeros_like(K)
-    keep = ev > rtol * top
-    return (E[:, keep] / ev[keep]) @ E[:, keep].T
 
 
 # ---------------------------------------------------------------------------------------------

@@ -211,7 +211,6 @@ class CooperativeAgent:
         self.fault: str | None = None  # what the monitor saw, once it stopped the agent
         self.fault_time: float | None = None
         self._last_command = np.zeros(8)
-        self._v_arm = None  # the base velocity the arm compensates (send, for act)
         self.record: AgentRecord | None = None
         self.tpik.reset()
 
@@ -245,10 +244,7 @@ class CooperativeAgent:
             n = np.linalg.norm(d)
             if n > 1e-9:  # a grasp at the object centre has no squeeze direction
                 xw[:3] += cfg.squeeze * d / n
-        # the base velocity the arm compensates this cycle (config.base_lead)
-        v_arm = view.base_vel if cfg.base_lead == 0.0 else \
-            view.base_vel + cfg.base_lead * (self._last_command[5:] - view.base_vel)
-        self._v_arm = v_arm
+        v_arm = self._arm_base_velocity(view)
         arm = _core.arm_constraint(J, v_arm) if cfg.arm_agreement else None
         damping = _core.arm_damping(J, v_arm, cfg.tpik2.lam, cfg.tpik2.theta,
                                     self.tpik.joint_limit_activations()) \
@@ -304,12 +300,22 @@ class CooperativeAgent:
         rec.fusion_age = max(0, own.cycle - min(dg.cycle for dg in team))
         return team, rec.view.xdot_ref
 
-    def _solve_ac(self, ref: np.ndarray, ref_arm: np.ndarray | None) -> np.ndarray:
-        """Algorithm 1 with action Ac; the arm against ``config.base_lead``'s base velocity
-        (the kinematic layer's own measured one when it is 0)."""
+    def _arm_base_velocity(self, view: AgentObservation) -> np.ndarray:
+        """The base velocity the arm compensates this cycle: the measured one, or with
+        ``config.base_lead`` the one expected over the cycle, the base catching up with the
+        set-point sent last cycle (the same in ``send`` and ``act``: the command changes only
+        at the end of ``act``)."""
+        lead = self.config.base_lead
+        v = view.base_vel
+        return v if lead == 0.0 else v + lead * (self._last_command[5:] - v)
+
+    def _solve_ac(self, view: AgentObservation, ref: np.ndarray,
+                  ref_arm: np.ndarray | None) -> np.ndarray:
+        """Algorithm 1 with action Ac; the arm against :meth:`_arm_base_velocity` (the
+        kinematic layer's own measured one when ``config.base_lead`` is 0)."""
         if self.config.base_lead == 0.0:
             return self.tpik.solve_ac(ref, ref_arm)
-        return self.tpik.solve_ac(ref, ref_arm, self._v_arm)
+        return self.tpik.solve_ac(ref, ref_arm, self._arm_base_velocity(view))
 
     def act(self, obs, received: Iterable[Datagram] | Mapping[str, Datagram],
             now: float) -> np.ndarray:
@@ -378,9 +384,9 @@ class CooperativeAgent:
                 rec.xdot_arm = _core.agree_damped(step.xtilde, arms, damping)
             else:
                 rec.xdot_arm = _core.agree(step.xtilde, arms)
-            ydot = self._solve_ac(ref, ref + (rec.xdot_arm - step.xtilde))
+            ydot = self._solve_ac(view, ref, ref + (rec.xdot_arm - step.xtilde))
         else:
-            ydot = self._solve_ac(ref, None)
+            ydot = self._solve_ac(view, ref, None)
         rec.command = ydot
         self.record = rec
         cmd = self.hold(ydot, view.q)

@@ -109,14 +109,7 @@ def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGRE
     x = as_array("xtilde", xtilde, (6,))
     if not isinstance(constraints, Sequence) or len(constraints) < 1:
         raise ValueError("constraints: expected a non-empty sequence of (N_i, c_i)")
-    checked = []
-    for i, item in enumerate(constraints):
-        try:
-            N_i, c_i = item
-        except (TypeError, ValueError):
-            raise ValueError(f"constraints[{i}]: expected a pair (N_i, c_i)") from None
-        N_i = as_array(f"constraints[{i}][0]", N_i, (None, 6))
-        checked.append((N_i, as_array(f"constraints[{i}][1]", c_i, (N_i.shape[0],))))
+    checked = _row_pairs("constraints", constraints, ("N_i", "c_i"), allow_empty=False)
     rtol = float(rtol)
     if not (np.isfinite(rtol) and 0.0 < rtol < 1.0):
         raise ValueError(f"rtol: must lie in (0, 1), got {rtol}")
@@ -124,15 +117,23 @@ def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGRE
         return _core.agree(x, checked, rtol, fast)
     if not isinstance(damping, Sequence) or len(damping) != len(checked):
         raise ValueError(f"damping: expected one (S_i, d_i) per constraint ({len(checked)})")
-    rows = []
-    for i, item in enumerate(damping):
-        try:
-            S_i, d_i = item
-        except (TypeError, ValueError):
-            raise ValueError(f"damping[{i}]: expected a pair (S_i, d_i)") from None
-        if np.shape(S_i) == (0, 6) and np.shape(d_i) == (0,):  # no weak direction
-            rows.append((np.zeros((0, 6)), np.zeros(0)))
-            continue
-        S_i = as_array(f"damping[{i}][0]", S_i, (None, 6))
-        rows.append((S_i, as_array(f"damping[{i}][1]", d_i, (S_i.shape[0],))))
+    rows = _row_pairs("damping", damping, ("S_i", "d_i"), allow_empty=True)
     return _core.agree_damped(x, checked, rows, rtol, fast)
+
+
+def _row_pairs(name: str, items: Sequence, names: tuple[str, str], *, allow_empty: bool
+               ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each ``(A_i (k, 6), b_i (k,))`` of ``items``, checked; ``allow_empty``: k may be 0 (an
+    arm without a weak direction sends no damping row)."""
+    out = []
+    for i, item in enumerate(items):
+        try:
+            A, b = item
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}[{i}]: expected a pair ({names[0]}, {names[1]})") from None
+        if allow_empty and np.shape(A) == (0, 6) and np.shape(b) == (0,):
+            out.append((np.zeros((0, 6)), np.zeros(0)))
+            continue
+        A = as_array(f"{name}[{i}][0]", A, (None, 6))
+        out.append((A, as_array(f"{name}[{i}][1]", b, (A.shape[0],))))
+    return out

@@ -35,6 +35,13 @@ def check_regularization(lam: float, theta: float, eta: float | None = None,
         raise ValueError(f"eta must be finite and >= 0, got {eta!r}")
 
 
+def bell(s: np.ndarray, lam: float, theta: float) -> np.ndarray:
+    """The bell-shaped damping of the regularized inverse (``docs/tpik.md`` section 3):
+    ``lam 0.5 (1 + cos(pi s / theta))`` for ``s <= theta``, 0 above."""
+    return np.where(s <= theta, lam * 0.5 * (1.0 + np.cos(np.pi * np.minimum(s / theta, 1.0))),
+                    0.0)
+
+
 def _regularized_inverse(M: np.ndarray, lam: float, theta: float) -> np.ndarray:
     """Singular-value-oriented damped inverse of M (``docs/tpik.md`` section 3, step 2).
 
@@ -42,7 +49,7 @@ def _regularized_inverse(M: np.ndarray, lam: float, theta: float) -> np.ndarray:
     ``p_i = lam * 0.5 * (1 + cos(pi * s_i / theta))`` for ``s_i <= theta`` (0 above), and
     ``s_i+ = 0`` for ``s_i <= 1e-8``."""
     U, s, Vt = np.linalg.svd(M)
-    p = np.where(s <= theta, lam * 0.5 * (1.0 + np.cos(np.pi * np.minimum(s / theta, 1.0))), 0.0)
+    p = bell(s, lam, theta)
     keep = s > SINGULAR_VALUE_CUTOFF
     s_plus = np.zeros_like(s)
     s_plus[keep] = s[keep] / (s[keep] ** 2 + p[keep])
