@@ -569,8 +569,10 @@ def test_shared_damping_agreement_solves_its_kkt_system(n_agents):
         np.testing.assert_allclose(N @ z, c, atol=1e-9)  # every arm can still produce it
         # the arms' weak directions are asked for less than by the plain agreement
         plain = coop.agree_on_arm_motion(xt, cons)
-        cost = sum(float(np.sum((S @ x - d) ** 2)) for S, d in damp for x in [z])
-        assert cost <= sum(float(np.sum((S @ plain - d) ** 2)) for S, d in damp) + 1e-12
+        # z minimizes distance + cost; plain the distance alone under the same constraints
+        cost_z, cost_plain = (sum(float(np.sum((S @ x - d) ** 2)) for S, d in damp)
+                              for x in (z, plain))
+        assert cost_z <= cost_plain + 1e-12
 
 
 def test_shared_damping_compiled_paths_equal_numpys():

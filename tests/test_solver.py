@@ -480,6 +480,27 @@ def test_compiled_solver_matches_reference_on_random_hierarchies():
     assert worst < 1e-10
 
 
+def test_set_level_regularization_is_the_constructor_s_per_level_value():
+    """A level's lam/theta set on a built solver (TPIK 2's tool level under shared damping)
+    gives bit for bit what a solver built with that value gives, on both backends."""
+    rng = np.random.default_rng(17)
+    for t in range(20):
+        sizes, n, a, J, xbar, limits, eta, damping, lams, thetas = _random_case(rng, t)
+        level = int(rng.integers(len(sizes)))
+        kw = dict(eta=eta, damping_level=damping, velocity_limits=limits)
+        built = TPIKSolver(n, sizes, level_lams=lams, level_thetas=thetas, **kw)
+        built.set_level_regularization(level, 1e-6, 1e-5)
+        lams2, thetas2 = list(lams), list(thetas)
+        lams2[level], thetas2[level] = 1e-6, 1e-5
+        want = TPIKSolver(n, sizes, level_lams=lams2, level_thetas=thetas2, **kw)
+        np.testing.assert_array_equal(built.solve(a, J, xbar), want.solve(a, J, xbar))
+        assert built.level_lams == want.level_lams and built.level_thetas == want.level_thetas
+    with pytest.raises(ValueError, match="level"):
+        built.set_level_regularization(len(sizes), 1e-6, 1e-5)
+    with pytest.raises(ValueError, match="level_thetas"):
+        built.set_level_regularization(0, 1e-6, 0.0)
+
+
 def test_compiled_solver_continuity_sweep_matches_reference():
     rng = np.random.default_rng(15)
     R = sum(AM_SIZES)

@@ -78,9 +78,9 @@ class CooperativeYouBotTPIK:
             tpik1={**tpik1.kwargs(), **limits}, tpik2={**tpik2.kwargs(), **limits},
             vehicle_period=vehicle_period)
         if tpik2_tool_level is not None:
-            # TPIK 2's levels: the vehicle constrained velocity, then Ac's (this one first)
-            assert self.coordination.tpik2.level_sizes[1] == 6
-            self.coordination.tpik2.set_level_regularization(1, *tpik2_tool_level)
+            # TPIK 2's levels: the vehicle constrained velocity on top, then Ac's
+            level = 1 + self.hierarchy.stack("Ac", top=3).level_names.index(_CTV)
+            self.coordination.tpik2.set_level_regularization(level, *tpik2_tool_level)
         self._tool_velocity = self.hierarchy.tasks["tool_velocity"]
         self._ctv = self.hierarchy.tasks[_CTV]
         self._ctv_rows = self.hierarchy.stack("Ac", top=3).level_rows(_CTV)
