@@ -17,23 +17,27 @@ from controllers.cooperation.datagram import HEADER, MAX_SIZE, VERSION
 
 
 def sample(k: int = 1, *, identity: bool = False, seed: int = 0, wrench: bool = True,
-           m: int | None = None) -> Datagram:
+           m: int | None = None, response: bool = False) -> Datagram:
     g = np.random.default_rng(seed)
     H = IDENTITY6 if identity else np.diag([1.0, 1, 1, 1, 1, 0])
     arm = None if k == 0 else (g.normal(size=(k, 6)), g.normal(size=k))
     damp = None if m is None else (g.normal(size=(m, 6)), g.normal(size=m))
+    resp = (g.normal(size=k), float(g.uniform())) if response else None
     return Datagram("youbot_b", 41, 40, 0.4, g.normal(size=6), H, -0.3, g.normal(size=6),
-                    True, arm, g.normal(size=6) if wrench else None, damp)
+                    True, arm, g.normal(size=6) if wrench else None, damp, resp)
 
 
 @pytest.mark.parametrize("k", [0, 1, 3, 6])
 @pytest.mark.parametrize("identity", [True, False])
 @pytest.mark.parametrize("wrench", [True, False])
 @pytest.mark.parametrize("m", [None, 0, 2, 5])
-def test_bytes_round_trip_is_exact(k, identity, wrench, m):
-    d = sample(k, identity=identity, wrench=wrench, m=m)
+@pytest.mark.parametrize("response", [False, True])
+def test_bytes_round_trip_is_exact(k, identity, wrench, m, response):
+    if response and not k:
+        pytest.skip("a base response needs arm-constraint rows (tested below)")
+    d = sample(k, identity=identity, wrench=wrench, m=m, response=response)
     b = d.to_bytes()
-    assert len(b) == HEADER + 56 * (k + (m or 0))
+    assert len(b) == HEADER + 56 * (k + (m or 0)) + (8 * (k + 1) if response else 0)
     e = Datagram.from_bytes(b)
     for name in ("sender", "seq", "cycle", "send_time", "log_correction", "cooperating",
                  "motion_space_is_identity", "has_wrench_request"):
@@ -55,6 +59,11 @@ def test_bytes_round_trip_is_exact(k, identity, wrench, m):
         assert e.arm_damping[0].shape == (m, 6)
         for x, y in zip(e.arm_damping, d.arm_damping, strict=True):
             np.testing.assert_array_equal(x, y)
+    if response:
+        np.testing.assert_array_equal(e.base_response[0], d.base_response[0])
+        assert e.base_response[1] == d.base_response[1]
+    else:
+        assert e.base_response is None
     assert e.to_bytes() == b
     assert (e.motion_space is IDENTITY6) == identity
 
@@ -97,6 +106,39 @@ def test_arm_damping_rows_are_checked():
                                                                             np.zeros(6)))
     with pytest.raises(ValueError, match="arm_damping: expected None or a pair"):
         Datagram("youbot_a", 1, 1, 0.0, np.zeros(6), IDENTITY6, arm_damping=np.zeros(6))
+
+
+def test_the_base_response_follows_the_damping_rows_and_is_checked():
+    d = sample(2, m=1, response=True)
+    b = d.to_bytes()
+    assert b[3] == 1 | 4 | 8 | 16
+    o = HEADER + 56 * 3
+    np.testing.assert_array_equal(np.frombuffer(b, "<f8", 2, o), d.base_response[0])
+    assert struct.unpack_from("<d", b, o + 16)[0] == d.base_response[1] and len(b) == o + 24
+    hidden = bytearray(b)
+    hidden[3] &= ~16  # the values in the bytes, the flag cleared
+    with pytest.raises(DatagramError, match="2 arm-constraint and 1 arm damping rows") as e:
+        Datagram.from_bytes(bytes(hidden))
+    assert e.value.reason == "malformed"
+    orphan = bytearray(sample(0).to_bytes())
+    orphan[3] |= 16
+    with pytest.raises(DatagramError, match="base response without an arm constraint"):
+        Datagram.from_bytes(bytes(orphan) + bytes(8))
+    wild = bytearray(b)
+    wild[-8:] = struct.pack("<d", 1.5)  # a response beyond the model's [0, 1]
+    with pytest.raises(DatagramError, match=r"L must lie in \[0, 1\]"):
+        Datagram.from_bytes(bytes(wild))
+    arm = (np.ones((1, 6)), np.zeros(1))
+    for resp, match in [((np.zeros(1), 0.2), "needs an arm_constraint"),
+                        ((np.zeros(2), 0.2), "base_response c_u"),
+                        ((np.zeros(1), float("nan")), r"\[0, 1\]"),
+                        ((np.zeros(1), -0.1), r"\[0, 1\]"),
+                        (np.zeros(3), "expected None or a pair"),
+                        (([np.inf], 0.2), "NaN or inf")]:
+        with pytest.raises(ValueError, match=match):
+            Datagram("youbot_a", 1, 1, 0.0, np.zeros(6), IDENTITY6,
+                     arm_constraint=None if match.startswith("needs") else arm,
+                     base_response=resp)
 
 
 def test_a_message_cannot_change_in_flight():
@@ -177,7 +219,7 @@ def test_random_bytes_and_mutations_never_decode_silently_wrong():
     """Fuzz: random bytes and one-byte mutations of a valid datagram either decode to a valid
     datagram (a mutation inside a float) or raise DatagramError; nothing else escapes."""
     g = np.random.default_rng(9)
-    valid = sample(2).to_bytes()
+    valid = sample(2, m=1, response=True).to_bytes()
     for _ in range(2000):
         if g.random() < 0.3:
             data = g.bytes(int(g.integers(0, MAX_SIZE + 20)))

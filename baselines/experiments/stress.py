@@ -13,7 +13,8 @@ same seeds in every cell (paired comparisons):
   (``consistent``, the default controller, and ``latest``, the paper's rule as it was), so the
   comparison is reproducible;
 - ``wifi``: the issue's WiFi-like link (50 ms delay, 10 ms jitter, 30 % loss) against the ideal
-  channel on teleop and randomized obstacle scenes, per fusion rule;
+  channel on teleop and randomized obstacle scenes, per fusion rule, with two robots and with
+  three (``--quick``: two);
 - ``agents``: 2, 3 and 4 robots on teleop and (randomized) obstacle scenes;
 - ``bases``: base servo time constant {0.05, 0.1, 0.25} s x command noise {0, 0.01, 0.03} on
   randomized obstacle scenes;
@@ -51,6 +52,7 @@ FUSIONS = ("consistent", "latest")
 DELAYS_MS = (0, 10, 20, 50, 100)
 LOSSES = (0.0, 0.1, 0.3, 0.5)
 WIFI = {"channel_delay": 0.05, "channel_jitter": 0.01, "channel_loss": 0.3}
+WIFI_AGENTS = (2, 3)
 BASES = {"base_time_constant": (0.05, 0.1, 0.25), "base_noise": (0.0, 0.01, 0.03)}
 FAULTS = ("base-stall:youbot_b@5", "arm-stall:youbot_a:2@5", "link-down:youbot_b@5",
           "link-down:youbot_b@5+0.1", "sensor-freeze:youbot_a@5+1",
@@ -75,14 +77,18 @@ def build_cells(groups: Sequence[str], fusions: Sequence[str], quick: bool = Fal
                                           channel_jitter=d / 5000.0, channel_loss=loss,
                                           baseline=(d == 0 and loss == 0.0)))
         elif g == "wifi":
-            for f in fusions:
-                for sc in ("teleop", "obstacle"):
-                    for wifi in (False, True):
-                        cells.append(dict(group=g, grid=f"wifi ({f} fusion)", fusion=f,
-                                          scenario=sc, randomize=sc == "obstacle",
-                                          x=("scenario", sc),
-                                          y=("channel", "wifi" if wifi else "ideal"),
-                                          baseline=not wifi, **(WIFI if wifi else {})))
+            # the WiFi target holds per team size: each team over the link against the same
+            # team on the ideal channel (a grid per size, paired within it)
+            for n in ((2,) if quick else WIFI_AGENTS):
+                robots = "" if n == 2 else f", {n} robots"
+                for f in fusions:
+                    for sc in ("teleop", "obstacle"):
+                        for wifi in (False, True):
+                            cells.append(dict(group=g, grid=f"wifi ({f} fusion{robots})",
+                                              fusion=f, scenario=sc, n_agents=n,
+                                              randomize=sc == "obstacle", x=("scenario", sc),
+                                              y=("channel", "wifi" if wifi else "ideal"),
+                                              baseline=not wifi, **(WIFI if wifi else {})))
         elif g == "agents":
             for sc in ("teleop", "obstacle"):
                 for n in ((2, 3) if quick else (2, 3, 4)):

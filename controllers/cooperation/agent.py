@@ -58,6 +58,7 @@ import numpy as np
 
 from controllers.cooperation import _core
 from controllers.cooperation._core import WEIGHTINGS, CooperativeStep
+from controllers.cooperation.base_response import BaseResponseEstimator, predict_offset
 from controllers.cooperation.config import DEFAULT_CONFIG, ControllerConfig
 from controllers.cooperation.datagram import Datagram
 from controllers.cooperation.force import ForceRegulator
@@ -187,6 +188,7 @@ class CooperativeAgent:
         self.hold = JointHold(config.hold_gain, self.dt)
         self.regulator = ForceRegulator(config.force_regulation, self.dt)
         self.monitor = FaultMonitor(config.fault_detection, self.dt)
+        self.base_model = BaseResponseEstimator()
         self.reset()
 
     # ------------------------------------------------------------------------- episode
@@ -208,6 +210,7 @@ class CooperativeAgent:
         self.hold.reset()
         self.regulator.reset()
         self.monitor.reset()
+        self.base_model.reset()
         self.fault: str | None = None  # what the monitor saw, once it stopped the agent
         self.fault_time: float | None = None
         self._last_command = np.zeros(8)
@@ -249,11 +252,17 @@ class CooperativeAgent:
         damping = _core.arm_damping(J, v_arm, cfg.tpik2.lam, cfg.tpik2.theta,
                                     self.tpik.joint_limit_activations()) \
             if cfg.shared_damping else None
+        response = None
+        if cfg.base_prediction and arm is not None:
+            # the set-point sent last cycle is what the base has been answering to since
+            u = self._last_command[_N_ARM:]
+            L = self.base_model.update(view.base_vel, u)
+            response = (arm[0] @ (J[:, _N_ARM:] @ u), L)
         self._seq += 1
         self._cycle += 1
         dg = Datagram(self.name, self._seq, self._cycle, float(now), rec.xdot_noncoop,
                       _core.motion_space(J), self.correction, xw, not self.stopped, arm,
-                      view.wrist_wrench_world(), damping)
+                      view.wrist_wrench_world(), damping, response)
         self._own = (obs, rec, dg)
         self._remember(self.name, dg)
         self._xref_history[dg.cycle] = view.xdot_ref
@@ -373,6 +382,13 @@ class CooperativeAgent:
         ref = step.references[self.index]
         rec.cooperating, rec.xdot_team, rec.step = True, X, step
         arms = [dg.arm_constraint for dg in team]
+        if self.config.base_prediction and all(dg.base_response is not None for dg in team):
+            # every arm's offset as its base will have moved by now (base_response): the
+            # fused cycle's data and its age alone, the same in every agent of that cycle
+            arms = [(dg.arm_constraint[0],
+                     predict_offset(dg.arm_constraint[1], dg.base_response[0],
+                                    dg.base_response[1], own.cycle - dg.cycle))
+                    for dg in team]
         if self.config.arm_agreement and all(arm is not None for arm in arms):
             # the same correction in every agent (same data, same order): eq. 7 holds for the
             # twists the arms command against their bases' velocities (measured, or with

@@ -55,6 +55,13 @@ class ControllerConfig:
             velocity ``v + base_lead (v1 - v)`` instead of the measured ``v`` (``v1``: the
             base set-point the agent sent last cycle, which the base is catching up with while
             the arm moves), in [0, 1]; 0 is the paper's Algorithm 1 (``docs/cooperation.md``).
+        base_prediction: over a delayed link, the arm agreement predicts every arm
+            constraint's offset over the fused cycle's age from the base set-point its sender
+            commanded and its base's response, which each agent estimates online
+            (:mod:`~controllers.cooperation.base_response`). The same to the bit on an ideal
+            channel (age 0), and nothing to predict without ``arm_agreement``. On by default;
+            False is the agreement over the fused cycle's measured base velocities
+            (``docs/cooperation.md``).
         fusion: ``"consistent"``: fuse the newest control cycle held from every agent, so
             agents with the same data agree bitwise under delay and loss; ``"latest"``: the
             agent's own current datagram with each peer's latest, the paper's rule as stated
@@ -82,6 +89,7 @@ class ControllerConfig:
     arm_agreement: bool = True
     shared_damping: bool = False
     base_lead: float = 0.0
+    base_prediction: bool = True
     fusion: str = "consistent"
     squeeze: float = 0.0
     hold_gain: float = 0.0
@@ -116,6 +124,7 @@ class ControllerConfig:
         if not (math.isfinite(lead) and 0.0 <= lead <= 1.0):
             raise ValueError(f"base_lead: must lie in [0, 1], got {self.base_lead!r}")
         put(self, "base_lead", lead)
+        put(self, "base_prediction", bool(self.base_prediction))
         if self.shared_damping and not self.arm_agreement:
             raise ValueError("shared_damping: needs arm_agreement (the damping is shared "
                              "through the arm agreement)")

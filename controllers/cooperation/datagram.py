@@ -28,6 +28,11 @@ field                  type        meaning
                        pair        the sender's arm puts on a tool twist (its weak directions,
                                    m <= 5), for the arm agreement with shared damping
                                    (:func:`~controllers.cooperation.arm_agreement.arm_damping`)
+``base_response``      None or     ``(c_u,i (k,), L_i)``: the arm constraint's offset for the
+                       pair        base set-point the sender commanded last, and its base's
+                                   estimated per-cycle response in [0, 1], for the arm agreement
+                                   over a delayed link (:mod:`~controllers.cooperation.
+                                   base_response`); only with an arm constraint
 ``wrench``             None or     the sender's wrist force/torque reading ``[f; tau]``: what
                        (6,)        its gripper applies to the object [N, N m], world frame;
                                    None without a sensor (the internal-force regulation,
@@ -37,13 +42,14 @@ field                  type        meaning
 Adding a field: add it here with a default, to :meth:`Datagram.to_bytes` and
 :meth:`Datagram.from_bytes` (this module only), and bump :data:`VERSION`.
 
-Byte layout, version 3 (little-endian; :data:`HEADER` is the fixed part)::
+Byte layout, version 4 (little-endian; :data:`HEADER` is the fixed part)::
 
     offset  size  field
     0       2     magic b"CM"
-    2       1     version (3)
+    2       1     version (4)
     3       1     flags: bit 0 cooperating, bit 1 motion_space is exactly the identity,
-                  bit 2 a wrench reading is present, bit 3 arm damping rows are present
+                  bit 2 a wrench reading is present, bit 3 arm damping rows are present,
+                  bit 4 the base response is present
     4       16    sender, ASCII, NUL-padded
     20      4     seq (uint32)
     24      4     cycle (uint32)
@@ -57,9 +63,10 @@ Byte layout, version 3 (little-endian; :data:`HEADER` is the fixed part)::
     477     1     m, arm damping rows (at most 5; 0 unless bit 3 is set, and it may be 0 then)
     478     56 k  N (k x 6 float64, row-major), then c (k float64)
     ...     56 m  S (m x 6 float64, row-major), then d (m float64)
+    ...     8 k+8 c_u (k float64), then L (float64), when bit 4 is set (then k >= 1)
 
-Version 1 had no wrench (a 429-byte header), version 2 no arm damping (a 477-byte header);
-this decoder reads version 3 only and says so.
+Version 1 had no wrench (a 429-byte header), version 2 no arm damping (a 477-byte header),
+version 3 no base response; this decoder reads version 4 only and says so.
 
 Decoding checks everything (length, magic, version, flags, name, k, finiteness, the identity
 flag) and raises :class:`DatagramError` with a ``reason`` (for counting what was dropped).
@@ -78,7 +85,7 @@ from controllers.cooperation._core import IDENTITY6
 __all__ = ["HEADER", "MAX_SIZE", "VERSION", "Datagram", "DatagramError"]
 
 MAGIC = b"CM"
-VERSION = 3
+VERSION = 4
 NAME_BYTES = 16
 _IDS = struct.Struct("<2sBB16sII")  # magic, version, flags, sender, seq, cycle
 # send_time, log_correction, xdot (6), wrench_request (6), motion_space (36), wrench (6)
@@ -86,15 +93,17 @@ _FLOATS = 56
 _K_AT = _IDS.size + 8 * _FLOATS
 HEADER = _K_AT + 2
 """Size of the fixed part (478 bytes); the arm constraint and the arm damping add 56 bytes per
-row."""
+row, the base response 8 per arm-constraint row and 8."""
 MAX_ROWS = 6
 MAX_DAMPING_ROWS = 5
-MAX_SIZE = HEADER + 56 * (MAX_ROWS + MAX_DAMPING_ROWS)
+MAX_SIZE = HEADER + 56 * (MAX_ROWS + MAX_DAMPING_ROWS) + 8 * (MAX_ROWS + 1)
 _FLAG_COOPERATING = 1
 _FLAG_IDENTITY = 2
 _FLAG_WRENCH = 4
 _FLAG_DAMPING = 8
-_KNOWN_FLAGS = _FLAG_COOPERATING | _FLAG_IDENTITY | _FLAG_WRENCH | _FLAG_DAMPING
+_FLAG_RESPONSE = 16
+_KNOWN_FLAGS = _FLAG_COOPERATING | _FLAG_IDENTITY | _FLAG_WRENCH | _FLAG_DAMPING | \
+    _FLAG_RESPONSE
 _U32 = 2**32
 
 
@@ -115,10 +124,10 @@ _NO_C = np.zeros(0)
 
 
 @njit(cache=True)
-def _fill_payload(out, send_time, log_correction, xdot, xw, H, wrench, N, c, S, d):
+def _fill_payload(out, send_time, log_correction, xdot, xw, H, wrench, N, c, S, d, cu, L):
     """Write ``[send_time, log_correction, xdot, xw, H (row-major), wrench, N (row-major), c,
-    S (row-major), d]`` into
-    ``out``; returns (every entry finite, xw not all zero)."""
+    S (row-major), d, cu, L]`` into ``out`` (``cu``, ``L``: both empty or k and 1 entries);
+    returns (every entry finite, xw not all zero)."""
     out[0] = send_time
     out[1] = log_correction
     any_xw = False
@@ -140,6 +149,11 @@ def _fill_payload(out, send_time, log_correction, xdot, xw, H, wrench, N, c, S, 
         for j in range(6):
             out[o + 6 * r + j] = S[r, j]
         out[o + 6 * m + r] = d[r]
+    o += 7 * m
+    for r in range(cu.shape[0]):
+        out[o + r] = cu[r]
+    for r in range(L.shape[0]):
+        out[o + cu.shape[0] + r] = L[r]
     for v in out:
         if not math.isfinite(v):
             return False, any_xw
@@ -171,6 +185,28 @@ def _row_pair(field: str, names: tuple[str, str], value, fewest: int, most: int
                          f"got shape {np.shape(A)}")
     return (_as_shaped(f"{field} {names[0]}", A, (k, 6)),
             _as_shaped(f"{field} {names[1]}", b, (k,)))
+
+
+_NO_RESPONSE = (_NO_C, _NO_C)
+
+
+def _base_response(value, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(c_u (k,), [L])`` of the ``base_response`` field (empty arrays for None), checked
+    against the arm constraint's ``k`` rows."""
+    if value is None:
+        return _NO_RESPONSE
+    if not k:
+        raise ValueError("Datagram.base_response: needs an arm_constraint (it predicts its "
+                         "offsets)")
+    try:
+        cu, L = value
+        L = float(L)
+    except (TypeError, ValueError):
+        raise ValueError("Datagram.base_response: expected None or a pair (c_u, L) with a "
+                         "number L") from None
+    if not 0.0 <= L <= 1.0:  # NaN fails too
+        raise ValueError(f"Datagram.base_response: L must lie in [0, 1], got {L!r}")
+    return _as_shaped("base_response c_u", cu, (k,)), np.array([L])
 
 
 _VALID_NAMES: set[str] = set()  # sender names already checked (a team has a few)
@@ -209,12 +245,13 @@ class Datagram:
 
     __slots__ = ("sender", "seq", "cycle", "send_time", "xdot", "motion_space",
                  "log_correction", "wrench_request", "cooperating", "arm_constraint", "wrench",
-                 "arm_damping", "motion_space_is_identity", "has_wrench_request", "_payload")
+                 "arm_damping", "base_response", "motion_space_is_identity",
+                 "has_wrench_request", "_payload")
 
     def __init__(self, sender: str, seq: int, cycle: int, send_time: float, xdot, motion_space,
                  log_correction: float = 0.0, wrench_request=None, cooperating: bool = True,
                  arm_constraint: tuple | None = None, wrench=None,
-                 arm_damping: tuple | None = None) -> None:
+                 arm_damping: tuple | None = None, base_response: tuple | None = None) -> None:
         put = object.__setattr__
         put(self, "sender", _check_name(sender))
         put(self, "seq", _check_u32("seq", seq))
@@ -227,14 +264,15 @@ class Datagram:
         N, c = _row_pair("arm_constraint", ("N", "c"), arm_constraint, 1, MAX_ROWS)
         S, d = _row_pair("arm_damping", ("S", "d"), arm_damping, 0, MAX_DAMPING_ROWS)
         k, m = N.shape[0], S.shape[0]
-        payload = np.empty(_FLOATS + 7 * (k + m))
+        cu, L = _base_response(base_response, k)
+        payload = np.empty(_FLOATS + 7 * (k + m) + cu.shape[0] + L.shape[0])
         try:
             finite, any_xw = _fill_payload(payload, float(send_time), float(log_correction),
-                                           xdot, xw, H, w, N, c, S, d)
+                                           xdot, xw, H, w, N, c, S, d, cu, L)
         except TypeError:  # e.g. an integer array: convert once and retry
             finite, any_xw = _fill_payload(payload, float(send_time), float(log_correction),
                                            *(np.ascontiguousarray(v, dtype=np.float64)
-                                             for v in (xdot, xw, H, w, N, c, S, d)))
+                                             for v in (xdot, xw, H, w, N, c, S, d, cu, L)))
         if not finite:
             raise ValueError("Datagram: a field contains NaN or inf")
         payload.setflags(write=False)
@@ -253,7 +291,10 @@ class Datagram:
             payload[56:56 + 6 * k].reshape(k, 6), payload[56 + 6 * k:56 + 7 * k]))
         o = 56 + 7 * k
         put(self, "arm_damping", None if arm_damping is None else (
-            payload[o:o + 6 * m].reshape(m, 6), payload[o + 6 * m:]))
+            payload[o:o + 6 * m].reshape(m, 6), payload[o + 6 * m:o + 7 * m]))
+        o += 7 * m
+        put(self, "base_response", None if base_response is None else (
+            payload[o:o + k], float(payload[o + k])))
 
     def __setattr__(self, name, value):
         raise AttributeError(f"Datagram is immutable: cannot set {name!r}")
@@ -265,7 +306,7 @@ class Datagram:
         return (Datagram, (self.sender, self.seq, self.cycle, self.send_time, self.xdot,
                            self.motion_space, self.log_correction, self.wrench_request,
                            self.cooperating, self.arm_constraint, self.wrench,
-                           self.arm_damping))
+                           self.arm_damping, self.base_response))
 
     @property
     def payload(self) -> np.ndarray:
@@ -274,11 +315,12 @@ class Datagram:
 
     # ------------------------------------------------------------------------- bytes
     def to_bytes(self) -> bytes:
-        """The version-3 byte layout (module docstring)."""
+        """The version-4 byte layout (module docstring)."""
         flags = (_FLAG_COOPERATING if self.cooperating else 0) | (
             _FLAG_IDENTITY if self.motion_space_is_identity else 0) | (
             _FLAG_WRENCH if self.wrench is not None else 0) | (
-            _FLAG_DAMPING if self.arm_damping is not None else 0)
+            _FLAG_DAMPING if self.arm_damping is not None else 0) | (
+            _FLAG_RESPONSE if self.base_response is not None else 0)
         arm, damp = self.arm_constraint, self.arm_damping
         k = 0 if arm is None else arm[0].shape[0]
         m = 0 if damp is None else damp[0].shape[0]
@@ -311,11 +353,14 @@ class Datagram:
             raise DatagramError("malformed", f"{m} arm damping rows, at most {MAX_DAMPING_ROWS}")
         if m and not flags & _FLAG_DAMPING:
             raise DatagramError("malformed", f"{m} arm damping rows without the damping flag")
-        want = HEADER + 56 * (k + m)
+        response = bool(flags & _FLAG_RESPONSE)
+        if response and not k:
+            raise DatagramError("malformed", "a base response without an arm constraint")
+        want = HEADER + 56 * (k + m) + (8 * (k + 1) if response else 0)
         if size != want:
             raise DatagramError("truncated" if size < want else "malformed",
                                 f"{size} bytes, {want} for {k} arm-constraint and {m} arm "
-                                f"damping rows")
+                                f"damping rows" + (" and a base response" if response else ""))
         name = raw_name.rstrip(b"\0")
         if not name or b"\0" in name or not name.isascii():
             raise DatagramError("malformed", f"sender name {raw_name!r}")
@@ -324,19 +369,21 @@ class Datagram:
         identity = bool(np.array_equal(H, IDENTITY6))
         if bool(flags & _FLAG_IDENTITY) != identity:
             raise DatagramError("malformed", "the identity flag disagrees with H")
-        arm = damp = None
+        arm = damp = resp = None
         tail = np.frombuffer(buf, dtype="<f8", offset=HEADER)
         if k:
             arm = (tail[:6 * k].reshape(k, 6), tail[6 * k:7 * k])
         if flags & _FLAG_DAMPING:
-            damp = (tail[7 * k:7 * k + 6 * m].reshape(m, 6), tail[7 * k + 6 * m:])
+            damp = (tail[7 * k:7 * k + 6 * m].reshape(m, 6), tail[7 * k + 6 * m:7 * (k + m)])
+        if response:
+            resp = (tail[7 * (k + m):7 * (k + m) + k], float(tail[-1]))
         try:
             if not flags & _FLAG_WRENCH and f[50:56].any():
                 raise DatagramError("malformed", "a wrench without the wrench flag")
             return cls(name.decode("ascii"), seq, cycle, f[0], f[2:8],
                        IDENTITY6 if identity else H, f[1], f[8:14] if f[8:14].any() else None,
                        bool(flags & _FLAG_COOPERATING), arm,
-                       f[50:56] if flags & _FLAG_WRENCH else None, damp)
+                       f[50:56] if flags & _FLAG_WRENCH else None, damp, resp)
         except ValueError as exc:  # e.g. NaN in a field
             raise DatagramError("malformed", str(exc)) from None
 
