@@ -172,20 +172,21 @@ def test_real_path_residual_zero_equals_tpik_and_tuned_mu0_runs(tmp_path):
 
 
 def test_default_obstacle_band_passes_where_the_fixed_band_collides(tmp_path):
-    """Held-out hard scene 27 with three robots (youbot_c's base is sluggish and its link
-    delayed and lossy): with the paper's fixed obstacle band (``stop_time`` 0) that base runs
-    into the cylinder head on (one of the three collisions in 50 such scenes,
-    docs/results/obstacle_safety.md); the default band, which grows with the base's approach
-    speed, passes it and reaches the goal."""
+    """Held-out hard scene 91 with three robots (sluggish noisy bases, tau 0.15 s, a lossy
+    delayed link): with the paper's fixed obstacle band (``stop_time`` 0) a base reaches the
+    cylinder (the one collision in these 50 scenes, by 0.4 mm; three before the base
+    prediction, docs/results/obstacle_safety.md); the default band, which grows with the base's
+    approach speed, keeps 4.7 cm and reaches the goal. Asserted with margins on both sides of
+    the measured clearances, not on the contact itself."""
     from pathlib import Path
 
     fixed = f"tpik@{Path(__file__).parents[1] / 'docs/results/configs/stop_time_0.json'}"
-    assert cmp.main(["--hard", "--n-agents", "3", "--episodes", "1", "--seed", "13",
+    assert cmp.main(["--hard", "--n-agents", "3", "--episodes", "1", "--seed", "45",
                      "--policies", f"tpik,{fixed}", "--out", str(tmp_path), "--no-plots"]) == 0
     eps = json.loads((tmp_path / "episodes.json").read_text())
     default, paper = eps["tpik"][0], eps[fixed][0]
-    assert default["seed"] == paper["seed"] == 27
-    assert paper["collision"] and paper["end_reason"] == "collision"
+    assert default["seed"] == paper["seed"] == 91
+    assert paper["min_clearance"] < 0.005  # measured -0.0004 m: contact
     assert default["success"] and not default["collision"] and default["min_clearance"] > 0.03
 
 

@@ -61,3 +61,18 @@ def test_the_cli_runs_a_profile_and_says_so_in_the_json(tmp_path, capsys):
         ("teleop", 2), ("teleop", 3), ("obstacle", 2), ("obstacle", 3)]
     assert all(c["config"] == "smooth" and len(c["episodes"]) == 1 for c in cells)
     assert "agents" in capsys.readouterr().out
+
+
+def test_the_wifi_group_pairs_each_team_size_with_its_own_ideal_channel(monkeypatch):
+    """The WiFi target holds per team: three robots over the link are compared with three
+    robots on the ideal channel, never with two."""
+    _record_configs(monkeypatch)
+    cells = stress_mod.stress(["wifi"], 2, progress=False, fusions=("consistent",))
+    grids = {c["grid"]: c.get("n_agents") for c in cells}
+    assert grids == {"wifi (consistent fusion)": 2, "wifi (consistent fusion, 3 robots)": 3}
+    for c in cells:
+        # the fake force grows with robots and loss: the ratio is the loss's alone
+        want = 1.0 + c.get("channel_loss", 0.0)
+        assert c["internal_force_ratio"] == pytest.approx({"mean": want, "max": want})
+    quick = stress_mod.build_cells(["wifi"], ("consistent",), quick=True)
+    assert {c["n_agents"] for c in quick} == {2}

@@ -265,7 +265,7 @@ def plot(cells: list[dict], out_dir: str | Path) -> list[Path]:
             fig.colorbar(im, ax=ax)
         fig.suptitle(f"{g}: {len(cs[0]['episodes'])} episodes per cell")
         fig.tight_layout()
-        name = g.replace(" ", "_").replace("(", "").replace(")", "")
+        name = g.replace(",", "").replace(" ", "_").replace("(", "").replace(")", "")
         path = out_dir / f"stress_{name}.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)

@@ -4,9 +4,10 @@ layer, its range and where it goes in a :class:`controllers.ControllerConfig`.
 The paper's conclusions name "possible automatic tuning procedures for the KCL gains" as future
 work. What is tuned here is the kinematic control layer the robots run: eq. 19's weight floor,
 the task gains and activation bands, the regularization thresholds of the three solves, the
-arm agreement and the fusion rule. Not tuned: the scenario's goal-reaching position loop (the
-operator's stand-in in the obstacle scenario: a faster loop would buy time to goal by changing
-the task, not the controller) and eta (``docs/results/eta_per_tpik.md``).
+arm agreement (and its base prediction) and the fusion rule. Not tuned: the scenario's
+goal-reaching position loop (the operator's stand-in in the obstacle scenario: a faster loop
+would buy time to goal by changing the task, not the controller) and eta
+(``docs/results/eta_per_tpik.md``).
 
 Each :class:`Param` names a path into ``ControllerConfig.to_dict()``: ``"mu0"``,
 ``"task_params.obstacle_avoidance.d_min"``, ``"tpik2.theta"``. :data:`SPACES` holds the full
@@ -64,6 +65,7 @@ FULL: tuple[Param, ...] = (
     Param("tpik1_theta", "tpik1.theta", low=1e-3, high=3e-2, log=True),
     Param("tpik2_theta", "tpik2.theta", low=1e-4, high=1e-2, log=True),
     Param("arm_agreement", "arm_agreement", kind="bool"),
+    Param("base_prediction", "base_prediction", kind="bool"),
     Param("fusion", "fusion", kind="choice", choices=("consistent", "latest")),
 )
 SMALL: tuple[Param, ...] = (FULL[0], FULL[1], FULL[2])

@@ -2,6 +2,8 @@
 
 - :mod:`~controllers.cooperation.equations`: eqs. 8-20 as checked pure functions.
 - :mod:`~controllers.cooperation.arm_agreement`: Algorithm 1 across agents.
+- :mod:`~controllers.cooperation.base_response`: :class:`BaseResponseEstimator`, each agent's
+  model of its base, for the arm agreement over a delayed link.
 - :mod:`~controllers.cooperation.datagram`: :class:`Datagram`, what agents exchange, with its
   versioned byte layout.
 - :mod:`~controllers.cooperation.channel`: :class:`Channel`, a simulated lossy, delayed network.
@@ -22,6 +24,7 @@ from controllers.cooperation.arm_agreement import (
     arm_damping,
     arm_motion_constraint,
 )
+from controllers.cooperation.base_response import BaseResponseEstimator, predict_offset
 from controllers.cooperation.channel import Channel, LinkStats
 from controllers.cooperation.config import DEFAULT_CONFIG, ControllerConfig, load_config
 from controllers.cooperation.datagram import Datagram, DatagramError
@@ -74,6 +77,7 @@ __all__ = [
     "WEIGHTINGS",
     "AgentObservation",
     "AgentRecord",
+    "BaseResponseEstimator",
     "CentralizedPolicy",
     "Channel",
     "ControllerConfig",
@@ -115,6 +119,7 @@ __all__ = [
     "mu_weights",
     "parse_policy",
     "partition_spread",
+    "predict_offset",
     "solve_alone",
     "squeeze_requests",
     "tool_velocity_mismatch",
