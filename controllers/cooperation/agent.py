@@ -382,9 +382,11 @@ class CooperativeAgent:
         ref = step.references[self.index]
         rec.cooperating, rec.xdot_team, rec.step = True, X, step
         arms = [dg.arm_constraint for dg in team]
-        if self.config.base_prediction and all(dg.base_response is not None for dg in team):
+        if self.config.base_prediction and any(dg.cycle != own.cycle for dg in team) and \
+                all(dg.base_response is not None for dg in team):
             # every arm's offset as its base will have moved by now (base_response): the
-            # fused cycle's data and its age alone, the same in every agent of that cycle
+            # fused cycle's data and its age alone, the same in every agent of that cycle (at
+            # age 0, every cycle of an ideal channel, the offsets are the sent ones)
             arms = [(dg.arm_constraint[0],
                      predict_offset(dg.arm_constraint[1], dg.base_response[0],
                                     dg.base_response[1], own.cycle - dg.cycle))
