@@ -15,8 +15,12 @@ scenes with each replacement:
 - ``oracle-offsets``: the fused cycle's normals with the current offsets ``c_i``;
 - ``own-fresh``: each agent's own current constraint with its peers' fused ones (the agents
   then agree on different twists);
+- ``own-fresh-predicted``: each agent's own current constraint with its peers' predicted ones
+  (different twists again, but every row as near the present as the agent can know it);
 - ``fixed-L=X``: the prediction with every base's response fixed at X per cycle instead of
-  the online estimate (1: each base at its last set-point).
+  the online estimate (1: each base at its last set-point);
+- ``horizon+=H``: the prediction H cycles further than the fused cycle's age (the arm's
+  command acts over the next cycle).
 
 ::
 
@@ -39,7 +43,8 @@ from controllers.cooperation import ControllerConfig, _core
 from controllers.cooperation import agent as agent_mod
 from controllers.cooperation.base_response import predict_offset
 
-MODES = ("measured", "predicted", "oracle", "oracle-normals", "oracle-offsets", "own-fresh")
+MODES = ("measured", "predicted", "oracle", "oracle-normals", "oracle-offsets", "own-fresh",
+         "own-fresh-predicted")
 
 
 class Patch:
@@ -89,6 +94,9 @@ class Patch:
         ag, mode = self.agent, self.mode
         if mode in ("measured", "predicted") or ag is None:
             return self._agree(x, arms, *args, **kw)
+        if mode == "own-fresh-predicted":  # the agent predicted its peers' rows already
+            arms = list(arms)
+            arms[ag.index] = self.current[ag.name].arm_constraint
         now = [self.current[a] for a in ag.team]
         cur = [dg.arm_constraint for dg in now]
         if mode == "oracle":
@@ -100,6 +108,15 @@ class Patch:
         elif mode == "own-fresh":
             arms = list(arms)
             arms[ag.index] = cur[ag.index]
+        elif mode.startswith("horizon+="):
+            h = float(mode.split("=")[1])
+            fused = self.fused
+            team = [ag.history[a].get(fused) for a in ag.team] if fused is not None else []
+            if team and all(dg is not None and dg.base_response is not None for dg in team):
+                own = now[ag.index].cycle
+                arms = [(dg.arm_constraint[0],
+                         predict_offset(dg.arm_constraint[1], dg.base_response[0],
+                                        dg.base_response[1], own - dg.cycle + h)) for dg in team]
         elif self.fixed_L is not None:
             # the agent predicted with the online response already; redo it with the fixed one
             # (a cycle without a common fused cycle keeps the agent's own prediction)
@@ -116,7 +133,7 @@ class Patch:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--modes", nargs="+", default=list(MODES),
-                   help=f"of {', '.join(MODES)}, fixed-L=X")
+                   help=f"of {', '.join(MODES)}, fixed-L=X, horizon+=H")
     p.add_argument("--n-agents", type=int, default=3)
     p.add_argument("--episodes", type=int, default=6)
     p.add_argument("--seed", type=int, default=300)
@@ -126,7 +143,7 @@ def main(argv=None) -> int:
     p.add_argument("--base-time-constant", type=float, default=None)
     args = p.parse_args(argv)
     for mode in args.modes:
-        if mode not in MODES and not mode.startswith("fixed-L="):
+        if mode not in MODES and not mode.startswith(("fixed-L=", "horizon+=")):
             p.error(f"unknown mode {mode!r}")
         # the oracles replace the measured constraints; the prediction needs the field sent
         cfg = ControllerConfig(base_prediction=mode not in ("measured", "oracle",
