@@ -90,6 +90,21 @@ class Patch:
         agent_mod.CooperativeAgent._fusion_set = self._fusion_set
         _core.agree = self._agree
 
+    def repredict(self, ag, own_cycle: int, arms, response: float | None = None,
+                  horizon: float = 0.0):
+        """The fused cycle's offsets predicted again (the agent's own prediction used the
+        online response and no extra horizon), with ``response`` instead of each sender's
+        estimate and ``horizon`` cycles beyond the age; ``arms`` where no common cycle was
+        fused (the agent then fell back to the latest datagrams)."""
+        fused = self.fused
+        team = [ag.history[a].get(fused) for a in ag.team] if fused is not None else []
+        if not team or any(dg is None or dg.base_response is None for dg in team):
+            return arms
+        return [(dg.arm_constraint[0],
+                 predict_offset(dg.arm_constraint[1], dg.base_response[0],
+                                dg.base_response[1] if response is None else response,
+                                own_cycle - dg.cycle + horizon)) for dg in team]
+
     def agree(self, x, arms, *args, **kw):
         ag, mode = self.agent, self.mode
         if mode in ("measured", "predicted") or ag is None:
@@ -109,24 +124,10 @@ class Patch:
             arms = list(arms)
             arms[ag.index] = cur[ag.index]
         elif mode.startswith("horizon+="):
-            h = float(mode.split("=")[1])
-            fused = self.fused
-            team = [ag.history[a].get(fused) for a in ag.team] if fused is not None else []
-            if team and all(dg is not None and dg.base_response is not None for dg in team):
-                own = now[ag.index].cycle
-                arms = [(dg.arm_constraint[0],
-                         predict_offset(dg.arm_constraint[1], dg.base_response[0],
-                                        dg.base_response[1], own - dg.cycle + h)) for dg in team]
+            arms = self.repredict(ag, now[ag.index].cycle, arms,
+                                  horizon=float(mode.split("=")[1]))
         elif self.fixed_L is not None:
-            # the agent predicted with the online response already; redo it with the fixed one
-            # (a cycle without a common fused cycle keeps the agent's own prediction)
-            fused = self.fused
-            team = [ag.history[a].get(fused) for a in ag.team] if fused is not None else []
-            if team and all(dg is not None and dg.base_response is not None for dg in team):
-                own = now[ag.index].cycle
-                arms = [(dg.arm_constraint[0],
-                         predict_offset(dg.arm_constraint[1], dg.base_response[0],
-                                        self.fixed_L, own - dg.cycle)) for dg in team]
+            arms = self.repredict(ag, now[ag.index].cycle, arms, response=self.fixed_L)
         return self._agree(x, arms, *args, **kw)
 
 
