@@ -29,8 +29,12 @@ cycle hold the same datagrams for it, so they compute bitwise the same ``xtilde`
 agreement twist), whatever each one's delays and losses, instead of each mixing its own fresh
 velocity with its peers' stale ones. On an ideal channel the newest common cycle is the
 current one and nothing changes; with a delay d the whole team reacts d later (the fused
-cycle's age is in :attr:`AgentRecord.fusion_age`). Held datagrams of no common cycle (cycle
-stamps that do not line up): the latest of each agent, counted in
+cycle's age is in :attr:`AgentRecord.fusion_age`). With ``config.base_prediction`` (the
+default) the arm agreement uses the fused arm constraints with their offsets predicted over that
+age from what each sender sent, its last base set-point and its base's response
+(:attr:`CooperativeAgent.base_model`, :mod:`~controllers.cooperation.base_response`): the same
+in every agent that fuses the cycle at the same cycle count. Held datagrams of no common cycle
+(cycle stamps that do not line up): the latest of each agent, counted in
 :attr:`CooperativeAgent.fusion_fallbacks`. ``"latest"`` is the paper's rule as stated: the
 agent's own current datagram with the latest one of each peer.
 
