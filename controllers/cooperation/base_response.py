@@ -62,24 +62,23 @@ class BaseResponseEstimator:
     def reset(self) -> None:
         self._see = 0.0  # sum of forgotten e.e, e = u_{k-1} - v_{k-1}
         self._sde = 0.0  # sum of forgotten (v_k - v_{k-1}).e
-        self._v_prev: tuple[float, float, float] | None = None
+        self._v_prev: np.ndarray | None = None
         self.response = self.prior
 
     def update(self, v: np.ndarray, u_prev: np.ndarray) -> float:
         """Take in the measured base velocity ``v`` of this cycle and the set-point ``u_prev``
         sent last cycle (what the base answered to since then); returns the estimate."""
-        # three numbers a cycle: plain floats cost less than numpy's per-call overhead
-        v1, v2, v3 = np.asarray(v, dtype=float).tolist()
+        v = np.asarray(v, dtype=float)
         if self._v_prev is not None:
-            p1, p2, p3 = self._v_prev
-            u1, u2, u3 = np.asarray(u_prev, dtype=float).tolist()
-            e1, e2, e3 = u1 - p1, u2 - p2, u3 - p3
+            # numpy's dot products, not plain floats: they fix the rounding of every recorded
+            # delayed-link result (docs/results), which a re-run reproduces bit for bit
+            e = np.asarray(u_prev, dtype=float) - self._v_prev
             f = self.forgetting
-            self._see = f * self._see + (e1 * e1 + e2 * e2 + e3 * e3)
-            self._sde = f * self._sde + ((v1 - p1) * e1 + (v2 - p2) * e2 + (v3 - p3) * e3)
+            self._see = f * self._see + float(e @ e)
+            self._sde = f * self._sde + float((v - self._v_prev) @ e)
             L = (self._sde + self.prior_weight * self.prior) / (self._see + self.prior_weight)
             self.response = min(1.0, max(0.0, L))
-        self._v_prev = (v1, v2, v3)
+        self._v_prev = v.copy()
         return self.response
 
 
