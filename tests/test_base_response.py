@@ -152,3 +152,53 @@ def test_base_prediction_is_the_default_and_travels_only_with_an_arm_constraint(
         for ag in policy.cooperative_agents:
             dg = ag.history[ag.name][max(ag.history[ag.name])]
             assert (dg.base_response is not None) == agreement
+
+
+def test_the_fusion_step_limit_is_checked_and_read_from_files():
+    assert ControllerConfig().fusion_step_limit == (0.0, 0.0)
+    cfg = ControllerConfig.from_dict({"fusion_step_limit": [0.01, 0.025]})
+    assert cfg.fusion_step_limit == (0.01, 0.025)
+    assert ControllerConfig.from_dict(cfg.to_dict()) == cfg
+    for bad in ([0.01], [-0.01, 0.0], [float("nan"), 0.0], "fast"):
+        with pytest.raises(ValueError, match="fusion_step_limit"):
+            ControllerConfig(fusion_step_limit=bad)
+
+
+def _reference_steps(limit, **channel):
+    """Per agent and cycle: (fused cycle's age, linear and angular change of the reference
+    its TPIK tracked since its previous cooperating cycle)."""
+    env = coop_env.parallel_env("obstacle", n_agents=3, max_cycles=400)
+    policy = ScriptedPolicy(env, config=ControllerConfig(fusion_step_limit=limit), seed=5,
+                            **channel)
+    out, prev = [], {}
+    for _, recs in run(env, policy, 400):
+        for i, r in enumerate(recs):  # team order
+            if not r.cooperating:
+                prev.pop(i, None)
+                continue
+            ref = r.step.references[i]
+            if i in prev:
+                d = ref - prev[i]
+                out.append((r.fusion_age, float(np.linalg.norm(d[:3])),
+                            float(np.linalg.norm(d[3:]))))
+            prev[i] = ref.copy()
+    return out
+
+
+def test_the_fusion_step_limit_bounds_the_reference_under_delay_and_nothing_else():
+    """While the fused cycle is old, each agent's tracked reference moves at most the limit
+    per cycle (the consistent fusion's held-then-jumping cycles are what it smooths); on an
+    ideal channel the limit never acts, and the run is the unlimited one to the bit."""
+    wifi = dict(channel_delay=0.05, channel_jitter=0.01, channel_loss=0.3)
+    free = _reference_steps((0.0, 0.0), **wifi)
+    limited = _reference_steps((0.01, 0.025), **wifi)
+    assert max(lin for age, lin, _ in free if age > 0) > 0.02  # the jumps exist
+    for age, lin, ang in limited:
+        if age > 0:
+            assert lin <= 0.01 + 1e-12 and ang <= 0.025 + 1e-12
+    env = coop_env.parallel_env("obstacle", n_agents=3, max_cycles=150)
+    a, b = (run(env, ScriptedPolicy(env, config=ControllerConfig(fusion_step_limit=lim)), 150)
+            for lim in ((0.0, 0.0), (0.01, 0.025)))
+    for (x, _), (y, _) in zip(a, b, strict=True):
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k])

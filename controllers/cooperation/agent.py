@@ -218,6 +218,7 @@ class CooperativeAgent:
         self.fault: str | None = None  # what the monitor saw, once it stopped the agent
         self.fault_time: float | None = None
         self._last_command = np.zeros(8)
+        self._last_reference: np.ndarray | None = None  # what TPIK 2's top task last tracked
         self.record: AgentRecord | None = None
         self.tpik.reset()
 
@@ -330,6 +331,35 @@ class CooperativeAgent:
             return self.tpik.solve_ac(ref, ref_arm)
         return self.tpik.solve_ac(ref, ref_arm, self._arm_base_velocity(view))
 
+    def _limit_step(self, step: CooperativeStep, ref: np.ndarray, age: int
+                    ) -> tuple[CooperativeStep, np.ndarray]:
+        """``config.fusion_step_limit``: while the fused cycle is ``age`` > 0 cycles old, the
+        reference's change from the last cycle's is scaled down, direction kept, so that its
+        linear part moves by at most the linear limit and its angular part by at most the
+        angular one (a zero limit: that part is free), and the cooperative velocity (which the
+        arm agreement starts from) moves with it; the step as computed otherwise. Returns the
+        step the agent used (the diagnostics read it) and its reference."""
+        lin, ang = self.config.fusion_step_limit
+        prev = self._last_reference
+        if age > 0 and prev is not None and (lin > 0.0 or ang > 0.0):
+            d = ref - prev
+            scale = 1.0
+            for part, limit in ((d[:3], lin), (d[3:], ang)):
+                n = float(np.sqrt(part @ part))
+                if limit > 0.0 and n > limit:
+                    scale = min(scale, limit / n)
+            if scale < 1.0:
+                limited = prev + scale * d
+                refs = step.references.copy()
+                refs[self.index] = limited
+                # the identity fast path's xtilde is the reference itself: keep it exact
+                xtilde = limited.copy() if np.array_equal(step.xtilde, ref) else \
+                    step.xtilde + (limited - ref)
+                step = step._replace(xtilde=xtilde, references=refs)
+                ref = limited
+        self._last_reference = ref.copy()
+        return step, ref
+
     def act(self, obs, received: Iterable[Datagram] | Mapping[str, Datagram],
             now: float) -> np.ndarray:
         """Lines 6-13: receive, fuse (eqs. 17, 19), project (eq. 18, + eq. 20), coordinated
@@ -357,6 +387,7 @@ class CooperativeAgent:
         if self.stopped or missing:
             self.record = rec
             self._last_command = np.zeros(8)
+            self._last_reference = None
             return np.zeros(8)
         team, xref = self._fusion_set(own, rec)
         n = len(team)
@@ -384,6 +415,7 @@ class CooperativeAgent:
             step = _core.cooperative_step(xref, X, [dg.motion_space for dg in team],
                                           self._mode, mu0, self._leader, c, xw)
         ref = step.references[self.index]
+        step, ref = self._limit_step(step, ref, rec.fusion_age)
         rec.cooperating, rec.xdot_team, rec.step = True, X, step
         arms = [dg.arm_constraint for dg in team]
         if self.config.base_prediction and any(dg.cycle != own.cycle for dg in team) and \

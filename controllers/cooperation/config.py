@@ -62,6 +62,11 @@ class ControllerConfig:
             channel (age 0), and nothing to predict without ``arm_agreement``. On by default;
             False is the agreement over the fused cycle's measured base velocities
             (``docs/cooperation.md``).
+        fusion_step_limit: ``(linear [m/s], angular [rad/s])``, the most the cooperative
+            velocity an agent tracks may change in one cycle while the fused cycle is older than
+            the current one (a delayed or lossy link: the consistent fusion holds a cycle, then
+            jumps several at once); ``(0, 0)``, the default, is no limit. Agents then agree
+            bitwise on the cycles in which the limit does not act (``docs/cooperation.md``).
         fusion: ``"consistent"``: fuse the newest control cycle held from every agent, so
             agents with the same data agree bitwise under delay and loss; ``"latest"``: the
             agent's own current datagram with each peer's latest, the paper's rule as stated
@@ -90,6 +95,7 @@ class ControllerConfig:
     shared_damping: bool = False
     base_lead: float = 0.0
     base_prediction: bool = True
+    fusion_step_limit: tuple[float, float] = (0.0, 0.0)
     fusion: str = "consistent"
     squeeze: float = 0.0
     hold_gain: float = 0.0
@@ -125,6 +131,15 @@ class ControllerConfig:
             raise ValueError(f"base_lead: must lie in [0, 1], got {self.base_lead!r}")
         put(self, "base_lead", lead)
         put(self, "base_prediction", bool(self.base_prediction))
+        try:
+            lin, ang = (float(x) for x in self.fusion_step_limit)
+        except (TypeError, ValueError):
+            raise ValueError("fusion_step_limit: expected two numbers (linear m/s, angular "
+                             f"rad/s per cycle), got {self.fusion_step_limit!r}") from None
+        if not all(math.isfinite(x) and x >= 0.0 for x in (lin, ang)):
+            raise ValueError(f"fusion_step_limit: both must be finite and >= 0, got "
+                             f"{self.fusion_step_limit!r}")
+        put(self, "fusion_step_limit", (lin, ang))
         if self.shared_damping and not self.arm_agreement:
             raise ValueError("shared_damping: needs arm_agreement (the damping is shared "
                              "through the arm agreement)")
