@@ -321,7 +321,7 @@ class CooperativeAgent:
         at the end of ``act``)."""
         lead = self.config.base_lead
         v = view.base_vel
-        return v if lead == 0.0 else v + lead * (self._last_command[5:] - v)
+        return v if lead == 0.0 else v + lead * (self._last_command[_N_ARM:] - v)
 
     def _solve_ac(self, view: AgentObservation, ref: np.ndarray,
                   ref_arm: np.ndarray | None) -> np.ndarray:
@@ -340,8 +340,10 @@ class CooperativeAgent:
         arm agreement starts from) moves with it; the step as computed otherwise. Returns the
         step the agent used (the diagnostics read it) and its reference."""
         lin, ang = self.config.fusion_step_limit
+        if lin == 0.0 and ang == 0.0:  # off (the default): nothing to keep or change
+            return step, ref
         prev = self._last_reference
-        if age > 0 and prev is not None and (lin > 0.0 or ang > 0.0):
+        if age > 0 and prev is not None:
             d = ref - prev
             scale = 1.0
             for part, limit in ((d[:3], lin), (d[3:], ang)):
