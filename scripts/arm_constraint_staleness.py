@@ -29,7 +29,10 @@ scenes with each replacement:
     python scripts/arm_constraint_staleness.py --n-agents 3 --episodes 6 --base-time-constant 0.25
 
 Prints, per mode, every episode's peak internal force and the means of the peak and of the
-mean internal force. A diagnostic: it patches the agreement's inputs from outside the agent.
+mean internal force, and, where the agents estimate their bases' response, each agent's median
+estimate after its first 50 cycles (``--delay 0 --jitter 0 --loss 0 --episodes 1 --modes
+predicted --base-time-constant T [--base-noise S]`` gives the figures of
+docs/cooperation.md). A diagnostic: it patches the agreement's inputs from outside the agent.
 """
 
 from __future__ import annotations
@@ -60,6 +63,7 @@ class Patch:
         self._agree = _core.agree
         self._fusion_set = agent_mod.CooperativeAgent._fusion_set
         self.fused: int | None = None  # the cycle the acting agent fuses
+        self.responses: dict[str, list[float]] = {}  # agent -> its estimate, cycle by cycle
 
     def __enter__(self):
         patch = self
@@ -67,6 +71,8 @@ class Patch:
         def send(ag, obs, now):
             dg = patch._send(ag, obs, now)
             patch.current[ag.name] = dg
+            if dg.base_response is not None:
+                patch.responses.setdefault(ag.name, []).append(dg.base_response[1])
             return dg
 
         def act(ag, obs, received, now):
@@ -142,6 +148,7 @@ def main(argv=None) -> int:
     p.add_argument("--jitter", type=float, default=0.01)
     p.add_argument("--loss", type=float, default=0.3)
     p.add_argument("--base-time-constant", type=float, default=None)
+    p.add_argument("--base-noise", type=float, default=None)
     args = p.parse_args(argv)
     for mode in args.modes:
         if mode not in MODES and not mode.startswith(("fixed-L=", "horizon+=")):
@@ -150,11 +157,12 @@ def main(argv=None) -> int:
         cfg = ControllerConfig(base_prediction=mode not in ("measured", "oracle",
                                                             "oracle-normals",
                                                             "oracle-offsets", "own-fresh"))
-        with Patch(mode):
+        with Patch(mode) as patch:
             res = evaluate("obstacle", "tpik", args.episodes, args.seed, randomize=True,
                            n_agents=args.n_agents, progress=False,
                            channel_delay=args.delay, channel_jitter=args.jitter,
                            channel_loss=args.loss, base_time_constant=args.base_time_constant,
+                           base_noise=args.base_noise,
                            policy_kwargs={"config": cfg})
         eps = res["episodes"]
         peak = [e["internal_force_max_N"] for e in eps]
@@ -162,6 +170,9 @@ def main(argv=None) -> int:
         print(f"{mode:15s} peak [N] {' '.join(f'{f:5.1f}' for f in peak)} | mean of peaks "
               f"{np.mean(peak):5.2f} | mean force {np.mean(mean):4.2f} | success "
               f"{res['summary']['success_rate']:.2f}", flush=True)
+        if patch.responses:  # the estimate restarts at its prior every episode: skip 50 cycles
+            print(" " * 16 + "base response, median after 50 cycles: " + ", ".join(
+                f"{a} {np.median(r[50:]):.3f}" for a, r in patch.responses.items()), flush=True)
     return 0
 
 
