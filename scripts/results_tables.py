@@ -82,6 +82,34 @@ def continuity(d: Path) -> None:
               f"{_num(s and s['time_to_goal_s'])}, {_num(s and s['internal_force_max_N'])} |")
 
 
+def continuity_scenes(d: Path) -> None:
+    """docs/results/continuity.md, the scenes table: per configuration and scene set, how many
+    scenes jump by more than 0.01 m/s per cycle, and what the configuration costs."""
+    print("| scenes | configuration | scenes above 0.01 | worst jump [m/s] | median | success | "
+          "mean T [s] | mean peak F [N] | mean F [N] | min manipulability |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    sets = (("rand50", "50 obstacle (seeds 100-149)"), ("rand500", "30 obstacle (500-529)"),
+            ("teleop20", "20 teleop (100-119)"))
+    names = sorted({f.name.split(".")[0] for f in d.glob("*.json")},
+                   key=lambda n: (n != "default", n))
+    for part, label in sets:
+        for k, cfg in enumerate(names):
+            f = d / f"{cfg}.{part}.json"
+            if not f.exists():
+                continue
+            r = json.loads(f.read_text())
+            jumps = [e["xdot_coop_jump_max"] for e in r["episodes"]]
+            s = r["summary"]
+            above = sum(j > 0.01 for j in jumps)
+            print(f"| {label if k == 0 else ''} | `{cfg}` | {above} of {len(jumps)} | "
+                  f"{max(jumps):.4f} | {sorted(jumps)[len(jumps) // 2]:.4f} | "
+                  f"{_num(s['success_rate'])} | {_num(s.get('time_to_goal_s'))} | "
+                  f"{_num(s['internal_force_max_N'])} | "
+                  f"{_num(s['internal_force_mean_N'], '.3f')} | "
+                  f"{_num(s['worst_manipulability'], '.4f')} |")
+
+
 if __name__ == "__main__":
     kind, folder = sys.argv[1], Path(sys.argv[2])
-    {"faults": faults, "accel": accel, "continuity": continuity}[kind](folder)
+    {"faults": faults, "accel": accel, "continuity": continuity,
+     "continuity_scenes": continuity_scenes}[kind](folder)

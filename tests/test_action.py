@@ -207,3 +207,84 @@ def test_bad_hierarchies_are_refused():
         h.stack("y")
     with pytest.raises(ValueError, match="unknown task names"):
         make_youbot_hierarchy(task_params={"nope": {}})
+
+
+class _Scalar:
+    """A stand-in state: the manipulability task reads ``mu`` and its gradient only."""
+
+    def __init__(self, mu):
+        self.mu, self.mu_gradient, self.time = float(mu), np.ones(5), 0.0
+
+
+def _manip_hierarchy(release_rate):
+    from controllers.youbot.tasks import ManipulabilityTask
+
+    task = ManipulabilityTask(mu_min=0.003, delta=0.003, release_rate=release_rate)
+    return TaskHierarchy([Level("manipulability", task)], [Action("A", ["manipulability"])]), task
+
+
+def test_release_limit_bounds_the_fall_of_an_activation_and_never_its_rise():
+    # docs/tpik.md section 2: a_k = max(a(x_k), a_{k-1} - r dt), against the bell computed
+    # independently (dec_bell of the task's band)
+    h, task = _manip_hierarchy(0.2)
+    dt = 0.01
+    mus = [0.0035, 0.0038, 0.0042, 0.0052, 0.0070, 0.0065, 0.0036, 0.0031, 0.0060, 0.0100]
+    held = None
+    for mu in mus:
+        h.update(_Scalar(mu), dt=dt)
+        natural = dec_bell_scalar(mu, 0.003, 0.006)
+        want = natural if held is None else max(natural, held - 0.2 * dt)
+        a = h.rows("manipulability").activation[0]
+        assert a == pytest.approx(want, abs=1e-15)
+        assert a >= natural  # the limit only ever keeps the task more active
+        held = a
+    # the fall was limited (from the band's middle to beyond it takes many cycles) ...
+    assert h.rows("manipulability").activation[0] > 0
+    # ... the rise was not: entering the band again follows eq. 2 in the same cycle
+    h.update(_Scalar(0.0031), dt=dt)
+    assert h.rows("manipulability").activation[0] == pytest.approx(
+        dec_bell_scalar(0.0031, 0.003, 0.006))
+    # no dt (the paper's plain update) and a reset both give eq. 2's activation
+    h.update(_Scalar(0.01))
+    assert h.rows("manipulability").activation[0] == 0.0
+    h.update(_Scalar(0.0031), dt=dt)
+    h.reset_release()
+    h.update(_Scalar(0.01), dt=dt)
+    assert h.rows("manipulability").activation[0] == 0.0
+    assert h.has_release_limit and task.release_rate == 0.2
+
+
+def test_release_limit_is_off_by_default_and_refuses_bad_rates():
+    from controllers.youbot.tasks import ManipulabilityTask
+
+    h, _ = _manip_hierarchy(float("inf"))
+    assert not h.has_release_limit
+    h.update(_Scalar(0.0031), dt=0.01)
+    h.update(_Scalar(0.01), dt=0.01)
+    assert h.rows("manipulability").activation[0] == 0.0
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="release_rate"):
+            ManipulabilityTask(release_rate=bad)
+        with pytest.raises(ValueError, match="release_rate"):
+            JointLimitsTask(release_rate=bad)
+    h, _ = _manip_hierarchy(0.2)
+    h.update(_Scalar(0.0031), dt=0.01)
+    with pytest.raises(ValueError, match="dt"):
+        h.update(_Scalar(0.01), dt=float("nan"))
+    h.update(_Scalar(0.01), dt=0.01)  # still usable
+    assert 0 < h.rows("manipulability").activation[0] < 1
+
+
+def test_release_limit_survives_copies_and_limits_every_joint_row():
+    h = TaskHierarchy([Level("joint_limits", JointLimitsTask(release_rate=1.0))],
+                      [Action("A", ["joint_limits"])])
+    st = _state(q=np.array([2.9, 0.8, -1.3, 1.1, 0.1]))  # joint 1 deep in its upper band
+    h.update(st, dt=0.01)
+    a0 = h.rows("joint_limits").activation.copy()
+    assert a0[0] > 0.5
+    st_out = _state(q=Q0)  # every joint out of its bands: eq. 2 says 0
+    twin = pickle.loads(pickle.dumps(h))
+    for hh in (h, twin, copy.deepcopy(h)):
+        hh.update(st_out, dt=0.01)
+        np.testing.assert_allclose(hh.rows("joint_limits").activation,
+                                   np.maximum(a0 - 0.01, 0.0), atol=1e-15)

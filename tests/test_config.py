@@ -34,6 +34,10 @@ def test_round_trip_through_a_file(tmp_path):
     ({"level_regularization": {"manip": {"lam": 1e-8}}}, "unknown level 'manip'"),
     ({"level_regularization": {"joint_limits": {"lam": 1e-4}}}, "both 'lam' and 'theta'"),
     ({"level_regularization": {"manipulability": {"theta": 0.0}}}, "theta > 0"),
+    ({"task_params": {"manipulability": {"release_rate": -0.2}}},
+     "manipulability.*release_rate"),
+    ({"task_params": {"manipulability": {"release_rate": "fast"}}},
+     "manipulability.*release_rate"),
 ])
 def test_errors_name_the_key(data, match):
     with pytest.raises(ValueError, match=match):

@@ -11,6 +11,7 @@ import pytest
 from baselines.experiments import episode as ep
 from baselines.experiments import evaluate as ev
 from baselines.experiments.metrics import summarize
+from controllers.cooperation import ControllerConfig
 
 
 def test_cli_writes_json_and_trace(tmp_path):
@@ -77,6 +78,18 @@ def test_run_episode_is_deterministic_and_seeded():
     assert m1 == m2
     np.testing.assert_array_equal(t1["xdot_coop"], t2["xdot_coop"])
     assert m3["internal_force_max_N"] != m1["internal_force_max_N"]
+
+
+def test_the_release_limit_starts_every_episode_afresh():
+    # the held activations belong to one episode: a policy played twice on the same seed gives
+    # the same run, although the first run ends with both manipulability tasks partly active
+    env = ep.make_env("teleop", max_cycles=400)
+    pol = ep.make_policy("tpik", env)
+    m1, t1 = ep.run_episode(env, pol, seed=0, record_trace=True)
+    assert t1["act_manipulability"][-1].min() > 0.1
+    m2, t2 = ep.run_episode(env, pol, seed=0, record_trace=True)
+    assert m1 == m2
+    np.testing.assert_array_equal(t1["act_manipulability"], t2["act_manipulability"])
 
 
 def test_summarize_rates_and_means():
@@ -192,6 +205,26 @@ def test_driver_limits_reach_the_env_and_the_scripted_controller(tmp_path, monke
     np.testing.assert_array_equal(
         ScriptedPolicy(driver_env, "tpik", config=mech).tpiks[0].joint_upper, JOINT_UPPER)
     assert ScriptedPolicy(coop_env.parallel_env("teleop"), "tpik").config == DEFAULT_CONFIG
+
+
+@pytest.mark.parametrize("scenario, now, before", [("teleop", 0.006, 0.011),
+                                                    ("obstacle", 0.025, 0.030)])
+def test_the_release_limit_spreads_the_manipulability_level_s_exit(scenario, now, before):
+    # docs/results/continuity.md: the manipulability activation falls at most 0.2 per second
+    # (the default), so the tool-velocity level takes its weak direction back over half a
+    # second. Measured: teleop 0.0120 -> 0.0044 m/s per cycle (within the 0.01 target), the
+    # obstacle run 0.0342 -> 0.0203 (its largest jump is then the wrist's joint-limit entry)
+    env = ep.make_env(scenario)
+    metrics, _ = ep.run_episode(env, ep.make_policy("tpik", env), seed=0)
+    assert metrics["success"] and not metrics["collision"]
+    assert 0 < metrics["xdot_coop_jump_max"] <= now
+    old = ep.make_policy("tpik", env, config=ControllerConfig(
+        task_params={"manipulability": {"release_rate": None}}))
+    unlimited, _ = ep.run_episode(env, old, seed=0)
+    assert unlimited["xdot_coop_jump_max"] > before
+    # it only ever keeps the task more active: the arms' smallest manipulability is no lower
+    assert min(metrics["min_manipulability"].values()) >= \
+        min(unlimited["min_manipulability"].values()) - 2e-4
 
 
 @pytest.mark.parametrize("scenario", ["obstacle", "teleop"])

@@ -484,15 +484,23 @@ def test_shared_damping_makes_every_arm_produce_the_same_twist():
 
     env = coop_env.parallel_env("obstacle", n_agents=3)
     worst = {}
-    for shared in (False, True):
-        policy = ScriptedPolicy(env, config=ControllerConfig(shared_damping=shared))
+    # the profile's setting: without the manipulability task's release limit (under shared
+    # damping that activation reaches 1, and holding it there for seconds undoes part of the
+    # agreement: docs/cooperation.md, 'Shared damping')
+    no_release = {"manipulability": {"release_rate": None}}
+    for shared, release in ((False, True), (True, False), (True, True)):
+        cfg = ControllerConfig(shared_damping=shared,
+                               task_params={} if release else no_release)
+        policy = ScriptedPolicy(env, config=cfg)
         steps = run(env, policy, 300)
-        worst[shared] = np.median([d.tool_velocity_mismatch for _, d, _ in steps[50:]])
+        worst[shared, release] = np.median([d.tool_velocity_mismatch for _, d, _ in steps[50:]])
         forces = [max(i[a]["internal_force"] for a in i) for _, _, i in steps]
         assert all(np.isfinite(forces))
-    # measured: 0.011 m/s against 3e-4 (what is left is where a base lags more than its arm
-    # can make up, and the least-squares residual of the constraints)
-    assert worst[True] < 0.1 * worst[False], worst
+    # measured: 0.0115 m/s against 2.6e-4 (what is left is where a base lags more than its arm
+    # can make up, and the least-squares residual of the constraints); with the release limit
+    # 1.4e-3
+    assert worst[True, False] < 0.1 * worst[False, True], worst
+    assert worst[True, False] < worst[True, True] < 0.2 * worst[False, True], worst
 
 
 @pytest.mark.parametrize("lead", [0.0, 0.5])

@@ -76,3 +76,18 @@ def test_the_wifi_group_pairs_each_team_size_with_its_own_ideal_channel(monkeypa
         assert c["internal_force_ratio"] == pytest.approx({"mean": want, "max": want})
     quick = stress_mod.build_cells(["wifi"], ("consistent",), quick=True)
     assert {c["n_agents"] for c in quick} == {2}
+
+
+def test_markdown_keeps_the_page_s_text_above_the_marker(tmp_path):
+    """Playing the campaign again into a results page (``--markdown``) replaces its tables and
+    keeps the prose written above the marker; a file without the marker becomes the tables."""
+    page = tmp_path / "stress.md"
+    page.write_text("# Title\n\nProse with a table.\n\n| a |\n|---|\n\n"
+                    f"{stress_mod.TABLES_MARKER}\n\nold tables\n")
+    text = stress_mod.keep_preamble(page, "new tables")
+    assert text.startswith("# Title\n\nProse with a table.\n\n| a |")
+    assert text.endswith(f"{stress_mod.TABLES_MARKER}\n\nnew tables\n")
+    assert "old tables" not in text
+    page.write_text("no marker here\n")
+    assert stress_mod.keep_preamble(page, "new tables") == "new tables\n"
+    assert stress_mod.keep_preamble(tmp_path / "absent.md", "t") == "t\n"

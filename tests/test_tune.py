@@ -4,6 +4,7 @@
 import json
 import math
 
+import numpy as np
 import pytest
 
 from baselines.tune import (
@@ -16,7 +17,7 @@ from baselines.tune import (
     objective_value,
 )
 from baselines.tune.space import FULL, SMALL, config_from_params, default_params
-from controllers.cooperation.config import DEFAULT_CONFIG, load_config
+from controllers.cooperation.config import DEFAULT_CONFIG, ControllerConfig, load_config
 
 optuna = pytest.importorskip("optuna")
 
@@ -58,18 +59,20 @@ def test_space_maps_into_the_config_and_defaults_round_trip():
     want = DEFAULT_CONFIG.to_dict()
     assert {k: v for k, v in got.items() if k != "task_params"} == \
         {k: v for k, v in want.items() if k != "task_params"}
-    # the defaults' task parameters are the tasks' own defaults, written out
-    import inspect
+    # the defaults' task parameters are a cooperating agent's, written out: the tasks' own
+    # defaults and the cooperative hierarchy's (the manipulability task's release limit)
+    from controllers.youbot.actions import make_cooperative_hierarchy
 
-    from controllers.youbot import tasks
-
-    classes = {c.name: c for c in vars(tasks).values()
-               if inspect.isclass(c) and hasattr(c, "name") and isinstance(c.name, str)}
+    tasks = make_cooperative_hierarchy(1).tasks
+    assert got["task_params"]["manipulability"]["release_rate"] == 0.2
     for task, kw in got["task_params"].items():
-        sig = inspect.signature(classes[task].__init__).parameters
         for key, value in kw.items():
-            if key in sig and sig[key].default is not inspect.Parameter.empty:
-                assert value == sig[key].default, (task, key)
+            np.testing.assert_array_equal(getattr(tasks[task], key), value, err_msg=task + key)
+    # a base config whose per-joint bands differ cannot be written as one value
+    uneven = ControllerConfig(task_params={"joint_limits": {"delta": [0.25, 0.25, 0.25, 0.5,
+                                                                       0.25]}})
+    with pytest.raises(ValueError, match="joint_limits_delta"):
+        default_params(FULL, uneven)
     cfg = config_from_params({**params, "mu0": 0.3, "obstacle_d_min": 0.2}, FULL)
     assert cfg.mu0 == 0.3
     assert cfg.task_params["obstacle_avoidance"]["d_min"] == 0.2

@@ -180,6 +180,22 @@ def _row(c: dict) -> dict:
     return row
 
 
+#: In a ``--markdown`` file, the text above this line is the page's own and is kept.
+TABLES_MARKER = "<!-- coop-env stress: the tables below are written by the command -->"
+
+
+def keep_preamble(path, tables: str) -> str:
+    """What ``--markdown`` writes to ``path``: the tables, below the text that an existing file
+    has above :data:`TABLES_MARKER` (so a results page keeps its prose when played again)."""
+    from pathlib import Path
+
+    path = Path(path)
+    old = path.read_text() if path.exists() else ""
+    if TABLES_MARKER in old:
+        return old[:old.index(TABLES_MARKER)] + TABLES_MARKER + "\n\n" + tables + "\n"
+    return tables + "\n"
+
+
 def markdown(cells: list[dict]) -> str:
     """One table per grid."""
     out = []
@@ -350,7 +366,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     text = markdown(cells)
     print(text)
     if args.markdown:
-        output_path(args.markdown, "coop-env stress").write_text(text + "\n")
+        path = output_path(args.markdown, "coop-env stress")
+        path.write_text(keep_preamble(path, text))
     if args.json:
         output_path(args.json, "coop-env stress").write_text(json.dumps(cells, indent=1,
                                                                         default=str))

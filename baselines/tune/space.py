@@ -57,6 +57,8 @@ FULL: tuple[Param, ...] = (
     Param("manipulability_delta", "task_params.manipulability.delta", low=0.002, high=0.008),
     Param("manipulability_gain", "task_params.manipulability.gain", low=0.3, high=3.0,
           log=True),
+    Param("manipulability_release_rate", "task_params.manipulability.release_rate", low=0.05,
+          high=2.0, log=True),
     Param("joint_limits_delta", "task_params.joint_limits.delta", low=0.15, high=0.4),
     Param("joint_limits_gain", "task_params.joint_limits.gain", low=0.3, high=3.0, log=True),
     Param("preferred_pose_gain", "task_params.preferred_pose.gain", low=0.1, high=2.0,
@@ -72,30 +74,34 @@ SMALL: tuple[Param, ...] = (FULL[0], FULL[1], FULL[2])
 SPACES: dict[str, tuple[Param, ...]] = {"full": FULL, "small": SMALL}
 
 
-def _get(d: Mapping, path: str):
-    for key in path.split("."):
-        if not isinstance(d, Mapping) or key not in d:
-            return None
-        d = d[key]
-    return d
+def _task_value(base: ControllerConfig, task: str, attr: str):
+    """What a cooperating agent's task ``task`` has for ``attr`` under ``base``
+    (:data:`controllers.youbot.actions.COOPERATIVE_TASK_DEFAULTS` and the task's own
+    defaults included)."""
+    from controllers.youbot.actions import make_cooperative_hierarchy
+
+    v = getattr(make_cooperative_hierarchy(1, base.task_params).tasks[task], attr)
+    return v.tolist() if hasattr(v, "tolist") else v
 
 
 def default_params(space: Sequence[Param], base: ControllerConfig = DEFAULT_CONFIG) -> dict:
-    """The values ``base`` gives the parameters of ``space`` (the defaults' trial); a task
-    parameter ``base`` leaves at the task's own default gets that default."""
-    from controllers.youbot.actions import youbot_tasks
-
+    """The values ``base`` gives the parameters of ``space`` (the defaults' trial), as a
+    cooperating agent's tasks have them."""
     d = base.to_dict()
-    tasks = youbot_tasks(1, base.task_params)
     out = {}
     for p in space:
-        v = _get(d, p.path)
-        if v is None and p.path.startswith("task_params."):
-            _, task, attr = p.path.split(".")
-            v = getattr(tasks[task], attr)
-        if hasattr(v, "tolist"):  # e.g. one band per joint, all equal by default
-            v = v.tolist()
-            v = v[0] if isinstance(v, list) and len(set(v)) == 1 else v
+        keys = p.path.split(".")
+        if keys[0] == "task_params":
+            v = _task_value(base, keys[1], keys[2])
+        else:
+            v = d
+            for key in keys:
+                v = v[key]
+        if isinstance(v, list):  # one value per joint
+            if len(set(v)) != 1:
+                raise ValueError(f"{p.name}: {p.path} differs between joints under the base "
+                                 f"config ({v}); one value cannot stand for it")
+            v = v[0]
         out[p.name] = v
     return out
 

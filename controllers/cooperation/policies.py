@@ -60,16 +60,17 @@ def parse_policy(policy: str, agents: Sequence[str]) -> tuple[str, str, str | No
                      + ", ".join(f"leader-{a}" for a in agents) + ", noncoop, centralized")
 
 
-def agent_tpik(max_obstacles: int, config: ControllerConfig = DEFAULT_CONFIG
-               ) -> CooperativeYouBotTPIK:
+def agent_tpik(max_obstacles: int, config: ControllerConfig = DEFAULT_CONFIG,
+               dt: float = 0.01) -> CooperativeYouBotTPIK:
     """One agent's kinematic layer (its Am solve and Algorithm 1's TPIK 1 and 2) as ``config``
-    sets it up, for ``max_obstacles`` obstacle rows of the observation."""
+    sets it up, for ``max_obstacles`` obstacle rows of the observation and the control period
+    ``dt`` [s]."""
     c = config
     return CooperativeYouBotTPIK(max_obstacles, task_params=c.task_params,
                                  level_regularization=c.level_regularization, am=c.am,
                                  tpik1=c.tpik1, tpik2=c.tpik2, vehicle_period=c.vehicle_period,
                                  tpik2_tool_level=_core.SHARED_DAMPING_TOOL_LEVEL
-                                 if c.shared_damping else None)
+                                 if c.shared_damping else None, dt=dt)
 
 
 class NoncoopAgent:
@@ -128,7 +129,7 @@ def make_agent(name: str, team: Sequence[str], obs_index: Mapping[str, slice],
     cfg = DEFAULT_CONFIG if config is None else config
     if not isinstance(cfg, ControllerConfig):
         raise ValueError(f"config: expected a ControllerConfig, got {type(cfg).__name__}")
-    tpik = agent_tpik(ObservationParser(obs_index).max_obstacles, cfg)
+    tpik = agent_tpik(ObservationParser(obs_index).max_obstacles, cfg, dt)
     if kind == "noncoop":
         return NoncoopAgent(name, team, tpik, obs_index, config=cfg, dt=dt)
     return CooperativeAgent(name, team, tpik, obs_index, config=cfg, weighting=weighting,
@@ -193,7 +194,7 @@ class ScriptedPolicy:
         self.mu0 = self.config.mu0
         self.parser = ObservationParser(self.obs_index)
         self.max_obstacles = self.parser.max_obstacles
-        self.tpiks = [agent_tpik(self.max_obstacles, self.config) for _ in self.agents]
+        self.tpiks = [agent_tpik(self.max_obstacles, self.config, self.dt) for _ in self.agents]
         self._channel_kw = dict(loss=channel_loss, delay=channel_delay, jitter=channel_jitter,
                                 cycle=self.dt, seed=seed, serialize=serialize)
         self._correction = np.zeros(len(self.agents))

@@ -32,7 +32,14 @@ from controllers.tpik.coordination import (
 from controllers.tpik.hierarchy import Action, Level, Stack, TaskHierarchy
 from controllers.tpik.reference import regularized_pinv
 from controllers.tpik.solver import BACKENDS, LevelData, SolverSettings, TPIKSolver, solve_tpik
-from controllers.tpik.task import Task, TaskRows, check_positive, saturate, saturate_compiled
+from controllers.tpik.task import (
+    Task,
+    TaskRows,
+    check_positive,
+    check_release_rate,
+    saturate,
+    saturate_compiled,
+)
 
 __all__ = [
     "BACKENDS",
@@ -48,6 +55,7 @@ __all__ = [
     "VehicleArmCoordination",
     "action_transition",
     "check_positive",
+    "check_release_rate",
     "coordinated_tpik",
     "dec_bell",
     "inc_bell",

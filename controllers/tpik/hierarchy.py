@@ -50,6 +50,17 @@ def _gather(a, J, x, rows, levels, factors, use_factors, a_out, J_out, x_out):
             J_out[r, c] = J[src, c]
 
 
+@njit(cache=True)
+def _hold_release(a, rows, rate, dt, prev):
+    """``a[r] = max(a[r], prev - rate dt)`` on ``rows``; ``prev`` becomes the result."""
+    for k in range(rows.shape[0]):
+        r = rows[k]
+        held = prev[k] - rate[k] * dt
+        if a[r] < held:
+            a[r] = held
+        prev[k] = a[r]
+
+
 class Level:
     """Tasks at one priority level (paper section 2.6: stacked ``A_k``, ``J_k``, ``xbar_k``).
 
@@ -229,6 +240,16 @@ class TaskHierarchy:
         self._previous: Action | None = None
         self._t0 = 0.0
         self._factors_valid = False
+        # the activation release limit (:meth:`update`): the rows of the tasks that have one,
+        # their largest fall per second, and their activations of the last limited update
+        rel = [(r, t.dim, float(getattr(t, "release_rate", math.inf)))
+               for (name, t), r in zip(tasks.items(), self._task_start.values(), strict=True)]
+        rel = [(r, m, rate) for r, m, rate in rel if math.isfinite(rate)]
+        self._release_rows = np.concatenate(
+            [np.arange(r, r + m) for r, m, _ in rel]).astype(np.int64) if rel else None
+        self._release_rate = np.concatenate(
+            [np.full(m, rate) for _, m, rate in rel]) if rel else None
+        self._release_prev: np.ndarray | None = None
         self._bind()
         self.set_action(initial or next(iter(self.actions)), time=0.0, transition=False)
 
@@ -304,16 +325,42 @@ class TaskHierarchy:
         return out
 
     # -- per cycle ----------------------------------------------------------------------------
-    def update(self, state, time: float | None = None) -> None:
+    @property
+    def has_release_limit(self) -> bool:
+        """Whether a task of this hierarchy has a finite ``release_rate``."""
+        return self._release_rows is not None
+
+    def reset_release(self) -> None:
+        """Forget the activations the release limit holds (a new episode)."""
+        self._release_prev = None
+
+    def update(self, state, time: float | None = None, dt: float | None = None) -> None:
         """Compute every task once from ``state`` and the transition factors at ``time``
-        (default ``state.time``)."""
+        (default ``state.time``).
+
+        ``dt`` [s], the time since the last update: where given, the activation of every task
+        row with a finite ``release_rate`` (per second) falls at most ``release_rate * dt``
+        below its value of the last such update, ``a_k = max(a(x_k), a_{k-1} - r dt)``; it
+        rises as fast as eq. 2 says (``docs/tpik.md`` section 2). Call it once per cycle; the
+        first update after :meth:`reset_release` is not limited."""
         for task, rows in self._update_list:
             task.update(state, rows)
+        if dt is not None and self._release_rows is not None:
+            self._limit_release(float(dt))
         if not self._factors_valid:  # constant outside a transition: computed once
             t = state.time if time is None else time
             self.transition_factors(t, self.transition_factor)
             self._factors_valid = self._previous is None or \
                 t - self._t0 >= self.transition_time
+
+    def _limit_release(self, dt: float) -> None:
+        if not (math.isfinite(dt) and dt >= 0.0):
+            raise ValueError(f"dt: must be a finite number >= 0, got {dt!r}")
+        if self._release_prev is None:  # the first update: nothing to hold yet
+            self._release_prev = self._buffer.activation[self._release_rows].copy()
+            return
+        _hold_release(self._buffer.activation, self._release_rows, self._release_rate, dt,
+                      self._release_prev)
 
     def update_task(self, name: str, state) -> TaskRows:
         """Recompute one task (e.g. after changing its reference) and return its rows."""

@@ -23,7 +23,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-__all__ = ["Task", "TaskRows", "check_positive", "saturate", "saturate_compiled"]
+__all__ = ["Task", "TaskRows", "check_positive", "check_release_rate", "saturate",
+           "saturate_compiled"]
 
 
 class TaskRows(NamedTuple):
@@ -62,11 +63,22 @@ def saturate(v: np.ndarray, bound: float) -> np.ndarray:
 
 def check_positive(name: str, value: float, allow_inf: bool = False) -> float:
     """``float(value)`` if it is > 0 (and finite unless ``allow_inf``), else ValueError."""
-    value = float(value)
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
     if math.isnan(value) or value <= 0.0 or (math.isinf(value) and not allow_inf):
         raise ValueError(f"{name} must be a positive{'' if allow_inf else ' finite'} number, "
                          f"got {value!r}")
     return value
+
+
+def check_release_rate(value: float | None) -> float:
+    """A task's ``release_rate`` [1/s]: > 0; None or inf: no limit (inf returned). Anything
+    else raises ValueError naming it."""
+    if value is None:
+        return math.inf
+    return check_positive("release_rate", value, allow_inf=True)
 
 
 class Task:
@@ -75,10 +87,13 @@ class Task:
     Subclasses set :attr:`name` and implement :meth:`_fill` (write every entry of the three
     rows: they may be reused buffers). Attributes: ``name``, ``dim`` (m), ``n``, ``x`` (m,):
     the task variable at the last update (reactive tasks; the reference for non-reactive
-    ones).
+    ones), ``release_rate`` (per second; inf unless a subclass takes it).
     """
 
     name: str = "task"
+    #: the largest fall of an activation per second (:meth:`TaskHierarchy.update` with ``dt``);
+    #: inf: as eq. 2 says
+    release_rate: float = math.inf
 
     def __init__(self, dim: int, n: int, name: str | None = None):
         if int(dim) != dim or dim < 0:

@@ -31,6 +31,7 @@ __all__ = [
     "AM_LEVELS",
     "AM_VELOCITY_LEVELS",
     "COOPERATIVE_LEVELS",
+    "COOPERATIVE_TASK_DEFAULTS",
     "MANIPULABILITY_LAM",
     "MANIPULABILITY_THETA",
     "UNIFIED_LEVELS",
@@ -144,15 +145,30 @@ COOPERATIVE_LEVELS = ("constrained_tool_velocity", "joint_limits", "obstacle_avo
 two tool-velocity levels."""
 
 
+#: Where a cooperating agent's tasks differ from the tasks' own defaults (which the single
+#: robot keeps). The manipulability activation falls at most 0.2 per second (the release limit,
+#: ``docs/tpik.md`` section 2), so that the tool-velocity level takes back the weak direction
+#: that the manipulability level held over half a second instead of a few cycles: the
+#: cooperative velocity's largest per-cycle jumps (``docs/results/continuity.md``). A key given
+#: in ``task_params`` overrides its entry here (``"release_rate": null``: no limit).
+COOPERATIVE_TASK_DEFAULTS: dict[str, dict] = {
+    "manipulability": {"release_rate": 0.2},
+}
+
+
 def make_cooperative_hierarchy(max_obstacles: int = 1,
                                task_params: Mapping[str, Mapping] | None = None,
                                level_regularization: Mapping[str, Mapping] | None = None
                                ) -> TaskHierarchy:
     """The unified hierarchy of one cooperating YouBot (section 3.2): actions ``Am_velocity``
-    (Algorithm 2 line 2) and ``Ac`` (line 12) over :data:`COOPERATIVE_LEVELS`
+    (Algorithm 2 line 2) and ``Ac`` (line 12) over :data:`COOPERATIVE_LEVELS`, with the
+    task parameters :data:`COOPERATIVE_TASK_DEFAULTS` under ``task_params``
     (``level_regularization``: per-level ``lam``/``theta`` overrides,
     :func:`level_regularization`)."""
-    tasks = youbot_tasks(max_obstacles, task_params)
+    params = {k: dict(v) for k, v in COOPERATIVE_TASK_DEFAULTS.items()}
+    for name, kw in (task_params or {}).items():
+        params.setdefault(name, {}).update(kw)
+    tasks = youbot_tasks(max_obstacles, params)
     tasks = {n: tasks[n] for n in COOPERATIVE_LEVELS}
     return TaskHierarchy(_levels_for(COOPERATIVE_LEVELS, tasks, level_regularization),
                          [Action("Am_velocity", AM_VELOCITY_LEVELS), Action("Ac", AC_LEVELS)])

@@ -53,6 +53,7 @@ class CooperativeYouBotTPIK:
         tpik2_tool_level: None or ``(lam, theta)`` of TPIK 2's constrained-tool-velocity level
             alone (the cooperative policy's shared damping: TPIK 2 then tracks the agreed twist
             without the arm's own damping); None: ``tpik2``'s.
+        dt: the control period [s] (the tasks' activation release limit, ``release_rate``).
 
     A cycle: :meth:`observe` (the agent's parsed observation), then :meth:`solve_am` and/or
     :meth:`solve_ac`. ``state`` (:class:`controllers.youbot.YouBotState`) and ``hierarchy``
@@ -64,8 +65,12 @@ class CooperativeYouBotTPIK:
                  am: SolverSettings | None = None, tpik1: SolverSettings | None = None,
                  tpik2: SolverSettings | None = None, velocity_limits=None,
                  vehicle_period: int = 1,
-                 tpik2_tool_level: tuple[float, float] | None = None) -> None:
+                 tpik2_tool_level: tuple[float, float] | None = None,
+                 dt: float = 0.01) -> None:
         am, tpik1, tpik2 = (SolverSettings() if s is None else s for s in (am, tpik1, tpik2))
+        self.dt = float(dt)
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt: must be > 0, got {dt!r}")
         self.max_obstacles = int(max_obstacles)
         self.kinematics = YouBotKinematics()
         self.state = YouBotState(self.kinematics, max_obstacles=self.max_obstacles)
@@ -81,6 +86,8 @@ class CooperativeYouBotTPIK:
             # TPIK 2's levels: the vehicle constrained velocity on top, then Ac's
             level = 1 + self.hierarchy.stack("Ac", top=3).level_names.index(_CTV)
             self.coordination.tpik2.set_level_regularization(level, *tpik2_tool_level)
+        # None: no task limits its activation's release, the update skips that step
+        self._release_dt = self.dt if self.hierarchy.has_release_limit else None
         self._tool_velocity = self.hierarchy.tasks["tool_velocity"]
         self._ctv = self.hierarchy.tasks[_CTV]
         self._ctv_rows = self.hierarchy.stack("Ac", top=3).level_rows(_CTV)
@@ -94,8 +101,10 @@ class CooperativeYouBotTPIK:
         self._lower, self._upper = self.joint_lower.tolist(), self.joint_upper.tolist()
 
     def reset(self) -> None:
-        """Start an episode: Algorithm 1 forgets its last TPIK-1 solution."""
+        """Start an episode: Algorithm 1 forgets its last TPIK-1 solution, the release limit
+        the activations it held."""
         self.coordination.reset()
+        self.hierarchy.reset_release()
 
     # ----------------------------------------------------------------------------- cycle
     def observe(self, view) -> None:
@@ -117,7 +126,7 @@ class CooperativeYouBotTPIK:
         kn.obstacle_rows(rows, st.eta, st.obstacles)
         kin.update_state(st)
         self._tool_velocity.twist[:] = view.xdot_ref
-        self.hierarchy.update(st)
+        self.hierarchy.update(st, dt=self._release_dt)
 
     def solve_am(self) -> np.ndarray:
         """Algorithm 2 line 2: ``ydot_i`` of action Am (velocity mode), a fresh (8,) array,

@@ -7,7 +7,7 @@ import math
 import numpy as np
 from numba import njit
 
-from controllers.tpik import Task, check_positive, saturate_compiled
+from controllers.tpik import Task, check_positive, check_release_rate, saturate_compiled
 from controllers.youbot.params import JOINT_LIMIT_SETS, N_ARM, N_DOF
 
 
@@ -50,12 +50,15 @@ class JointLimitsTask(Task):
         lower, upper: explicit limits (5,), each overriding the set's.
         delta: band width [rad] (scalar or (5,)), default 0.25.
         gain [1/s], max_rate [rad/s].
+        release_rate: the largest fall of a joint's activation per second
+            (:meth:`controllers.tpik.TaskHierarchy.update`); None: no limit, eq. 2's activation.
     """
 
     name = "joint_limits"
 
     def __init__(self, lower=None, upper=None, delta=0.25, gain: float = 1.0,
-                 max_rate: float = 0.5, limits: str = "mechanical"):
+                 max_rate: float = 0.5, limits: str = "mechanical",
+                 release_rate: float | None = None):
         super().__init__(N_ARM, N_DOF)
         if limits not in JOINT_LIMIT_SETS:
             raise ValueError(f"limits: expected one of {sorted(JOINT_LIMIT_SETS)}, got {limits!r}")
@@ -70,6 +73,7 @@ class JointLimitsTask(Task):
             raise ValueError("delta must be > 0 and the two bands of a joint must not overlap")
         self.gain = check_positive("gain", gain)
         self.max_rate = check_positive("max_rate", max_rate, allow_inf=True)
+        self.release_rate = check_release_rate(release_rate)
         self._lo_in = self.lower + self.delta
         self._hi_in = self.upper - self.delta
 

@@ -6,7 +6,7 @@ import math
 
 from numba import njit
 
-from controllers.tpik import Task, check_positive
+from controllers.tpik import Task, check_positive, check_release_rate
 from controllers.youbot.params import N_DOF
 
 
@@ -39,12 +39,14 @@ class ManipulabilityTask(Task):
     Args:
         mu_min: threshold (the YouBot's mu is ~0.01-0.02 in comfortable poses and 0 at the
             candle pose), delta: band width, gain [1/s], max_rate [1/s].
+        release_rate: the largest fall of the activation per second
+            (:meth:`controllers.tpik.TaskHierarchy.update`); None: no limit, eq. 2's activation.
     """
 
     name = "manipulability"
 
     def __init__(self, mu_min: float = 0.003, delta: float = 0.003, gain: float = 1.0,
-                 max_rate: float = 0.01):
+                 max_rate: float = 0.01, release_rate: float | None = None):
         super().__init__(1, N_DOF)
         self.mu_min = float(mu_min)
         if not self.mu_min >= 0.0:
@@ -52,6 +54,7 @@ class ManipulabilityTask(Task):
         self.delta = check_positive("delta", delta)
         self.gain = check_positive("gain", gain)
         self.max_rate = check_positive("max_rate", max_rate, allow_inf=True)
+        self.release_rate = check_release_rate(release_rate)
 
     def _fill(self, state, activation, jacobian, reference_rate) -> None:
         _manipulability_kernel(state.mu, state.mu_gradient, self.mu_min, self.delta, self.gain,
