@@ -10,6 +10,7 @@
 """
 
 from controllers.youbot.actions import (
+    COOPERATIVE_TASK_DEFAULTS,
     level_regularization,
     make_action_ac,
     make_action_am,
@@ -27,6 +28,7 @@ from controllers.youbot.kinematics import (
 from controllers.youbot.reach import ReachTPIKPolicy
 
 __all__ = [
+    "COOPERATIVE_TASK_DEFAULTS",
     "CooperativeYouBotTPIK",
     "ReachTPIKPolicy",
     "YouBotKinematics",

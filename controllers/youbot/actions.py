@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from types import MappingProxyType
 
 from controllers.tpik import Action, Level, Task, TaskHierarchy
 from controllers.youbot.tasks import (
@@ -151,9 +152,9 @@ two tool-velocity levels."""
 #: that the manipulability level held over half a second instead of a few cycles: the
 #: cooperative velocity's largest per-cycle jumps (``docs/results/continuity.md``). A key given
 #: in ``task_params`` overrides its entry here (``"release_rate": null``: no limit).
-COOPERATIVE_TASK_DEFAULTS: dict[str, dict] = {
-    "manipulability": {"release_rate": 0.2},
-}
+COOPERATIVE_TASK_DEFAULTS: Mapping[str, Mapping] = MappingProxyType({
+    "manipulability": MappingProxyType({"release_rate": 0.2}),
+})
 
 
 def make_cooperative_hierarchy(max_obstacles: int = 1,
