@@ -93,7 +93,8 @@ def continuity_scenes(d: Path) -> None:
     names = sorted({f.name.split(".")[0] for f in d.glob("*.json")},
                    key=lambda n: (n != "default", n))
     for part, label in sets:
-        for k, cfg in enumerate(names):
+        first = True
+        for cfg in names:
             f = d / f"{cfg}.{part}.json"
             if not f.exists():
                 continue
@@ -101,12 +102,13 @@ def continuity_scenes(d: Path) -> None:
             jumps = [e["xdot_coop_jump_max"] for e in r["episodes"]]
             s = r["summary"]
             above = sum(j > 0.01 for j in jumps)
-            print(f"| {label if k == 0 else ''} | `{cfg}` | {above} of {len(jumps)} | "
+            print(f"| {label if first else ''} | `{cfg}` | {above} of {len(jumps)} | "
                   f"{max(jumps):.4f} | {sorted(jumps)[len(jumps) // 2]:.4f} | "
                   f"{_num(s['success_rate'])} | {_num(s.get('time_to_goal_s'))} | "
                   f"{_num(s['internal_force_max_N'])} | "
                   f"{_num(s['internal_force_mean_N'], '.3f')} | "
                   f"{_num(s['worst_manipulability'], '.4f')} |")
+            first = False
 
 
 if __name__ == "__main__":

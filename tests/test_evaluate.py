@@ -231,7 +231,7 @@ def test_the_release_limit_spreads_the_manipulability_level_s_exit(scenario, now
 def test_smooth_profile_meets_the_continuity_target_in_the_paper_scenarios(scenario):
     # docs/results/continuity.md: the wider manipulability and joint-limit bands slow the
     # activations that make the tool-velocity level give up its weak direction, so the paper's
-    # scenarios keep xdot_coop_jump_max within 0.01 m/s per cycle (the default: 0.034 and 0.012)
+    # scenarios keep xdot_coop_jump_max within 0.01 m/s per cycle (the default: 0.020 and 0.004)
     from controllers.cooperation import load_config
 
     cfg = load_config(ep.config_file("smooth"))

@@ -187,8 +187,6 @@ TABLES_MARKER = "<!-- coop-env stress: the tables below are written by the comma
 def keep_preamble(path, tables: str) -> str:
     """What ``--markdown`` writes to ``path``: the tables, below the text that an existing file
     has above :data:`TABLES_MARKER` (so a results page keeps its prose when played again)."""
-    from pathlib import Path
-
     path = Path(path)
     old = path.read_text() if path.exists() else ""
     if TABLES_MARKER in old:

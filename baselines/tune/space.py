@@ -74,25 +74,21 @@ SMALL: tuple[Param, ...] = (FULL[0], FULL[1], FULL[2])
 SPACES: dict[str, tuple[Param, ...]] = {"full": FULL, "small": SMALL}
 
 
-def _task_value(base: ControllerConfig, task: str, attr: str):
-    """What a cooperating agent's task ``task`` has for ``attr`` under ``base``
-    (:data:`controllers.youbot.actions.COOPERATIVE_TASK_DEFAULTS` and the task's own
-    defaults included)."""
-    from controllers.youbot.actions import make_cooperative_hierarchy
-
-    v = getattr(make_cooperative_hierarchy(1, base.task_params).tasks[task], attr)
-    return v.tolist() if hasattr(v, "tolist") else v
-
-
 def default_params(space: Sequence[Param], base: ControllerConfig = DEFAULT_CONFIG) -> dict:
     """The values ``base`` gives the parameters of ``space`` (the defaults' trial), as a
-    cooperating agent's tasks have them."""
+    cooperating agent's tasks have them
+    (:data:`controllers.youbot.actions.COOPERATIVE_TASK_DEFAULTS` and the tasks' own defaults
+    included)."""
+    from controllers.youbot.actions import make_cooperative_hierarchy
+
     d = base.to_dict()
+    tasks = make_cooperative_hierarchy(1, base.task_params).tasks
     out = {}
     for p in space:
         keys = p.path.split(".")
         if keys[0] == "task_params":
-            v = _task_value(base, keys[1], keys[2])
+            v = getattr(tasks[keys[1]], keys[2])
+            v = v.tolist() if hasattr(v, "tolist") else v
         else:
             v = d
             for key in keys:

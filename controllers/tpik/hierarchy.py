@@ -242,8 +242,8 @@ class TaskHierarchy:
         self._factors_valid = False
         # the activation release limit (:meth:`update`): the rows of the tasks that have one,
         # their largest fall per second, and their activations of the last limited update
-        rel = [(r, t.dim, float(getattr(t, "release_rate", math.inf)))
-               for (name, t), r in zip(tasks.items(), self._task_start.values(), strict=True)]
+        rel = [(r, t.dim, float(t.release_rate))
+               for t, r in zip(tasks.values(), self._task_start.values(), strict=True)]
         rel = [(r, m, rate) for r, m, rate in rel if math.isfinite(rate)]
         self._release_rows = np.concatenate(
             [np.arange(r, r + m) for r, m, _ in rel]).astype(np.int64) if rel else None

@@ -86,8 +86,6 @@ class CooperativeYouBotTPIK:
             # TPIK 2's levels: the vehicle constrained velocity on top, then Ac's
             level = 1 + self.hierarchy.stack("Ac", top=3).level_names.index(_CTV)
             self.coordination.tpik2.set_level_regularization(level, *tpik2_tool_level)
-        # None: no task limits its activation's release, the update skips that step
-        self._release_dt = self.dt if self.hierarchy.has_release_limit else None
         self._tool_velocity = self.hierarchy.tasks["tool_velocity"]
         self._ctv = self.hierarchy.tasks[_CTV]
         self._ctv_rows = self.hierarchy.stack("Ac", top=3).level_rows(_CTV)
@@ -126,7 +124,7 @@ class CooperativeYouBotTPIK:
         kn.obstacle_rows(rows, st.eta, st.obstacles)
         kin.update_state(st)
         self._tool_velocity.twist[:] = view.xdot_ref
-        self.hierarchy.update(st, dt=self._release_dt)
+        self.hierarchy.update(st, dt=self.dt)
 
     def solve_am(self) -> np.ndarray:
         """Algorithm 2 line 2: ``ydot_i`` of action Am (velocity mode), a fresh (8,) array,
