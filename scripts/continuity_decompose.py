@@ -100,19 +100,27 @@ def main() -> None:
     sv = np.linalg.svd(Jt1, compute_uv=False)
     print(f"\n{ag.name}'s tool Jacobian, singular values: {np.array2string(sv, precision=3)}")
 
-    def variant(eta=None, level_lam=None):
-        """The Am solver with the solver-wide eta or level ``name``'s lambda replaced."""
+    def variant(eta=None, level_lam=None, eta_weight=None):
+        """The Am solver with the solver-wide eta or level ``name``'s lambda or eta weight
+        replaced."""
         lams = list(solver.level_lams)
         if level_lam is not None:
             lams[k] = level_lam
+        weights = list(solver.level_eta_weights)
+        if eta_weight is not None:
+            weights[k] = eta_weight
         return TPIKSolver(solver.n, solver.level_sizes, lam=solver.lam, theta=solver.theta,
                           eta=solver.eta if eta is None else eta,
                           damping_level=solver.damping_level,
                           velocity_limits=solver.velocity_limits, level_lams=lams,
-                          level_thetas=solver.level_thetas)
+                          level_thetas=solver.level_thetas, level_eta_weights=weights)
 
-    solvers = {f"eta {solver.eta:g} (this config)": solver, "eta 1": variant(eta=1.0),
-               "eta 0.1": variant(eta=0.1), f"{name}: lambda 1e-14": variant(level_lam=1e-14)}
+    w_now = solver.level_eta_weights[k]
+    solvers = {f"eta {solver.eta:g}, {name}'s weight {w_now:g} (this config)": solver,
+               "eta 1": variant(eta=1.0), "eta 0.1": variant(eta=0.1),
+               f"{name}: lambda 1e-14": variant(level_lam=1e-14),
+               f"{name}: eta weight {0.3 if w_now != 0.3 else 1.0:g}":
+                   variant(eta_weight=0.3 if w_now != 0.3 else 1.0)}
     print(f"\n{ag.name}'s tool velocity vx [m/s] against the activation of level {name!r} "
           f"(this cycle's Jacobians and references; now {a1[r].max():.3f}), and the largest "
           "slope |d(vx, vy, vz)/da| [m/s per unit] in each column:")

@@ -55,7 +55,7 @@ def test_missing_or_broken_file_is_a_clear_error(tmp_path):
 
 def test_level_regularization_reaches_every_solve():
     assert level_regularization()["manipulability"] == (MANIPULABILITY_LAM,
-                                                         MANIPULABILITY_THETA)
+                                                         MANIPULABILITY_THETA, 1.0)
     assert MANIPULABILITY_LAM == pytest.approx(MANIPULABILITY_THETA**2)  # docs/tpik.md 4.1
     t = CooperativeYouBotTPIK(2, level_regularization={"manipulability": {"theta": 3e-4,
                                                                           "lam": 9e-8},
@@ -69,6 +69,26 @@ def test_level_regularization_reaches_every_solve():
     assert am.level_lams[names.index("manipulability")] == 9e-8
     assert am.level_thetas[names.index("manipulability")] == 3e-4
     assert am.level_lams[names.index("tool_velocity")] is None  # the solver's own
+    # an eta weight alone keeps the level's lam/theta and reaches every solve too
+    t = CooperativeYouBotTPIK(2, level_regularization={"joint_limits": {"eta_weight": 0.5},
+                                                       "manipulability": {"eta_weight": 0.7}})
+    for solver in (t.am_solver, t.coordination.tpik1, t.coordination.tpik2):
+        assert 0.5 in solver.level_eta_weights and 0.7 in solver.level_eta_weights
+        assert MANIPULABILITY_LAM in solver.level_lams
+
+
+@pytest.mark.parametrize("reg,match", [
+    ({"joint_limits": {"eta_weight": -1}}, "joint_limits.*eta_weight"),
+    ({"joint_limits": {"eta_weight": "x"}}, "joint_limits.*numbers"),
+    ({"joint_limits": {"eta": 0.1}}, "joint_limits.*'eta_weight'"),
+    ({"joint_limits": {"lam": 1e-4}}, "joint_limits.*both 'lam' and 'theta'"),
+    ({"tool": {"eta_weight": 0.1}}, "unknown level 'tool'"),
+])
+def test_level_regularization_errors_name_the_level_and_key(reg, match):
+    with pytest.raises(ValueError, match=match):
+        level_regularization(reg)
+    with pytest.raises(ValueError, match=match):  # the same from a config file's mapping
+        ControllerConfig.from_dict({"level_regularization": reg})
 
 
 def test_load_named_config_takes_a_profile_a_file_or_what_load_config_takes(tmp_path):

@@ -424,7 +424,8 @@ def test_the_simulator_link_carries_a_record_exactly():
 
 def test_config_may_be_a_profile_name():
     """``--config smooth`` names the shipped profile, as for ``coop-env evaluate``; the agents
-    get its activation bands and the rest of the defaults."""
+    get its activation bands, its joint-limit level's eta weight and the rest of the
+    defaults."""
     import argparse
 
     from baselines.launch.launcher import _config_dict
@@ -434,4 +435,6 @@ def test_config_may_be_a_profile_name():
     cfg = ControllerConfig.from_dict(_config_dict(args))
     assert cfg.task_params["manipulability"]["delta"] == 0.012
     assert cfg.task_params["joint_limits"]["delta"] == 0.5
-    assert cfg.replace(task_params=DEFAULT_CONFIG.task_params) == DEFAULT_CONFIG
+    assert cfg.level_regularization["joint_limits"]["eta_weight"] == 1.0
+    assert cfg.replace(task_params=DEFAULT_CONFIG.task_params,
+                       level_regularization=DEFAULT_CONFIG.level_regularization) == DEFAULT_CONFIG

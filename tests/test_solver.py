@@ -17,6 +17,7 @@ import pytest
 from controllers import LevelData, TPIKSolver, regularized_pinv, solve_tpik
 from controllers._linalg import jacobi as _jacobi
 from controllers._linalg import tridiag_qr as _tridiag_qr
+from controllers.tpik.solver import BACKENDS
 
 reference = partial(solve_tpik, backend="reference")
 
@@ -536,3 +537,87 @@ def test_solve_tpik_names_the_level_with_bad_values_on_the_compiled_path():
     # the cached solver is still usable afterwards
     levels[1] = (np.array([0.5, 0.5]), np.ones((2, N)), np.zeros(2))
     assert np.isfinite(solve_tpik(levels)).all()
+
+
+# ---------------------------------------------------------------- per-level eta weights
+
+
+def test_eta_weights_of_one_are_eq_3_to_the_bit_and_compiled_matches_reference():
+    """Every weight 1 is the unweighted recursion bit for bit; any weights: the compiled solver
+    equals the numpy reference's weighted sum D (docs/tpik.md section 3)."""
+    rng = np.random.default_rng(23)
+    for t in range(120):
+        sizes, n, a, J, xbar, limits, eta, damping, lams, thetas = _random_case(rng, t)
+        kw = dict(eta=eta, damping_level=damping, velocity_limits=limits, level_lams=lams,
+                  level_thetas=thetas)
+        plain = TPIKSolver(n, sizes, **kw).solve(a, J, xbar)
+        ones = TPIKSolver(n, sizes, level_eta_weights=[1.0] * len(sizes), **kw)
+        np.testing.assert_array_equal(ones.solve(a, J, xbar), plain)
+        w = rng.choice([0.0, 0.1, 0.3, 1.0, 2.0], size=len(sizes))
+        fast = TPIKSolver(n, sizes, level_eta_weights=w, **kw).solve(a, J, xbar)
+        ref = TPIKSolver(n, sizes, level_eta_weights=w, backend="reference", **kw).solve(
+            a, J, xbar)
+        err = np.abs(fast - ref).max() / (1.0 + np.abs(ref).max())
+        assert err < 1e-10, (t, err)
+
+
+def test_eta_weight_of_the_only_level_above_scales_eta_by_its_square():
+    """With one level above, the level below pays eta w^2 (I - Q)^T (I - Q): the same solve as
+    eta w^2 with unit weights (an identity independent of how D is accumulated)."""
+    rng = np.random.default_rng(24)
+    for backend in BACKENDS:
+        for w in (0.0, 0.2, 0.5, 3.0):
+            J = rng.standard_normal((4, N))
+            a = np.array([0.3, 0.05, 1.0, 0.6])
+            xbar = rng.standard_normal(4)
+            weighted = TPIKSolver(N, (2, 2), eta=10.0, damping_level=False,
+                                  level_eta_weights=[w, 1.0], backend=backend)
+            scaled = TPIKSolver(N, (2, 2), eta=10.0 * w * w, damping_level=False,
+                                backend=backend)
+            np.testing.assert_allclose(weighted.solve(a, J, xbar), scaled.solve(a, J, xbar),
+                                       atol=1e-10)
+
+
+def test_a_small_eta_weight_spreads_a_partly_active_level_s_entry():
+    """The joint-limit entry of docs/results/continuity.md in miniature: a one-joint level
+    above a tool level whose weak direction (singular value 0.15) runs mostly through that
+    joint, and a request along it. The tool twist is the same at activation 0 and 1 for both
+    weights (the priority is unchanged; at 1 the joint is held), but with weight 1 the lower
+    level gives the direction up within a small activation, with weight 0.2 over a wide range:
+    its largest slope is a quarter."""
+    rng = np.random.default_rng(26)
+    n = 5
+    U, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+    V, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    Jt = U @ np.diag([1.5, 0.9, 0.15]) @ V[:, :3].T
+    xt = U[:, 2] * 0.1
+    k = int(np.argmax(np.abs(V[:, 2])))
+    J = np.vstack([np.eye(n)[k:k + 1], Jt])
+    grid = np.linspace(0.0, 1.0, 201)
+    twists, joints = {}, {}
+    for w in (1.0, 0.2):
+        s = TPIKSolver(n, (1, 3), eta=10.0, level_eta_weights=[w, 1.0])
+        ys = np.array([s.solve(np.array([a, 1.0, 1.0, 1.0]), J, np.concatenate([[0.0], xt]))
+                       for a in grid])
+        twists[w], joints[w] = ys @ Jt.T, ys[:, k]
+    for end in (0, -1):
+        np.testing.assert_allclose(twists[0.2][end], twists[1.0][end], atol=1e-12)
+    assert abs(joints[1.0][-1]) < 1e-12 and abs(joints[1.0][0]) > 0.3
+    assert np.linalg.norm(twists[1.0][-1]) < 0.1 * np.linalg.norm(xt)  # the direction is lost
+    slope = {w: np.linalg.norm(np.diff(t, axis=0), axis=1).max() / (grid[1] - grid[0])
+             for w, t in twists.items()}
+    assert slope[0.2] < 0.35 * slope[1.0], slope
+
+
+def test_eta_weight_bad_values_raise():
+    with pytest.raises(ValueError, match="level_eta_weights"):
+        TPIKSolver(N, (3, 2), level_eta_weights=[1.0])
+    with pytest.raises(ValueError, match=r"level_eta_weights\[1\]"):
+        TPIKSolver(N, (3, 2), level_eta_weights=[1.0, -0.5])
+    with pytest.raises(ValueError, match=r"level_eta_weights\[0\]"):
+        TPIKSolver(N, (3, 2), level_eta_weights=[math.nan, 1.0])
+    s = TPIKSolver(N, (3, 2))
+    with pytest.raises(ValueError, match=r"level_eta_weights\[1\]"):
+        s.set_level_regularization(1, 1e-4, 1e-2, eta_weight=math.inf)
+    s.set_level_regularization(1, 1e-4, 1e-2, eta_weight=0.5)
+    assert s.level_eta_weights == (1.0, 0.5)

@@ -57,8 +57,14 @@ def test_space_maps_into_the_config_and_defaults_round_trip():
     assert params["mu0"] == DEFAULT_CONFIG.mu0
     got = config_from_params(params, FULL).to_dict()
     want = DEFAULT_CONFIG.to_dict()
-    assert {k: v for k, v in got.items() if k != "task_params"} == \
-        {k: v for k, v in want.items() if k != "task_params"}
+    written = ("task_params", "level_regularization")
+    assert {k: v for k, v in got.items() if k not in written} == \
+        {k: v for k, v in want.items() if k not in written}
+    # the levels' values as the hierarchy has them, defaults included
+    from controllers.youbot.actions import level_regularization
+
+    assert got["level_regularization"] == {
+        "joint_limits": {"eta_weight": level_regularization()["joint_limits"][2]}}
     # the defaults' task parameters are a cooperating agent's, written out: the tasks' own
     # defaults and the cooperative hierarchy's (the manipulability task's release limit)
     from controllers.youbot.actions import make_cooperative_hierarchy

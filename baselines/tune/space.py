@@ -61,6 +61,8 @@ FULL: tuple[Param, ...] = (
           high=2.0, log=True),
     Param("joint_limits_delta", "task_params.joint_limits.delta", low=0.15, high=0.4),
     Param("joint_limits_gain", "task_params.joint_limits.gain", low=0.3, high=3.0, log=True),
+    Param("joint_limits_eta_weight", "level_regularization.joint_limits.eta_weight", low=0.05,
+          high=1.0, log=True),
     Param("preferred_pose_gain", "task_params.preferred_pose.gain", low=0.1, high=2.0,
           log=True),
     Param("am_theta", "am.theta", low=1e-3, high=3e-2, log=True),
@@ -79,16 +81,19 @@ def default_params(space: Sequence[Param], base: ControllerConfig = DEFAULT_CONF
     cooperating agent's tasks have them
     (:data:`controllers.youbot.actions.COOPERATIVE_TASK_DEFAULTS` and the tasks' own defaults
     included)."""
-    from controllers.youbot.actions import make_cooperative_hierarchy
+    from controllers.youbot.actions import level_regularization, make_cooperative_hierarchy
 
     d = base.to_dict()
     tasks = make_cooperative_hierarchy(1, base.task_params).tasks
+    regularization = level_regularization(base.level_regularization)
     out = {}
     for p in space:
         keys = p.path.split(".")
         if keys[0] == "task_params":
             v = getattr(tasks[keys[1]], keys[2])
             v = v.tolist() if hasattr(v, "tolist") else v
+        elif keys[0] == "level_regularization":  # the level's values, defaults included
+            v = regularization[keys[1]][("lam", "theta", "eta_weight").index(keys[2])]
         else:
             v = d
             for key in keys:

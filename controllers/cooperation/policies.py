@@ -374,11 +374,12 @@ class CentralizedPolicy(ScriptedPolicy):
             self.J[3 * i: 3 * i + 3, 8 * i + _N_ARM: 8 * i + 8] = np.eye(3)
         lams = [None, None] + list(am.level_lams)
         thetas = [None, None] + list(am.level_thetas)
+        weights = [1.0, 1.0] + list(am.level_eta_weights)
         c = self.config
         self.solver1 = TPIKSolver(8 * n, sizes, level_lams=lams, level_thetas=thetas,
-                                  **c.tpik1.kwargs())
+                                  level_eta_weights=weights, **c.tpik1.kwargs())
         self.solver2 = TPIKSolver(8 * n, sizes, level_lams=lams, level_thetas=thetas,
-                                  **c.tpik2.kwargs())
+                                  level_eta_weights=weights, **c.tpik2.kwargs())
         self.ydot1 = np.zeros(8 * n)
         self.ydot2 = np.zeros(8 * n)
 

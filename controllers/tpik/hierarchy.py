@@ -68,10 +68,12 @@ class Level:
         name: unique name within a hierarchy.
         tasks: one or more :class:`controllers.tpik.Task`.
         lam, theta: optional regularization override of this level (give both or neither).
+        eta_weight: the levels below pay ``eta * eta_weight^2`` for using the directions this
+            level takes (the control-direction term, ``docs/tpik.md`` section 3); 1: eq. 3.
     """
 
     def __init__(self, name: str, tasks: Task | Sequence[Task], lam: float | None = None,
-                 theta: float | None = None):
+                 theta: float | None = None, eta_weight: float = 1.0):
         if isinstance(tasks, Task):
             tasks = [tasks]
         tasks = list(tasks)
@@ -84,6 +86,15 @@ class Level:
         if lam is not None and not (math.isfinite(lam) and lam >= 0 and math.isfinite(theta)
                                     and theta > 0):
             raise ValueError(f"level {name!r}: need lam >= 0 and theta > 0, got {lam}, {theta}")
+        try:
+            eta_weight = float(eta_weight)
+        except (TypeError, ValueError):
+            raise ValueError(f"level {name!r}: eta_weight must be a number >= 0, got "
+                             f"{eta_weight!r}") from None
+        if not (math.isfinite(eta_weight) and eta_weight >= 0.0):
+            raise ValueError(f"level {name!r}: eta_weight must be finite and >= 0, got "
+                             f"{eta_weight!r}")
+        self.eta_weight = eta_weight
         self.name = str(name)
         self.tasks = tasks
         self.lam = None if lam is None else float(lam)
@@ -115,7 +126,8 @@ class Stack:
     """The stacked rows of some levels: the inputs of one TPIK solve.
 
     Attributes:
-        level_names, level_sizes, level_lams, level_thetas: per level, highest priority first.
+        level_names, level_sizes, level_lams, level_thetas, level_eta_weights: per level,
+            highest priority first.
         offsets: level k's rows are ``offsets[k]:offsets[k+1]``.
         activation (R,), jacobian (R, n), reference_rate (R,): the rows.
         top: rows reserved above the levels for a caller's own top level (Algorithm 1 puts the
@@ -129,6 +141,7 @@ class Stack:
         self.level_sizes = tuple(lv.dim for lv in levels)
         self.level_lams = tuple(lv.lam for lv in levels)
         self.level_thetas = tuple(lv.theta for lv in levels)
+        self.level_eta_weights = tuple(getattr(lv, "eta_weight", 1.0) for lv in levels)
         self.offsets = np.concatenate([[0], np.cumsum(self.level_sizes)]).astype(np.int64)
         self.n = int(n)
         self.top = int(top)
@@ -180,11 +193,14 @@ class Stack:
         level above the others, with the solver-wide regularization); ``kwargs`` go to its
         constructor (lam, theta, eta, damping_level, velocity_limits, backend)."""
         sizes, lams, thetas = self.level_sizes, self.level_lams, self.level_thetas
+        weights = self.level_eta_weights
         if with_top:
             if not self.top:
                 raise ValueError("with_top: this stack reserves no top rows")
             sizes, lams, thetas = (self.top,) + sizes, (None,) + lams, (None,) + thetas
-        return TPIKSolver(self.n, sizes, level_lams=lams, level_thetas=thetas, **kwargs)
+            weights = (1.0,) + weights
+        return TPIKSolver(self.n, sizes, level_lams=lams, level_thetas=thetas,
+                          level_eta_weights=weights, **kwargs)
 
 
 class TaskHierarchy:

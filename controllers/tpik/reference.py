@@ -57,11 +57,13 @@ def _regularized_inverse(M: np.ndarray, lam: float, theta: float) -> np.ndarray:
 
 
 def _pinv(X: np.ndarray, a: np.ndarray, Q: np.ndarray | None, lam: float, theta: float,
-          eta: float) -> np.ndarray:
+          eta: float, R: np.ndarray | None = None) -> np.ndarray:
+    """``X^{#,A,Q}``; ``R`` (given with Q) replaces ``I - Q`` in the control-direction term."""
     XtA = X.T * a  # X^T A
     M = XtA @ X  # X^T A X
     if Q is not None:
-        R = np.eye(X.shape[1]) - Q
+        if R is None:
+            R = np.eye(X.shape[1]) - Q
         M = M + eta * (R.T @ R)
     return _regularized_inverse(M, lam, theta) @ (XtA * a)  # M+ X^T A A
 
@@ -112,7 +114,8 @@ def _saturate(d: np.ndarray, budget: np.ndarray) -> np.ndarray:
 
 
 def tpik_recursion(levels: Sequence, *, lam: float, theta: float, eta: float,
-                   damping_level: bool, velocity_limits: np.ndarray | None) -> np.ndarray:
+                   damping_level: bool, velocity_limits: np.ndarray | None,
+                   eta_weights: Sequence[float] | None = None) -> np.ndarray:
     """Paper eq. 3 (``docs/tpik.md`` section 4) on checked levels ``(a, J, xbar, lam_k,
     theta_k)`` (``lam_k``/``theta_k`` None: the solver-wide values)::
 
@@ -125,6 +128,11 @@ def tpik_recursion(levels: Sequence, *, lam: float, theta: float, eta: float,
             Q   = Q (I - P X)
         damping level: J = I, A = I, xbar = 0
         ydot = rho
+
+    ``eta_weights`` (one per level, None: all 1): the control-direction term of ``X^{#,A_k,Q}``
+    uses ``D = sum_{j<k} w_j (Q_{j-1} - Q_j)`` instead of ``I - Q`` (its value when every
+    ``w_j = 1``): a level below level j pays ``eta w_j^2`` for the directions level j takes
+    (``docs/tpik.md`` section 3).
     """
     n = levels[0][1].shape[1]
     eye = np.eye(n)
@@ -132,23 +140,29 @@ def tpik_recursion(levels: Sequence, *, lam: float, theta: float, eta: float,
     Q = eye.copy()
     limits = velocity_limits
     budget = None if limits is None else limits.copy()
-    todo = [(lv[0], lv[1], lv[2], lv[3], lv[4]) for lv in levels]
+    weights = [1.0] * len(levels) if eta_weights is None else [float(w) for w in eta_weights]
+    weighted = any(w != 1.0 for w in weights)
+    D = np.zeros((n, n)) if weighted else None
+    todo = [(lv[0], lv[1], lv[2], lv[3], lv[4], w) for lv, w in zip(levels, weights, strict=True)]
     if damping_level:
-        todo.append((np.ones(n), eye, np.zeros(n), None, None))
-    for a, J, xbar, lam_k, theta_k in todo:
+        todo.append((np.ones(n), eye, np.zeros(n), None, None, 1.0))
+    for a, J, xbar, lam_k, theta_k, w_k in todo:
         if not np.any(a > 0.0):
             continue  # an inactive level changes neither rho nor Q
         lam_k = lam if lam_k is None else lam_k
         theta_k = theta if theta_k is None else theta_k
         X = J @ Q
-        W = X @ _pinv(X, a, Q, lam_k, theta_k, eta)
+        W = X @ _pinv(X, a, Q, lam_k, theta_k, eta, D)
         P = _pinv(X, a, None, lam_k, theta_k, eta)
         d = Q @ (P @ (W @ (xbar - J @ rho)))
         if budget is not None:
             d = _saturate(d, budget)
             budget = np.maximum(budget - np.abs(d), BUDGET_FLOOR * limits)
         rho = rho + d
-        Q = Q @ (eye - P @ X)
+        Q_next = Q @ (eye - P @ X)
+        if D is not None:
+            D = D + w_k * (Q - Q_next)  # this level's share of I - Q, weighted
+        Q = Q_next
     if limits is not None:
         rho = _saturate(rho, limits)
     return rho

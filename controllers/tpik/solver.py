@@ -164,6 +164,10 @@ class TPIKSolver:
         velocity_limits: None or (n,) positive bounds: the ``Sat`` budget.
         level_lams, level_thetas: None or one value per level (None entries: use lam/theta),
             e.g. the manipulability level's ``1e-8`` / ``1e-4``.
+        level_eta_weights: None or one weight ``w >= 0`` per level (None entries: 1): the
+            levels below a level pay ``eta w^2`` instead of ``eta`` for using the directions it
+            takes (the control-direction term, ``docs/tpik.md`` section 3). All 1: eq. 3 as
+            the authors write it, to the bit.
         backend: ``"compiled"`` (numba kernel, default) or ``"reference"`` (numpy).
 
     :meth:`solve` takes the stacked activations ``a`` (R,), Jacobians ``J`` (R, n) and reference
@@ -185,6 +189,7 @@ class TPIKSolver:
         velocity_limits=None,
         level_lams: Sequence[float | None] | None = None,
         level_thetas: Sequence[float | None] | None = None,
+        level_eta_weights: Sequence[float | None] | None = None,
         backend: str = "compiled",
     ) -> None:
         if backend not in BACKENDS:
@@ -214,6 +219,13 @@ class TPIKSolver:
         self.level_thetas = tuple(None if v is None else
                                   _positive_finite(v, f"level_thetas[{i}]", False)
                                   for i, v in enumerate(thetas))
+        weights = [None] * nlev if level_eta_weights is None else list(level_eta_weights)
+        if len(weights) != nlev:
+            raise ValueError(f"level_eta_weights needs {nlev} entries (one per level)")
+        self.level_eta_weights = tuple(
+            1.0 if v is None else _positive_finite(v, f"level_eta_weights[{i}]", True)
+            for i, v in enumerate(weights))
+        self._etaw = np.array(self.level_eta_weights)
         self._lams = np.array([self.lam if v is None else v for v in self.level_lams])
         self._thetas = np.array([self.theta if v is None else v for v in self.level_thetas])
         self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
@@ -222,15 +234,18 @@ class TPIKSolver:
         self._fws = np.zeros(workspace_size(n, k))
         self._rows = np.zeros(k, dtype=np.int64)
         self._params = np.array([self.lam, self.theta, self.eta])
-        self._flags = np.zeros(2, dtype=np.int64)
+        self._flags = np.zeros(3, dtype=np.int64)
         self._flags[0] = int(self.damping_level)
+        self._flags[2] = int(any(w != 1.0 for w in self.level_eta_weights))
         self.velocity_limits = _check_limits(velocity_limits, n)
         self._limits = np.ones(n) if self.velocity_limits is None else self.velocity_limits
         self._flags[1] = int(self.velocity_limits is not None)
 
-    def set_level_regularization(self, level: int, lam: float, theta: float) -> None:
-        """Give level ``level`` (0: the highest) its own ``lam`` and ``theta`` (checked as the
-        constructor's ``level_lams``/``level_thetas``)."""
+    def set_level_regularization(self, level: int, lam: float, theta: float,
+                                 eta_weight: float | None = None) -> None:
+        """Give level ``level`` (0: the highest) its own ``lam`` and ``theta``, and
+        ``eta_weight`` if given (checked as the constructor's ``level_lams``/``level_thetas``/
+        ``level_eta_weights``)."""
         if int(level) != level or not 0 <= level < len(self.level_sizes):
             raise ValueError(f"level: an index in [0, {len(self.level_sizes)}), got {level!r}")
         level = int(level)
@@ -240,6 +255,12 @@ class TPIKSolver:
         self.level_thetas = tuple(theta if k == level else v
                                   for k, v in enumerate(self.level_thetas))
         self._lams[level], self._thetas[level] = lam, theta
+        if eta_weight is not None:
+            w = _positive_finite(eta_weight, f"level_eta_weights[{level}]", True)
+            self.level_eta_weights = tuple(w if k == level else v
+                                           for k, v in enumerate(self.level_eta_weights))
+            self._etaw[level] = w
+            self._flags[2] = int(any(v != 1.0 for v in self.level_eta_weights))
 
     def __repr__(self) -> str:
         return (f"TPIKSolver(n={self.n}, level_sizes={self.level_sizes}, lam={self.lam}, "
@@ -272,8 +293,9 @@ class TPIKSolver:
         if self.backend == "reference":
             out[:] = self._solve_reference(a, J, xbar)
             return out
-        status = tpik_kernel(a, J, xbar, self.offsets, self._lams, self._thetas, self._params,
-                             self._limits, self._flags, self._fws, self._rows, out)
+        status = tpik_kernel(a, J, xbar, self.offsets, self._lams, self._thetas, self._etaw,
+                             self._params, self._limits, self._flags, self._fws, self._rows,
+                             out)
         if status:
             raise ValueError(STATUS[status])
         return out
@@ -290,7 +312,8 @@ class TPIKSolver:
                    self.level_thetas[k]) for k in range(len(self.level_sizes))]
         return tpik_recursion(levels, lam=self.lam, theta=self.theta, eta=self.eta,
                               damping_level=self.damping_level,
-                              velocity_limits=self.velocity_limits)
+                              velocity_limits=self.velocity_limits,
+                              eta_weights=self.level_eta_weights)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -11,6 +11,7 @@
 
 from controllers.youbot.actions import (
     COOPERATIVE_TASK_DEFAULTS,
+    JOINT_LIMITS_ETA_WEIGHT,
     level_regularization,
     make_action_ac,
     make_action_am,
@@ -29,6 +30,7 @@ from controllers.youbot.reach import ReachTPIKPolicy
 
 __all__ = [
     "COOPERATIVE_TASK_DEFAULTS",
+    "JOINT_LIMITS_ETA_WEIGHT",
     "CooperativeYouBotTPIK",
     "ReachTPIKPolicy",
     "YouBotKinematics",

@@ -33,6 +33,7 @@ __all__ = [
     "AM_VELOCITY_LEVELS",
     "COOPERATIVE_LEVELS",
     "COOPERATIVE_TASK_DEFAULTS",
+    "JOINT_LIMITS_ETA_WEIGHT",
     "MANIPULABILITY_LAM",
     "MANIPULABILITY_THETA",
     "UNIFIED_LEVELS",
@@ -50,6 +51,13 @@ __all__ = [
 #: (the output's jumps of ``docs/results/continuity.md``).
 MANIPULABILITY_LAM = 1e-8
 MANIPULABILITY_THETA = 1e-4
+#: The joint-limit level's weight in the control-direction term (``docs/tpik.md`` sections 3
+#: and 4.1): the levels below pay eta * 0.2^2 = 0.4, not eta = 10, for keeping a joint that
+#: has entered its band. At full activation the joint is held as before; in between the tool
+#: level hands the joint over across the band instead of within its first few percent, which
+#: was the largest per-cycle jump of the cooperative velocity left in the obstacle scenes
+#: (youbot_b's wrist pitch, ``docs/results/continuity.md``).
+JOINT_LIMITS_ETA_WEIGHT = 0.2
 
 # ---------------------------------------------------------------------------------------------
 AM_LEVELS = ("joint_limits", "obstacle_avoidance", "manipulability", "tool_position",
@@ -94,37 +102,54 @@ def youbot_tasks(max_obstacles: int = 1, task_params: Mapping[str, Mapping] | No
 
 
 def level_regularization(overrides: Mapping[str, Mapping] | None = None
-                         ) -> dict[str, tuple[float | None, float | None]]:
-    """Per-level ``(lam, theta)`` of the YouBot hierarchies: the manipulability level's
-    (:data:`MANIPULABILITY_LAM`, :data:`MANIPULABILITY_THETA`), every other level the solver's
-    (None); ``overrides`` maps a level name to ``{"lam": ..., "theta": ...}`` (either key).
-    Unknown level names or keys and bad values raise ValueError naming them."""
-    out: dict[str, tuple[float | None, float | None]] = {n: (None, None) for n in UNIFIED_LEVELS
-                                                         + ("constrained_tool_velocity",)}
-    out["manipulability"] = (MANIPULABILITY_LAM, MANIPULABILITY_THETA)
+                         ) -> dict[str, tuple[float | None, float | None, float]]:
+    """Per-level ``(lam, theta, eta_weight)`` of the YouBot hierarchies: the manipulability
+    level's (:data:`MANIPULABILITY_LAM`, :data:`MANIPULABILITY_THETA`), every other level the
+    solver's (None); every ``eta_weight`` 1 (eq. 3 as written) but the joint-limit level's
+    (:data:`JOINT_LIMITS_ETA_WEIGHT`); ``overrides`` maps a level
+    name to ``{"lam": ..., "theta": ..., "eta_weight": ...}`` (any of them; a level without
+    its own lam/theta needs both). Unknown level names or keys and bad values raise ValueError
+    naming them."""
+    out: dict[str, tuple[float | None, float | None, float]] = {
+        n: (None, None, 1.0) for n in UNIFIED_LEVELS + ("constrained_tool_velocity",)}
+    out["manipulability"] = (MANIPULABILITY_LAM, MANIPULABILITY_THETA, 1.0)
+    out["joint_limits"] = (None, None, JOINT_LIMITS_ETA_WEIGHT)
+    keys = {"lam", "theta", "eta_weight"}
     for name, kw in (overrides or {}).items():
         if name not in out:
             raise ValueError(f"level_regularization: unknown level {name!r}; known: "
                              f"{sorted(out)}")
-        lam0, theta0 = out[name]
-        need = {"lam", "theta"} if lam0 is None else set()
-        if not isinstance(kw, Mapping) or not kw or set(kw) - {"lam", "theta"} \
-                or need - set(kw):
-            raise ValueError(f"level_regularization[{name!r}]: expected a mapping with "
-                             f"{'both ' if need else ''}'lam' and{'' if need else '/or'} "
-                             f"'theta', got {kw!r}")
-        lam, theta = float(kw.get("lam", lam0)), float(kw.get("theta", theta0))
-        if not (math.isfinite(lam) and lam >= 0.0 and math.isfinite(theta) and theta > 0.0):
+        lam0, theta0, w0 = out[name]
+        if not isinstance(kw, Mapping) or not kw or set(kw) - keys:
+            raise ValueError(f"level_regularization[{name!r}]: expected a mapping with any of "
+                             f"'lam', 'theta', 'eta_weight', got {kw!r}")
+        if lam0 is None and ({"lam", "theta"} & set(kw)) and not {"lam", "theta"} <= set(kw):
+            raise ValueError(f"level_regularization[{name!r}]: give both 'lam' and 'theta' "
+                             f"(this level has no own values to keep one of), got {kw!r}")
+        try:
+            lam = None if "lam" not in kw and lam0 is None else float(kw.get("lam", lam0))
+            theta = None if "theta" not in kw and theta0 is None else float(kw.get("theta",
+                                                                                  theta0))
+            w = float(kw.get("eta_weight", w0))
+        except (TypeError, ValueError):
+            raise ValueError(f"level_regularization[{name!r}]: values must be numbers, got "
+                             f"{kw!r}") from None
+        if lam is not None and not (math.isfinite(lam) and lam >= 0.0 and math.isfinite(theta)
+                                    and theta > 0.0):
             raise ValueError(f"level_regularization[{name!r}]: need lam >= 0 and theta > 0, "
                              f"got {lam}, {theta}")
-        out[name] = (lam, theta)
+        if not (math.isfinite(w) and w >= 0.0):
+            raise ValueError(f"level_regularization[{name!r}]: eta_weight must be finite and "
+                             f">= 0, got {kw.get('eta_weight')!r}")
+        out[name] = (lam, theta, w)
     return out
 
 
 def _levels_for(names: Sequence[str], tasks: Mapping[str, Task],
                 regularization: Mapping[str, Mapping] | None = None) -> list[Level]:
     reg = level_regularization(regularization)
-    return [Level(n, tasks[n], lam=reg[n][0], theta=reg[n][1]) for n in names]
+    return [Level(n, tasks[n], lam=reg[n][0], theta=reg[n][1], eta_weight=reg[n][2])
+            for n in names]
 
 
 def make_youbot_hierarchy(max_obstacles: int = 1, initial: str = "Am",

@@ -35,10 +35,13 @@ STATUS = {
 
 @nb.njit(cache=True)
 def _level(
-    X, ai, e, m, n, Q, q_identity, lam, theta, eta, G, Mn, Pt, Bn, L, E, V, w, T, hv, u, d
-):
+    X, ai, e, m, n, Q, q_identity, lam, theta, eta, weighted, D, G, Mn, Pt, Bn, L, E, V, w, T,
+    hv, u, d,
+):  # fmt: skip
     """One level of eq. 3 on the compressed rows: fills d = Q P W e and leaves P^T in Pt
     (m x n) for the Q update. X = J_k Q (m x n), ai the (positive) activations, e = xbar - J rho.
+    ``weighted``: the control-direction term uses D (the higher levels' weighted shares of
+    I - Q) instead of I - Q.
     """
     # ---- P = Xs^T f(Xs Xs^T) A^{3/2}, Xs = A^{1/2} X (push-through, m x m problem)
     sa = u  # sqrt(a), reused as u below once P is built
@@ -89,17 +92,21 @@ def _level(
                 t += X[i, c] * d[c]
             u[i] = t
     else:
-        # M_W = X^T A X + eta (I - Q)^T (I - Q)
+        # M_W = X^T A X + eta (I - Q)^T (I - Q)   (weighted: eta D^T D)
         for i in range(n):
             for j in range(i + 1):
                 t = 0.0
                 for r in range(m):
                     t += ai[r] * X[r, i] * X[r, j]
                 s = 0.0
-                for r in range(n):
-                    rri = (1.0 if r == i else 0.0) - Q[r, i]
-                    rrj = (1.0 if r == j else 0.0) - Q[r, j]
-                    s += rri * rrj
+                if weighted:
+                    for r in range(n):
+                        s += D[r, i] * D[r, j]
+                else:
+                    for r in range(n):
+                        rri = (1.0 if r == i else 0.0) - Q[r, i]
+                        rrj = (1.0 if r == j else 0.0) - Q[r, j]
+                        s += rri * rrj
                 t += eta * s
                 Mn[i, j] = t
                 Mn[j, i] = t
@@ -151,11 +158,14 @@ def _saturate(d, n, budget):
 
 @nb.njit(cache=True)
 def _tpik(
-    a, J, xbar, offsets, lams, thetas, lam_d, theta_d, eta, damping, limits, use_limits,
-    Q, X, ai, e, rows, G, Mn, Pt, Bn, L, E, V, w, T, hv, u, d, budget, rho,
+    a, J, xbar, offsets, lams, thetas, etaw, lam_d, theta_d, eta, damping, limits, use_limits,
+    weighted, Q, D, X, ai, e, rows, G, Mn, Pt, Bn, L, E, V, w, T, hv, u, d, budget, rho,
 ):  # fmt: skip
     """The TPIK recursion (eq. 3) on packed arrays; result in rho. Returns a status code
-    (0 ok, 1 bad activation, 2 non-finite Jacobian, 3 non-finite reference rate)."""
+    (0 ok, 1 bad activation, 2 non-finite Jacobian, 3 non-finite reference rate).
+    ``weighted``: the control-direction term of every level uses ``D = sum_j etaw_j (Q_{j-1} -
+    Q_j)`` over the levels above it (``etaw`` one weight per level) instead of ``I - Q``, which
+    is that sum with every weight 1 (docs/tpik.md section 3)."""
     n = J.shape[1]
     ntot = J.shape[0]
     for r in range(ntot):
@@ -171,6 +181,7 @@ def _tpik(
         budget[i] = limits[i]
         for j in range(n):
             Q[i, j] = 0.0
+            D[i, j] = 0.0
         Q[i, i] = 1.0
     nlev = offsets.shape[0] - 1
     # Q = I until the first level that changes it; written as a runtime value (not the literal
@@ -215,8 +226,9 @@ def _tpik(
                 for c in range(n):
                     X[i, c] = Q[i, c]
         if not _level(
-            X, ai, e, m, n, Q, q_identity, lam, theta, eta, G, Mn, Pt, Bn, L, E, V, w, T, hv, u, d
-        ):
+            X, ai, e, m, n, Q, q_identity, lam, theta, eta, weighted, D, G, Mn, Pt, Bn, L, E, V,
+            w, T, hv, u, d,
+        ):  # fmt: skip
             continue  # P = 0: neither rho nor Q changes
         if use_limits:
             _saturate(d, n, budget)
@@ -237,12 +249,15 @@ def _tpik(
                         for c in range(n):
                             t += Q[r, c] * Pt[i, c]
                     Bn[r, i] = t
+            wk = etaw[k]
             for r in range(n):
                 for c in range(n):
                     t = 0.0
                     for i in range(m):
                         t += Bn[r, i] * X[i, c]
                     Q[r, c] -= t
+                    if weighted:
+                        D[r, c] += wk * t  # this level's share of I - Q, weighted
             q_identity = False
     if use_limits:
         _saturate(rho, n, limits)
@@ -251,7 +266,7 @@ def _tpik(
 
 def workspace_size(n: int, k: int) -> int:
     """Length of the flat float64 workspace of :func:`tpik_kernel` (k = max(n, level rows))."""
-    return 2 * n * n + 2 * k * n + 6 * k * k + 5 * k + 2 * n
+    return 3 * n * n + 2 * k * n + 6 * k * k + 5 * k + 2 * n
 
 
 @nb.njit(cache=True)
@@ -260,16 +275,19 @@ def _take(buf, o, size):
 
 
 @nb.njit(cache=True)
-def tpik_kernel(a, J, xbar, offsets, lams, thetas, params, limits, flags, fws, rows, rho):
+def tpik_kernel(a, J, xbar, offsets, lams, thetas, etaw, params, limits, flags, fws, rows, rho):
     """Entry point with few arguments (numba's per-call dispatch cost grows with their number):
-    params = [lam_d, theta_d, eta] (damping-level regularization, eta), flags =
-    [damping_level, use_limits], fws a flat workspace of :func:`workspace_size` floats, rows an
-    int64 workspace of k entries. Result in rho; returns the status code of :func:`_tpik`."""
+    etaw the levels' control-direction weights, params = [lam_d, theta_d, eta] (damping-level
+    regularization, eta), flags = [damping_level, use_limits, weighted], fws a flat workspace of
+    :func:`workspace_size` floats, rows an int64 workspace of k entries. Result in rho; returns
+    the status code of :func:`_tpik`."""
     n = J.shape[1]
     k = rows.shape[0]
     o = 0
     v, o = _take(fws, o, n * n)
     Q = v.reshape((n, n))
+    v, o = _take(fws, o, n * n)
+    D = v.reshape((n, n))
     v, o = _take(fws, o, k * n)
     X = v.reshape((k, n))
     v, o = _take(fws, o, k * n)
@@ -296,8 +314,8 @@ def tpik_kernel(a, J, xbar, offsets, lams, thetas, params, limits, flags, fws, r
     d, o = _take(fws, o, n)
     budget, o = _take(fws, o, n)
     return _tpik(
-        a, J, xbar, offsets, lams, thetas, params[0], params[1], params[2], flags[0] != 0,
-        limits, flags[1] != 0, Q, X, ai, e, rows, G, Mn, Pt, Bn, L, E, V, w, T, hv, u, d,
-        budget, rho,
+        a, J, xbar, offsets, lams, thetas, etaw, params[0], params[1], params[2], flags[0] != 0,
+        limits, flags[1] != 0, flags[2] != 0, Q, D, X, ai, e, rows, G, Mn, Pt, Bn, L, E, V, w,
+        T, hv, u, d, budget, rho,
     )  # fmt: skip
 
