@@ -10,6 +10,8 @@ import pytest
 import coop_env
 from controllers import ControllerConfig, Datagram, ScriptedPolicy
 from controllers.cooperation._core import IDENTITY6
+from controllers.cooperation.agent import HISTORY, history_cycles
+from coop_env.transport_env import END_REASONS
 from tests.test_policy import cycle, setup
 
 
@@ -80,6 +82,48 @@ def test_cycle_stamps_that_do_not_line_up_fall_back_to_the_latest():
     assert a.record.fusion_cycle is None
     # the latest rule: a's own current datagram with b's odd one
     np.testing.assert_array_equal(a.record.xdot_team[1], odd.xdot)
+
+
+def test_history_covers_the_latency_and_the_time_out():
+    assert history_cycles(0.0, 0.2, 0.01) == HISTORY  # the defaults: as before
+    assert history_cycles(0.12, 0.2, 0.01) == HISTORY  # every recorded channel
+    assert history_cycles(0.8, 5.0, 0.01) == 80 + 1 + 500
+    assert history_cycles(0.8, float("inf"), 0.01) == 80 + 1 + HISTORY
+    with pytest.raises(ValueError, match="latency"):
+        history_cycles(float("nan"), 0.2, 0.01)
+
+
+def _delayed(delay, cycles):
+    env = coop_env.parallel_env("obstacle", n_agents=2, max_cycles=cycles)
+    pol = ScriptedPolicy(env, "tpik", channel_delay=delay, channel_timeout=5.0)
+    obs, infos = env.reset(seed=0)
+    pol.reset(obs, seed=0)
+    while env.agents and not pol.stopped:
+        obs, _, _, _, infos = env.step(pol.act(obs))
+    return pol, infos
+
+
+def test_a_delay_longer_than_the_minimum_history_still_finds_the_common_cycle():
+    # 0.8 s = 80 cycles in flight: a 64-cycle history never held a cycle of both agents, fell
+    # back to the latest datagrams every cycle and stopped on a stalled arm joint
+    pol, _ = _delayed(0.8, 300)
+    assert not pol.stopped
+    for ag in pol.cooperative_agents:
+        assert ag.history_length == history_cycles(0.8, 5.0, 0.01)
+        assert ag.fusion_fallbacks == 0
+        assert ag.record.cooperating and ag.record.fusion_age == 80
+    # the channel reconfigured between episodes (compare does): the history follows it
+    pol.channel.configure(delay=0.0)
+    pol.reset()
+    assert all(ag.history_length == history_cycles(0.0, 5.0, 0.01)
+               for ag in pol.cooperative_agents)
+
+
+def test_a_delay_of_64_cycles_reaches_the_goal():
+    pol, infos = _delayed(0.64, 3000)
+    assert not pol.stopped
+    assert END_REASONS[infos["youbot_a"]["end_reason"]] == "goal"
+    assert all(ag.fusion_fallbacks == 0 for ag in pol.cooperative_agents)
 
 
 def test_fusion_must_be_named():

@@ -21,8 +21,10 @@ from an agent outside the team, from itself, or older than (or as old as) the la
 from its sender is dropped and counted (:attr:`CooperativeAgent.dropped`).
 
 Delay-consistent fusion (``config.fusion = "consistent"``, the default): every datagram
-carries its sender's control-cycle stamp, and the agent keeps the last :data:`HISTORY` cycles
-of its own and its peers' datagrams (and of its own reference ``xbar_t``). It fuses (eqs.
+carries its sender's control-cycle stamp, and the agent keeps the last
+:attr:`CooperativeAgent.history_length` cycles of its own and its peers' datagrams (and of its
+own reference ``xbar_t``): :func:`history_cycles` of the link's latency and the time-out, at
+least :data:`HISTORY`. It fuses (eqs.
 17-19) and projects (eq. 18) the datagrams of the newest cycle it holds from every agent, its
 own included, and holds that cooperative velocity. Property: two agents that fuse the same
 cycle hold the same datagrams for it, so they compute bitwise the same ``xtilde`` (and arm
@@ -55,6 +57,7 @@ base_velocity]) -> ydot`` (the third argument only with ``config.base_lead``),
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -70,12 +73,12 @@ from controllers.cooperation.monitor import FaultMonitor
 from controllers.cooperation.view import AgentObservation, ObservationParser
 
 __all__ = ["HISTORY", "HOLD_BAND", "AgentRecord", "CooperativeAgent", "JointHold",
-           "solve_alone"]
+           "history_cycles", "solve_alone"]
 
 #: Largest |q_ref - q| [rad] kept by the joint-position hold (anti wind-up).
 HOLD_BAND = 0.05
-#: Control cycles of datagrams each agent keeps for the delay-consistent fusion: longer than
-#: any delay the default time-out (20 cycles) lets the team cooperate through.
+#: The fewest control cycles of datagrams each agent keeps for the delay-consistent fusion
+#: (:func:`history_cycles` adds what a longer latency or time-out needs).
 HISTORY = 64
 # Two times closer than this (s) are the same instant: control times are sums of float cycles.
 _TIME_EPS = 1e-9
@@ -106,6 +109,24 @@ class AgentRecord:
     fusion_cycle: int | None = None  # the cycle fused by the consistent fusion (None: latest)
     fusion_age: int = 0  # cycles between this one and the oldest datagram fused
     fault: str | None = None  # what this agent's fault monitor saw (it then stopped)
+
+
+def history_cycles(latency: float, timeout: float, dt: float) -> int:
+    """The control cycles of datagrams an agent keeps so that the delay-consistent fusion finds
+    a common cycle over a link whose datagrams arrive at most ``latency`` [s] after they were
+    sent (delay + jitter): the cycles in flight, plus the run of lost datagrams the time-out
+    ``timeout`` [s] lets the team cooperate through (:data:`HISTORY` of them when it never
+    times out), at least :data:`HISTORY`. A shorter history loses the common cycle: the agents
+    fall back to the latest datagrams every cycle, mix their own fresh velocity with their
+    peers' stale ones, and load the grasp until a joint stalls."""
+    latency, timeout, dt = float(latency), float(timeout), float(dt)
+    if not (math.isfinite(latency) and latency >= 0.0):
+        raise ValueError(f"latency: must be finite and >= 0, got {latency}")
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt: must be > 0, got {dt}")
+    in_flight = math.ceil(latency / dt - _TIME_EPS)  # the channel rounds up to whole cycles
+    silence = math.ceil(timeout / dt - _TIME_EPS) if math.isfinite(timeout) else HISTORY
+    return max(HISTORY, in_flight + 1 + silence)
 
 
 def solve_alone(now: float, view: AgentObservation, tpik) -> tuple[AgentRecord, np.ndarray]:
@@ -157,11 +178,14 @@ class CooperativeAgent:
         weighting: ``"paper"`` (eq. 19), ``"equal"`` or ``"leader"`` (``leader`` imposes its
             velocity).
         dt: the control period [s] (the joint hold integrates with it).
+        latency: the most [s] a datagram takes to arrive (delay + jitter), which sizes the
+            history of the delay-consistent fusion (:func:`history_cycles`); settable between
+            episodes (:attr:`latency`).
     """
 
     def __init__(self, name: str, team: Sequence[str], tpik, obs_index: Mapping[str, slice],
                  *, config: ControllerConfig = DEFAULT_CONFIG, weighting: str = "paper",
-                 leader: str | None = None, dt: float = 0.01) -> None:
+                 leader: str | None = None, dt: float = 0.01, latency: float = 0.0) -> None:
         team = [str(a) for a in team]
         if len(team) < 2 or len(set(team)) != len(team):
             raise ValueError(f"team: at least 2 distinct agent names, got {team}")
@@ -188,12 +212,24 @@ class CooperativeAgent:
         self.dt = float(dt)
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt: must be > 0, got {dt}")
+        self.latency = latency
         self.correction = 0.0
         self.hold = JointHold(config.hold_gain, self.dt)
         self.regulator = ForceRegulator(config.force_regulation, self.dt)
         self.monitor = FaultMonitor(config.fault_detection, self.dt)
         self.base_model = BaseResponseEstimator()
         self.reset()
+
+    @property
+    def latency(self) -> float:
+        """The link latency [s] the history is sized for; setting it (between episodes) resizes
+        :attr:`history_length`."""
+        return self._latency
+
+    @latency.setter
+    def latency(self, value: float) -> None:
+        self.history_length = history_cycles(value, self.config.timeout, self.dt)
+        self._latency = float(value)
 
     # ------------------------------------------------------------------------- episode
     def reset(self, now: float = 0.0) -> None:
@@ -271,14 +307,14 @@ class CooperativeAgent:
         self._own = (obs, rec, dg)
         self._remember(self.name, dg)
         self._xref_history[dg.cycle] = view.xdot_ref
-        if len(self._xref_history) > HISTORY:
+        if len(self._xref_history) > self.history_length:
             del self._xref_history[next(iter(self._xref_history))]
         return dg
 
     def _remember(self, agent: str, dg: Datagram) -> None:
         h = self.history[agent]
         h[dg.cycle] = dg
-        if len(h) > HISTORY:
+        if len(h) > self.history_length:
             del h[min(h)]
 
     # ------------------------------------------------------------------------- phase 2

@@ -114,12 +114,14 @@ class NoncoopAgent:
 
 def make_agent(name: str, team: Sequence[str], obs_index: Mapping[str, slice],
                policy: str = "tpik", *, config: ControllerConfig | None = None,
-               dt: float = 0.01) -> CooperativeAgent | NoncoopAgent:
+               dt: float = 0.01, latency: float = 0.0) -> CooperativeAgent | NoncoopAgent:
     """One agent of ``policy`` built from what the environment publishes (the team's names in
     fusion order, the observation layout, the control period) and the controller's
     parameters: a :class:`~controllers.cooperation.agent.CooperativeAgent` for ``tpik``,
     ``paper``, ``equal`` and ``leader-<agent>``, a :class:`NoncoopAgent` for ``noncoop``. The
     in-process policies build the same agents; this is what one process per robot calls.
+    ``latency`` [s]: the most a datagram takes to arrive, which sizes a cooperative agent's
+    fusion history (:func:`~controllers.cooperation.agent.history_cycles`).
     ``centralized`` reads every robot's observation and has no per-agent form (ValueError)."""
     team = [str(a) for a in team]
     kind, weighting, leader = parse_policy(policy, team)
@@ -133,7 +135,7 @@ def make_agent(name: str, team: Sequence[str], obs_index: Mapping[str, slice],
     if kind == "noncoop":
         return NoncoopAgent(name, team, tpik, obs_index, config=cfg, dt=dt)
     return CooperativeAgent(name, team, tpik, obs_index, config=cfg, weighting=weighting,
-                            leader=leader, dt=dt)
+                            leader=leader, dt=dt, latency=latency)
 
 
 class ScriptedPolicy:
@@ -295,14 +297,20 @@ class CooperativePolicy(ScriptedPolicy):
 
     def _setup(self) -> None:
         self.channel = Channel(self.agents, **self._channel_kw)
+        latency = self.channel.delay + self.channel.jitter
         self.cooperative_agents = [
             CooperativeAgent(a, self.agents, t, self.obs_index, config=self.config,
-                             weighting=self.weighting, leader=self.leader, dt=self.dt)
+                             weighting=self.weighting, leader=self.leader, dt=self.dt,
+                             latency=latency)
             for a, t in zip(self.agents, self.tpiks, strict=True)]
 
     def _reset(self, seed: int | None) -> None:
         self.channel.reset(seed)
+        # the channel may have been reconfigured or replaced since the last episode: every
+        # agent's fusion history must reach across its latency
+        latency = self.channel.delay + self.channel.jitter
         for ag in self.cooperative_agents:
+            ag.latency = latency
             ag.reset(0.0)
         self._apply_correction(self._correction)
 
