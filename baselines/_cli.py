@@ -2,18 +2,21 @@
 paths, the optional extras a command needs.
 
 A user mistake (a bad flag, an out-of-range number, an unknown policy, a missing file, a
-missing optional extra, no usable OpenGL) ends a command with one line on stderr,
-``coop-env COMMAND: error: ...``, and exit status 2; a traceback means a bug.
+missing optional extra, no usable OpenGL, an output path that cannot be written) ends a
+command with one line on stderr, ``coop-env COMMAND: error: ...``, and exit status 2; a
+traceback means a bug. Output paths are checked (:func:`check_outputs`) before any episode
+runs.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
-__all__ = ["EXTRAS", "ArgumentParser", "UserError", "check_ranges", "error_line", "output_path",
-           "positive"]
+__all__ = ["EXTRAS", "ArgumentParser", "UserError", "check_outputs", "check_ranges",
+           "error_line", "output_path", "output_problem", "positive"]
 
 #: import name of an optional dependency -> the extra of ``pyproject.toml`` that installs it
 EXTRAS = {"torch": "rl", "stable_baselines3": "rl", "tensorboard": "rl", "optuna": "tune",
@@ -66,8 +69,6 @@ def error_line(prog: str, exc: BaseException) -> str | None:
     if type(exc).__module__.startswith("OpenGL") or (
             isinstance(exc, ImportError | RuntimeError | AttributeError | OSError)
             and any(g in text for g in gl)):
-        import os
-
         # the failed GL context's destructor would print more tracebacks at exit
         sys.unraisablehook = lambda unraisable: None
         first = text.splitlines()[0][:160] if text else type(exc).__name__
@@ -87,11 +88,49 @@ def output_path(path: str | Path, prog: str, *, directory: bool = False) -> Path
     p = Path(path)
     folder = p if directory else p.parent
     if not folder.exists():
-        folder.mkdir(parents=True, exist_ok=True)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except (FileExistsError, NotADirectoryError):  # a file where a folder must go
+            raise UserError(f"{folder}: a file stands in its path, cannot create the "
+                            "directory") from None
         print(f"{prog}: created directory {folder}", file=sys.stderr)
     elif not folder.is_dir():
         raise UserError(f"{folder} exists and is not a directory")
     return p
+
+
+def output_problem(path: str | Path, *, directory: bool = False) -> str | None:
+    """Why ``path`` cannot be written (a file, or with ``directory`` a folder, whose missing
+    folders :func:`output_path` would create), or None; creates nothing."""
+    p = Path(path)
+    if directory:
+        if p.exists() and not p.is_dir():
+            return f"{p} exists and is not a directory"
+    elif p.is_dir():
+        return f"{p} is a directory, not a file"
+    folder = p if directory else p.parent
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        return f"{p}: {existing} is a file, not a directory"
+    if not os.access(existing, os.W_OK | os.X_OK):
+        return f"{p}: cannot write in {existing} (permission denied)"
+    return None
+
+
+def check_outputs(files: dict[str, str | Path | None] | None = None,
+                  dirs: dict[str, str | Path | None] | None = None) -> None:
+    """UserError naming the flag of the first output path that cannot be written: ``files``
+    and ``dirs`` map a flag to its value (None: not given). Called before any episode runs, so
+    that a mistyped path does not cost the run it was to hold."""
+    for paths, directory in ((files or {}, False), (dirs or {}, True)):
+        for flag, path in paths.items():
+            if path is None:
+                continue
+            why = output_problem(path, directory=directory)
+            if why is not None:
+                raise UserError(f"{flag}: {why}")
 
 
 def positive(flag: str, value, *, allow_zero: bool = False) -> None:
@@ -197,8 +236,6 @@ def announce_compile(prog: str) -> None:
     if spec is None or spec.origin is None:
         return
     cache = Path(spec.origin).parent / "__pycache__"
-    import os
-
     extra = os.environ.get("NUMBA_CACHE_DIR")
     found = any(cache.glob("recursion.tpik_kernel-*.nbi")) or (
         extra is not None and any(Path(extra).rglob("recursion.tpik_kernel-*.nbi")))

@@ -70,6 +70,39 @@ def test_a_missing_extra_is_named(capsys, monkeypatch):
     assert "[rl]" in err or "no model at" in err
 
 
+@pytest.mark.parametrize("argv, flag", [
+    (["evaluate", "--video", "afile/x.mp4"], "--video"),
+    (["evaluate", "--json", "afile/x.json"], "--json"),
+    (["evaluate", "--trace", "afile/x.npz"], "--trace"),
+    (["evaluate", "--plots", "afile/plots"], "--plots"),
+    (["evaluate", "--json", "."], "--json"),
+    (["evaluate", "--scenario", "reach", "--json", "afile/x.json"], "--json"),
+    (["evaluate", "--scenario", "reach", "--plots", "afile"], "--plots"),
+    (["compare", "--out", "afile/cmp", "--episodes", "1"], "--out"),
+    (["stress", "--quick", "--markdown", "afile/x.md"], "--markdown"),
+    (["stress", "--quick", "--plots", "afile"], "--plots"),
+    (["policies", "--out", "afile"], "--out"),
+    (["demo", "--out", "afile/demo"], "--out"),
+    (["launch", "--json", "afile/x.json"], "--json"),
+    (["launch", "--trace", "afile/x.npz"], "--trace"),
+    (["launch", "--run-dir", "afile"], "--run-dir"),
+    (["train", "--dry-run", "--out", "afile/run"], "out"),
+    (["tune", "--out", "afile/x.json"], "--out"),
+])
+def test_unwritable_output_paths_are_refused_before_any_work(capsys, tmp_path, monkeypatch,
+                                                             argv, flag):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("")
+    code, out, err = _run(capsys, argv)
+    assert code == 2
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert f"error: {flag}: " in lines[0] and "afile" in lines[0] or \
+        f"error: {flag}: . is a directory" in lines[0], lines[0]
+    assert out == ""  # nothing ran: no summary
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]  # nothing created
+
+
 def test_output_folders_are_created_and_said(capsys, tmp_path):
     target = tmp_path / "new" / "dir" / "x.json"
     code, _, err = _run(capsys, ["evaluate", "--max-cycles", "3", "--json", str(target),

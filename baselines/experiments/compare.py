@@ -42,7 +42,14 @@ from typing import Any
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, UserError, check_ranges, one_line_errors, output_path
+from baselines._cli import (
+    ArgumentParser,
+    UserError,
+    check_outputs,
+    check_ranges,
+    one_line_errors,
+    output_path,
+)
 from baselines.experiments import stats
 from baselines.experiments._options import add_config_option, load_controller_config
 from baselines.experiments.episode import config_file
@@ -463,6 +470,7 @@ def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
         if args.tune_episodes < 1:
             raise ValueError(f"tune-episodes: must be >= 1, got {args.tune_episodes}")
         seeds = res.heldout_seeds(args.episodes, args.seed)
+        check_outputs(dirs={"--out": args.out})
     except (ValueError, UserError) as exc:
         print(f"coop-env compare: error: {exc}", file=sys.stderr)
         return 2

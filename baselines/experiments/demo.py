@@ -26,7 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, check_ranges, one_line_errors, output_path
+from baselines._cli import (
+    ArgumentParser,
+    check_outputs,
+    check_ranges,
+    one_line_errors,
+    output_path,
+)
 from baselines.experiments.video import (
     DEFAULT_FPS,
     VIDEO_HEIGHT,
@@ -135,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     check_ranges(args, {"n_agents": (2, None, False), "max_cycles": (2, None, False),
                         "fps": (0.0, None, True)})
+    check_outputs(dirs={"--out": args.out})
     headless_gl()
 
     from baselines.experiments.episode import make_env, run_episode

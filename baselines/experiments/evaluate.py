@@ -27,7 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, check_ranges, one_line_errors, output_path
+from baselines._cli import (
+    ArgumentParser,
+    check_outputs,
+    check_ranges,
+    one_line_errors,
+    output_path,
+)
 from baselines.experiments._options import (
     add_config_option,
     add_episode_options,
@@ -230,6 +236,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(reach_main(rest) or 0)
     args = build_parser().parse_args(argv)
     check_ranges(args, RANGES)
+    check_outputs({"--json": args.json, "--trace": args.trace, "--video": args.video},
+                  {"--plots": args.plots})
     policy_kwargs = {"squeeze": args.squeeze} if args.squeeze else {}
     if args.config is not None:
         policy_kwargs["config"] = load_controller_config(args.config)

@@ -24,7 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, check_ranges, one_line_errors, output_path
+from baselines._cli import (
+    ArgumentParser,
+    check_outputs,
+    check_ranges,
+    one_line_errors,
+    output_path,
+)
 
 POLICIES = ("tpik",)
 MU_MIN = 0.003
@@ -212,6 +218,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     check_ranges(args, {"episodes": (1, None, False), "eta": (0.0, None, False),
                         "base_time_constant": (0.0, None, True),
                         "base_noise": (0.0, None, False)})
+    check_outputs({"--json": args.json}, {"--plots": args.plots})
     try:
         out = evaluate(args.policy, args.episodes, args.seed,
                        coordination=not args.no_coordination, eta=args.eta,

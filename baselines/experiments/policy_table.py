@@ -17,7 +17,13 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-from baselines._cli import ArgumentParser, check_ranges, one_line_errors, output_path
+from baselines._cli import (
+    ArgumentParser,
+    check_outputs,
+    check_ranges,
+    one_line_errors,
+    output_path,
+)
 from baselines.experiments._options import (
     add_config_option,
     add_episode_options,
@@ -84,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     check_ranges(args, {"episodes": (1, None, False), "n_agents": (2, None, False)})
+    check_outputs(dirs={"--out": args.out})
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
     kw = {}
     if args.config is not None:

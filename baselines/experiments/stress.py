@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, one_line_errors, output_path
+from baselines._cli import ArgumentParser, check_outputs, one_line_errors, output_path
 from baselines.experiments._options import add_config_option, load_controller_config
 
 __all__ = ["GROUPS", "build_cells", "main", "run_cell", "stress"]
@@ -355,6 +355,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.episodes < 1 or args.jobs < 1:
         print("coop-env stress: error: --episodes and --jobs must be >= 1", file=sys.stderr)
         return 2
+    check_outputs({"--json": args.json, "--markdown": args.markdown}, {"--plots": args.plots})
     config = None if args.config is None else load_controller_config(args.config)
     cells = stress(args.groups, args.episodes, args.seed, fusions=args.fusion,
                    quick=args.quick, jobs=args.jobs, max_cycles=args.max_cycles,

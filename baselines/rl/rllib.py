@@ -41,6 +41,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from baselines._cli import output_problem
+
 ENV_NAME = "coop_env_pettingzoo"
 """The name the env creator is registered under in Ray (``ray.tune.registry``)."""
 POLICY = "shared"
@@ -123,6 +125,9 @@ def validate(args: RLlibArgs) -> None:
         raise ValueError("num_cpus: a positive count, and only for a local Ray (no --address)")
     if args.resume is not None and not (Path(args.resume) / _STATE_FILE).is_file():
         raise ValueError(f"resume: no checkpoint written by this command at {args.resume}")
+    why = output_problem(args.out, directory=True)
+    if why is not None:
+        raise ValueError(f"out: {why}")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -365,7 +370,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         facts = train(args)
     except ValueError as exc:
-        print(f"coop-env train --engine rllib: {exc}", file=sys.stderr)
+        print(f"coop-env train --engine rllib: error: {exc}", file=sys.stderr)
         return 2
     rest = facts["env_steps_per_s_rest"]
     print(f"trained PPO (RLlib, shared policy) on {args.env}: {facts['iterations']} iterations, "

@@ -51,6 +51,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
+from baselines._cli import output_problem
+
 
 @dataclass
 class TrainArgs:
@@ -308,6 +310,9 @@ def validate(args: TrainArgs) -> None:
         raise ValueError(f"beta: must be finite, got {args.beta}")
     if args.resume is not None and not Path(args.resume).exists():
         raise ValueError(f"resume: no checkpoint at {args.resume}")
+    why = output_problem(args.out, directory=True)
+    if why is not None:
+        raise ValueError(f"out: {why}")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -517,7 +522,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         facts = train(args, preset=preset, dry_run=dry_run)
     except ValueError as exc:
-        print(f"coop-env train: {exc}", file=sys.stderr)
+        print(f"coop-env train: error: {exc}", file=sys.stderr)
         return 2
     if dry_run:
         print(f"dry run{f' (preset {preset})' if preset else ''}: wrote "

@@ -49,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, one_line_errors, output_path
+from baselines._cli import ArgumentParser, check_outputs, one_line_errors, output_path
 
 __all__ = ["build_parser", "evaluate_config", "main", "objective_value", "run_study"]
 
@@ -293,6 +293,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if any(n < 2 for n in args.n_agents):
         print("coop-env tune: error: --n-agents values must be >= 2", file=sys.stderr)
         return 2
+    check_outputs({"--out": args.out, "--storage": args.storage[len("sqlite:///"):]
+                   if args.storage.startswith("sqlite:///") else None})
     try:
         import optuna  # noqa: F401
     except ImportError:
