@@ -165,7 +165,9 @@ class CoopTransportEnv(ParallelEnv):
     | 39:55 | obstacles | 4 x (dx, dy, radius, valid), nearest first; unused rows 0 | m |
 
     ``obstacles``: per row the obstacle centre minus the base position (world axes), the
-    radius and 1.0, sorted nearest surface first.
+    radius and 1.0, sorted nearest surface first. K = 0 (no rows) is a valid environment for a
+    learner of its own; the scripted controllers (``controllers.ScriptedPolicy``, the learning
+    envs built on them) need K >= 1 and refuse 0 when they are built.
 
     ``grasp_pos``/``grasp_quat`` are the nominal grasp transform of the episode (the weld's
     definition), which the agent knows; the weld is stiff, so the measured one differs by < 1 mm.

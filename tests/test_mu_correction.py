@@ -193,6 +193,7 @@ def test_bad_actions_raise_naming_the_agent(actions, match):
     ({"conditions": "easy"}, "conditions"), ({"channel_loss": 0.1}, "hard distribution"),
     ({"reward_weights": {"speed": 1.0}}, "reward_weights"),
     ({"config": "no-such-profile"}, "config: no such file 'no-such-profile'"),
+    ({"max_obstacles": 0}, "max_obstacles >= 1"),
 ])
 def test_bad_arguments_raise(kw, match):
     with pytest.raises(ValueError, match=match):

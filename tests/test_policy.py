@@ -236,6 +236,7 @@ def test_bad_construction_raises():
 # ---------------------------------------------------------------------------------------------
 import coop_env  # noqa: E402
 from controllers import ScriptedPolicy  # noqa: E402
+from controllers.cooperation import make_agent  # noqa: E402
 
 
 def run(env, policy, cycles, seed=0, on_cycle=None):
@@ -275,6 +276,17 @@ def test_policy_names_and_correction_validated(obstacle_env):
     p.reset(obs)
     with pytest.raises(ValueError, match="youbot_b"):
         p.act({"youbot_a": obs["youbot_a"]})
+
+
+@pytest.mark.parametrize("policy", ["tpik", "noncoop", "centralized"])
+def test_an_env_without_obstacle_rows_is_refused_at_construction(policy):
+    # the env takes max_obstacles=0 (a learner of its own needs no rows); the scripted
+    # controllers' obstacle-avoidance level cannot be empty
+    env = coop_env.parallel_env("teleop", max_obstacles=0)
+    with pytest.raises(ValueError, match=r"max_obstacles >= 1.*got 0"):
+        ScriptedPolicy(env, policy)
+    with pytest.raises(ValueError, match=r"max_obstacles >= 1"):
+        make_agent("youbot_a", env.possible_agents, env.obs_index, "tpik")
 
 
 def test_diagnostics_shapes_and_agreement(obstacle_env):

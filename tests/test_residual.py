@@ -196,6 +196,7 @@ def test_bad_actions_raise(bad, match):
 @pytest.mark.parametrize("kw, match", [
     ({"hold": 0}, "hold"), ({"beta": float("nan")}, "beta"), ({"seed_split": "test"}, "split"),
     ({"reward_weights": {"speed": 1.0}}, "reward_weights"),
+    ({"max_obstacles": 0}, "max_obstacles >= 1"),
 ])
 def test_bad_arguments_raise(kw, match):
     with pytest.raises(ValueError, match=match):

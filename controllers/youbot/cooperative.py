@@ -42,7 +42,8 @@ class CooperativeYouBotTPIK:
     """One cooperating YouBot's TPIKs (Algorithm 2 lines 2 and 12).
 
     Args:
-        max_obstacles: K obstacle slots of the observation.
+        max_obstacles: K >= 1 obstacle slots of the observation (the obstacle-avoidance level
+            has one row per slot; a hierarchy level cannot be empty).
         task_params: per-task constructor overrides (:func:`controllers.youbot.youbot_tasks`).
         level_regularization: per-level ``lam``/``theta`` overrides
             (:func:`controllers.youbot.level_regularization`).
@@ -71,6 +72,13 @@ class CooperativeYouBotTPIK:
         self.dt = float(dt)
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt: must be > 0, got {dt!r}")
+        if isinstance(max_obstacles, bool) or not isinstance(max_obstacles, int | np.integer) \
+                or max_obstacles < 1:
+            # the env accepts 0 (a learner of its own needs no obstacle rows); these
+            # controllers' obstacle-avoidance level needs at least one
+            raise ValueError(f"max_obstacles: the scripted controllers need max_obstacles >= 1 "
+                             f"(one obstacle-avoidance row per observed obstacle slot), got "
+                             f"{max_obstacles!r}; build the environment with max_obstacles >= 1")
         self.max_obstacles = int(max_obstacles)
         self.kinematics = YouBotKinematics()
         self.state = YouBotState(self.kinematics, max_obstacles=self.max_obstacles)
