@@ -70,7 +70,7 @@ class YouBotReachEnv(gymnasium.Env):
     exactly as in the transport environment: arm joint velocities (+-pi/2 rad/s, velocity
     servos), base velocity in the base frame (+-0.8 m/s, +-2.0 rad/s), rotated into the
     world-frame slide joints with the yaw at the start of the cycle and tracked with time
-    constant ``base_time_constant``;
+    constant ``base_time_constant`` (longer than one physics step, ``1 / physics_hz``);
     ``base_noise`` > 0 adds seeded Gaussian noise (std, base frame) to the base command every
     cycle. Out-of-bound values are clipped; float32 and float64 arrays are accepted; NaN/inf or
     a wrong shape raise ``ValueError``.
@@ -150,6 +150,7 @@ class YouBotReachEnv(gymnasium.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or "
                              f"None, got {render_mode!r}")
         substeps = scn.check_timing(max_cycles, control_hz, physics_hz, base_noise)
+        scn.check_base_time_constant(base_time_constant, physics_hz)
         self._arm_lo, self._arm_hi = rb.arm_stops(arm_limits)
         self.arm_limits = arm_limits
         self._dt = 1.0 / float(control_hz)  # one control cycle, for the driver's stops

@@ -132,6 +132,24 @@ def check_timing(max_cycles, control_hz: float, physics_hz: float, base_noise: f
     return int(round(substeps))
 
 
+def check_base_time_constant(base_time_constant, physics_hz: float) -> float:
+    """``base_time_constant`` [s] as a float; ValueError unless it is finite and longer than one
+    physics step. The base servo's gain is ``kv = M / tau`` and the physics integrates it one
+    step at a time: at or below a step the base answers a command within one step whatever tau
+    says (a velocity source, not the first-order lag asked for), and the grasped team, stiff
+    at its bases, loads the arms until their joints stall."""
+    step = 1.0 / float(physics_hz)
+    try:
+        tau = float(base_time_constant)
+    except (TypeError, ValueError):
+        raise ValueError(f"base_time_constant must be a number [s], got "
+                         f"{base_time_constant!r}") from None
+    if not (np.isfinite(tau) and tau > step):
+        raise ValueError(f"base_time_constant must be finite and longer than the physics step "
+                         f"1/physics_hz = {step:g} s, got {base_time_constant!r}")
+    return tau
+
+
 def check_obstacles(obstacles, max_obstacles: int) -> np.ndarray | None:
     """Validate user obstacles ``[(x, y, radius), ...]`` -> (k, 3) array (None passes through)."""
     if obstacles is None:

@@ -143,8 +143,10 @@ class CoopTransportEnv(ParallelEnv):
     stays usable. The arm commands go to velocity servos (gain ``arm_kv``, force limited to the
     joint efforts, gravity compensated arm); the base command is rotated into the world-frame
     slide joints with the yaw at the start of the cycle and tracked by velocity servos with time
-    constant ``base_time_constant``; ``base_noise`` > 0 adds seeded Gaussian noise (std, in the
-    base frame, m/s and rad/s) to the base command each control cycle (a sloppy base).
+    constant ``base_time_constant`` (longer than one physics step, ``1 / physics_hz``: at or
+    below it the servo is no lag at all; refused); ``base_noise`` > 0 adds seeded Gaussian noise
+    (std, in the base frame, m/s and rad/s) to the base command each control cycle (a sloppy
+    base).
 
     **Observation** of each agent: ``Box(39 + 4 K)``, K = ``max_obstacles``; the layout
     (:func:`coop_env.layout.transport_layout`) is ``env.unwrapped.obs_layout``, and
@@ -271,6 +273,7 @@ class CoopTransportEnv(ParallelEnv):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or "
                              f"None, got {render_mode!r}")
         substeps = scn.check_timing(max_cycles, control_hz, physics_hz, base_noise)
+        scn.check_base_time_constant(base_time_constant, physics_hz)
         if reference not in ("auto", "profile", "position_loop", "keyboard"):
             raise ValueError(f"reference must be 'auto', 'profile', 'position_loop' or "
                              f"'keyboard', got {reference!r}")

@@ -171,6 +171,21 @@ def test_bad_constructor_arguments():
         coop_env.parallel_env("teleop", n_agents=0)
 
 
+@pytest.mark.parametrize("tau", [0.002, 0.001, 0.0, -0.05, float("nan")])
+def test_a_base_time_constant_within_one_physics_step_is_refused(tau):
+    # kv = M / tau integrated at the physics step: at or below one step the base is no lag
+    # at all, and the team stopped on a false arm-joint fault (obstacle, 3 robots, 0.002 s)
+    with pytest.raises(ValueError, match=r"base_time_constant.*physics step 1/physics_hz = "
+                                         r"0\.002 s"):
+        coop_env.parallel_env("obstacle", n_agents=3, base_time_constant=tau)
+    with pytest.raises(ValueError, match="base_time_constant"):
+        gymnasium.make("coop_env/YouBotReach-v0", base_time_constant=tau)
+    # the limit follows the physics rate
+    coop_env.parallel_env("obstacle", base_time_constant=0.002, physics_hz=1000)
+    with pytest.raises(ValueError, match="base_time_constant must be a number"):
+        coop_env.parallel_env("obstacle", base_time_constant="fast")
+
+
 def test_seeded_rollouts_are_deterministic_over_many_steps():
     def rollout(seed):
         env = coop_env.parallel_env("obstacle", max_cycles=400, randomize=True, base_noise=0.05)

@@ -269,12 +269,15 @@ def episode_conditions(scenario_seed: int, imperfections=DEFAULT_IMPERFECTIONS) 
 def apply_conditions(par_env, conditions: Mapping[str, float]) -> None:
     """Set a ``CoopTransportEnv``'s base servo time constant and base noise (before reset)."""
     from coop_env import robot as rb
+    from coop_env import scene as scn
 
     par = par_env.unwrapped
     tau = float(conditions["base_time_constant"])
     noise = float(conditions["base_noise"])
-    if not (math.isfinite(tau) and tau > 0):
-        raise ValueError(f"conditions: base_time_constant must be > 0, got {tau}")
+    try:
+        scn.check_base_time_constant(tau, par.physics_hz)
+    except ValueError as exc:
+        raise ValueError(f"conditions: {exc}") from None
     if not (math.isfinite(noise) and noise >= 0):
         raise ValueError(f"conditions: base_noise must be >= 0, got {noise}")
     rb.set_base_gains(par.model, [f"{a}/" for a in par.possible_agents], tau)
