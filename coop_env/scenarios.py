@@ -18,7 +18,7 @@ the object frame origin), which the environment broadcasts in every agent's obse
 from __future__ import annotations
 
 import bisect
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -125,6 +125,24 @@ class GoalPositionLoop:
     ``v_max`` defaults to 0.25 m/s (the object reaches the 4 m goal in ~19 s, near the
     paper's pace; at 0.15 m/s the randomized goals at 4.5 m did not fit the 3000-cycle episode).
     """
+
+    #: the keyword arguments ``CoopTransportEnv(position_loop=...)`` takes
+    KEYS = ("gain", "v_max", "w_max")
+
+    @classmethod
+    def from_dict(cls, params) -> GoalPositionLoop:
+        """A loop from ``CoopTransportEnv``'s ``position_loop`` mapping (None: the defaults);
+        ValueError naming an unknown key."""
+        if params is None:
+            return cls()
+        if not isinstance(params, Mapping):
+            raise ValueError(f"position_loop must be a mapping of {', '.join(cls.KEYS)}, got "
+                             f"{type(params).__name__}")
+        unknown = sorted(set(params) - set(cls.KEYS))
+        if unknown:
+            raise ValueError(f"position_loop: unknown key {unknown[0]!r}; known: "
+                             f"{', '.join(cls.KEYS)}")
+        return cls(**params)
 
     def __init__(self, gain: float = 0.5, v_max: float = 0.25, w_max: float = 0.2):
         for name, value in (("gain", gain), ("v_max", v_max), ("w_max", w_max)):

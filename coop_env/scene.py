@@ -47,7 +47,9 @@ FAR_AWAY = 50.0
 
 
 def agent_names(n_agents: int) -> list[str]:
-    if not isinstance(n_agents, int | np.integer) or not 1 <= n_agents <= len(AGENT_LETTERS):
+    # bool is an int subclass: n_agents=True would build one robot
+    if isinstance(n_agents, bool) or not isinstance(n_agents, int | np.integer) \
+            or not 1 <= n_agents <= len(AGENT_LETTERS):
         raise ValueError(f"n_agents must be an int in 1..{len(AGENT_LETTERS)}, got {n_agents!r}")
     return [f"youbot_{AGENT_LETTERS[k]}" for k in range(n_agents)]
 
@@ -154,8 +156,16 @@ def check_obstacles(obstacles, max_obstacles: int) -> np.ndarray | None:
     """Validate user obstacles ``[(x, y, radius), ...]`` -> (k, 3) array (None passes through)."""
     if obstacles is None:
         return None
-    arr = np.asarray(obstacles, dtype=np.float64).reshape(-1, 3) if len(obstacles) else \
-        np.zeros((0, 3))
+    try:
+        arr = np.asarray(obstacles, dtype=np.float64)
+    except (TypeError, ValueError):  # ragged rows, strings
+        raise ValueError(f"obstacles must be rows (x, y, radius), shape (k, 3), got "
+                         f"{obstacles!r}") from None
+    if arr.size == 0:
+        arr = np.zeros((0, 3))
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"obstacles must be rows (x, y, radius), shape (k, 3), got shape "
+                         f"{arr.shape}")
     if arr.shape[0] > max_obstacles:
         raise ValueError(f"{arr.shape[0]} obstacles given but max_obstacles={max_obstacles}")
     if not np.all(np.isfinite(arr)) or np.any(arr[:, 2] <= 0):

@@ -293,6 +293,10 @@ class CoopTransportEnv(ParallelEnv):
         self.randomize = bool(randomize)
         self.wrench_limit = np.asarray(wrench_limit, dtype=np.float64)
         self.goal_tolerance = np.asarray(goal_tolerance, dtype=np.float64)
+        if self.goal_tolerance.shape != (2,) or not np.all(np.isfinite(self.goal_tolerance)) \
+                or np.any(self.goal_tolerance <= 0):
+            raise ValueError(f"goal_tolerance must be (position_m, yaw_rad), both finite and > 0, "
+                             f"got {goal_tolerance!r}")
         self._f_limit, self._t_limit = (float(v) for v in np.ravel(wrench_limit)[:2])
         if self.wrench_limit.shape != (2,) or np.any(self.wrench_limit <= 0):
             raise ValueError(f"wrench_limit must be (force_N, torque_Nm) > 0, got {wrench_limit}")
@@ -325,7 +329,7 @@ class CoopTransportEnv(ParallelEnv):
             self.reference = sc.TeleopProfile(profile if profile is not None
                                               else sc.DEFAULT_TELEOP_PROFILE)
         elif reference == "position_loop":
-            self.reference = sc.GoalPositionLoop(**(position_loop or {}))
+            self.reference = sc.GoalPositionLoop.from_dict(position_loop)
         else:
             self.reference = sc.KeyboardReference()
         if reference_accel is not None:
@@ -543,10 +547,17 @@ class CoopTransportEnv(ParallelEnv):
                 try:
                     shape = np.shape(a)
                 except (TypeError, ValueError):
-                    shape = "not an array"
+                    shape = None
                 if shape != (8,):
-                    raise ValueError(f"action of agent {agent!r} must have shape (8,), "
-                                     f"got {shape}")
+                    # None, a string, a number: say what it is; a sequence: its shape
+                    got = f"shape {shape}" if shape not in (None, ()) else type(a).__name__
+                    raise ValueError(f"action of agent {agent!r} must be a numeric array of "
+                                     f"shape (8,), got {got}")
+            kind = getattr(getattr(a, "dtype", None), "kind", None)
+            if kind is None:  # a list or tuple: the dtype numpy reads it as
+                kind = np.asarray(a).dtype.kind
+            if kind == "c":  # numpy would drop the imaginary part with a ComplexWarning
+                raise ValueError(f"action of agent {agent!r} must be real, got complex values")
             try:
                 act[i] = a
             except (TypeError, ValueError) as exc:
@@ -557,6 +568,8 @@ class CoopTransportEnv(ParallelEnv):
         return act
 
     def step(self, actions):
+        if not self._ever_reset:  # the state is the model's, not an episode's start
+            raise ValueError("step() called before reset(): call reset() first")
         if not self.agents:
             raise ValueError("step() called after the episode ended: call reset()")
         act = self._read_actions(actions)

@@ -129,6 +129,11 @@ def _zero(env):
     ({"youbot_a": np.zeros(8), "youbot_b": np.r_[np.zeros(7), np.inf]}, "youbot_b.*inf"),
     ({"youbot_a": np.zeros(8), "youbot_b": np.zeros(8), "youbot_z": np.zeros(8)}, "youbot_z"),
     ({"youbot_a": ["x"] * 8, "youbot_b": np.zeros(8)}, "youbot_a"),
+    ({"youbot_a": np.zeros(8), "youbot_b": None}, r"youbot_b.*numeric array of shape \(8,\), "
+                                                  r"got NoneType"),
+    ({"youbot_a": "01234567", "youbot_b": np.zeros(8)}, "youbot_a.*got str"),
+    ({"youbot_a": np.zeros(8), "youbot_b": np.full(8, 0.1 + 1j)}, "youbot_b.*must be real"),
+    ({"youbot_a": [0.0] * 7 + [1j], "youbot_b": np.zeros(8)}, "youbot_a.*must be real"),
 ])
 def test_bad_actions_raise_and_leave_env_usable(bad, match):
     env = coop_env.parallel_env("teleop", max_cycles=10)
@@ -140,6 +145,14 @@ def test_bad_actions_raise_and_leave_env_usable(bad, match):
     np.testing.assert_array_equal(env.unwrapped.state(), before)
     obs, *_ = env.step(_zero(env))
     assert all(np.all(np.isfinite(o)) for o in obs.values())
+
+
+def test_step_before_the_first_reset_is_refused():
+    env = coop_env.parallel_env("teleop", max_cycles=10)
+    with pytest.raises(ValueError, match=r"call reset\(\) first"):
+        env.step({a: np.zeros(8) for a in env.possible_agents})
+    env.reset(seed=0)
+    env.step(_zero(env))
 
 
 def test_out_of_bound_actions_are_clipped():
@@ -169,6 +182,17 @@ def test_bad_constructor_arguments():
         coop_env.parallel_env("teleop", reference="keyboard")
     with pytest.raises(ValueError, match="n_agents"):
         coop_env.parallel_env("teleop", n_agents=0)
+    with pytest.raises(ValueError, match="n_agents must be an int.*got True"):
+        coop_env.parallel_env("teleop", n_agents=True)  # bool is an int: it built one robot
+    with pytest.raises(ValueError, match=r"obstacles must be rows .*shape \(k, 3\).*\(1, 2\)"):
+        coop_env.parallel_env("obstacle", obstacles=[(1, 2)])
+    with pytest.raises(ValueError, match="obstacles must be rows"):
+        coop_env.parallel_env("obstacle", obstacles=[(1, 2, 0.1), (1,)])
+    with pytest.raises(ValueError, match="position_loop: unknown key 'bogus'"):
+        coop_env.parallel_env("obstacle", position_loop={"bogus": 1})
+    for tol in [(-1, 0), (0.05, 0.0), (0.05, np.inf), (0.05,)]:
+        with pytest.raises(ValueError, match="goal_tolerance"):
+            coop_env.parallel_env("obstacle", goal_tolerance=tol)
 
 
 @pytest.mark.parametrize("tau", [0.002, 0.001, 0.0, -0.05, float("nan")])
