@@ -61,7 +61,11 @@ def main(argv: list[str] | None = None) -> int:
     """Dispatch to a subcommand; a user mistake it raises becomes one line on stderr and exit
     status 2 (:mod:`baselines._cli`)."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    if not argv or argv[0] in ("-h", "--help"):
+    if not argv:  # argparse's convention: a missing command is a usage error
+        print(_usage(), file=sys.stderr)
+        print("coop-env: error: a COMMAND is required", file=sys.stderr)
+        return 2
+    if argv[0] in ("-h", "--help"):
         print(_usage())
         return 0
     if argv[0] in ("-V", "--version"):

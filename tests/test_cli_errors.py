@@ -29,6 +29,17 @@ def _run(capsys, argv):
     (["evaluate", "--policy", "nope", "--max-cycles", "2"], "unknown policy 'nope'"),
     (["evaluate", "--policy", "residual:nope.zip", "--max-cycles", "2"], "no model at"),
     (["evaluate", "--config", "/no/such.json"], "no such file"),
+    (["evaluate", "--config", "."], "config: '.' is a directory, not a JSON file"),
+    (["evaluate", "--config", "tunde"], "profile name: tuned, smooth, shared_damping"),
+    (["evaluate", "--seed", "-1"], "--seed must be >= 0, got -1"),
+    (["evaluate", "--scenario", "reach", "--seed", "-1"], "--seed must be >= 0, got -1"),
+    (["policies", "--seed", "-1"], "--seed must be >= 0, got -1"),
+    (["demo", "--seed", "-1"], "--seed must be >= 0, got -1"),
+    (["stress", "--seed", "-1"], "--seed must be >= 0, got -1"),
+    (["evaluate", "--policy", "centralized", "--channel-loss", "0.5"],
+     "channel_loss=0.5: policy 'centralized' has no channel"),
+    (["evaluate", "--policy", "noncoop", "--channel-delay", "0.1"],
+     "channel_delay=0.1: policy 'noncoop' has no channel"),
     (["evaluate", "--fault", "base-stall:youbot_z@1", "--max-cycles", "2"],
      "unknown agent 'youbot_z'"),
     (["evaluate", "--scenario", "reach", "--episodes", "0"], "episodes"),
@@ -54,6 +65,7 @@ def test_user_mistakes_get_one_line(capsys, tmp_path, monkeypatch, argv, words):
     assert len(lines) == 1, err
     assert "error" in lines[0] and words in lines[0], lines[0]
     assert "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []  # validated before anything was written (demo's out)
 
 
 def test_a_missing_extra_is_named(capsys, monkeypatch):
@@ -116,6 +128,9 @@ def test_version_and_help(capsys):
     assert code == 0 and out.startswith("coop-env ") and out.strip().split()[-1][0].isdigit()
     code, out, _ = _run(capsys, ["--help"])
     assert code == 0 and "evaluate" in out and "stress" in out and "tune" in out
+    code, out, err = _run(capsys, [])  # no command: the usage, as a usage error
+    assert code == 2 and out == "" and "usage: coop-env COMMAND" in err
+    assert err.strip().splitlines()[-1] == "coop-env: error: a COMMAND is required"
     code, out, _ = _run(capsys, ["evaluate", "--help"])
     assert code == 0 and "--fault SPEC" in out
     # every option has a help text

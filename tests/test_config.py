@@ -38,6 +38,11 @@ def test_round_trip_through_a_file(tmp_path):
      "manipulability.*release_rate"),
     ({"task_params": {"manipulability": {"release_rate": "fast"}}},
      "manipulability.*release_rate"),
+    ({"timeout": "abc"}, "config: timeout: must be a number, got 'abc'"),
+    ({"mu0": None}, "config: mu0: must be a number, got None"),
+    ({"squeeze": [1]}, "config: squeeze: must be a number"),
+    ({"vehicle_period": "x"}, "config: vehicle_period: must be a number"),
+    ({"vehicle_period": 1.5}, "vehicle_period: a positive integer"),
 ])
 def test_errors_name_the_key(data, match):
     with pytest.raises(ValueError, match=match):
@@ -51,6 +56,8 @@ def test_missing_or_broken_file_is_a_clear_error(tmp_path):
     bad.write_text("{mu0: 1}")
     with pytest.raises(ValueError, match="not valid JSON"):
         load_config(bad)
+    with pytest.raises(ValueError, match="is a directory, not a JSON file"):
+        load_config(tmp_path)
 
 
 def test_level_regularization_reaches_every_solve():
@@ -89,7 +96,8 @@ def test_load_named_config_takes_a_profile_a_file_or_what_load_config_takes(tmp_
     assert load_named_config({"mu0": 0.3}).mu0 == 0.3
     assert load_named_config(None) is DEFAULT_CONFIG
     assert load_named_config(DEFAULT_CONFIG) is DEFAULT_CONFIG
-    with pytest.raises(ValueError, match="nosuchprofile"):
+    with pytest.raises(ValueError, match="nosuchprofile.*profile name: tuned, smooth, "
+                                         "shared_damping"):
         load_named_config("nosuchprofile")
 
 

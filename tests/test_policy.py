@@ -265,6 +265,14 @@ def test_policy_names_and_correction_validated(obstacle_env):
         ScriptedPolicy(obstacle_env, "best")
     with pytest.raises(ValueError, match="leader"):
         ScriptedPolicy(obstacle_env, "leader-youbot_z")
+    for kw, match in [({"channel_delay": None}, "channel_delay: must be a number, got None"),
+                      ({"channel_loss": "lots"}, "channel_loss: must be a number"),
+                      ({"channel_jitter": -1.0}, "channel_jitter: must be finite and >= 0"),
+                      ({"channel_timeout": "abc"}, "channel_timeout: must be a number"),
+                      ({"channel_timeout": 0.0}, "channel_timeout: must be > 0")]:
+        for policy in ("tpik", "noncoop"):
+            with pytest.raises(ValueError, match=match):
+                ScriptedPolicy(obstacle_env, policy, **kw)
     p = ScriptedPolicy(obstacle_env, "tpik")
     with pytest.raises(ValueError, match="correction"):
         p.set_mu_correction([0.0])

@@ -139,7 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
 @one_line_errors("coop-env demo")
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    check_ranges(args, {"n_agents": (2, None, False), "max_cycles": (2, None, False),
+    check_ranges(args, {"seed": (0, None, False), "n_agents": (2, None, False),
+                        "max_cycles": (2, None, False),
                         "fps": (0.0, None, True)})
     check_outputs(dirs={"--out": args.out})
     headless_gl()

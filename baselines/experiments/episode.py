@@ -51,6 +51,9 @@ def load_named_config(source):
 
     if isinstance(source, str | Path):
         source = config_file(str(source))
+        if not Path(source).exists():  # a mistyped profile name is the likelier mistake
+            raise ValueError(f"config: no such file {source!r} (a JSON file, or a profile "
+                             f"name: {', '.join(PROFILES)})")
     return load_config(source)
 
 

@@ -69,6 +69,15 @@ def evaluate(scenario: str, policy_spec: str, episodes: int = 1, seed: int = 0, 
     every episode (:mod:`baselines.experiments.faults`)."""
     if int(episodes) != episodes or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    given = [f"{k}={v}" for k, v in (("channel_loss", channel_loss),
+                                     ("channel_delay", channel_delay),
+                                     ("channel_jitter", channel_jitter),
+                                     ("channel_timeout", channel_timeout))
+             if v is not None and v != 0.0]
+    if policy_spec in ("noncoop", "centralized") and given:
+        # as the link-down fault: a channel these policies never use would go unnoticed
+        raise ValueError(f"{', '.join(given)}: policy {policy_spec!r} has no channel (use a "
+                         "cooperative policy: tpik, equal, leader-<agent>)")
     env_kwargs = dict(env_kwargs or {})
     render_mode = None
     if video_path is not None:
@@ -131,7 +140,8 @@ def evaluate(scenario: str, policy_spec: str, episodes: int = 1, seed: int = 0, 
 
 
 #: ranges of the numeric flags (baselines._cli.check_ranges)
-RANGES = {"episodes": (1, None, False), "n_agents": (2, None, False), "mu0": (0.0, None, True),
+RANGES = {"episodes": (1, None, False), "seed": (0, None, False), "n_agents": (2, None, False),
+          "mu0": (0.0, None, True),
           "channel_loss": (0.0, 1.0, False), "channel_delay": (0.0, None, False),
           "channel_jitter": (0.0, None, False), "channel_timeout": (0.0, None, True),
           "base_time_constant": (0.0, None, True), "base_noise": (0.0, None, False),

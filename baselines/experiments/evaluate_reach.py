@@ -215,7 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
 @one_line_errors("coop-env evaluate")
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    check_ranges(args, {"episodes": (1, None, False), "eta": (0.0, None, False),
+    check_ranges(args, {"episodes": (1, None, False), "seed": (0, None, False),
+                        "eta": (0.0, None, False),
                         "base_time_constant": (0.0, None, True),
                         "base_noise": (0.0, None, False)})
     check_outputs({"--json": args.json}, {"--plots": args.plots})

@@ -89,7 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
 @one_line_errors("coop-env policies")
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    check_ranges(args, {"episodes": (1, None, False), "n_agents": (2, None, False)})
+    check_ranges(args, {"episodes": (1, None, False), "seed": (0, None, False),
+                        "n_agents": (2, None, False)})
     check_outputs(dirs={"--out": args.out})
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
     kw = {}

@@ -355,6 +355,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.episodes < 1 or args.jobs < 1:
         print("coop-env stress: error: --episodes and --jobs must be >= 1", file=sys.stderr)
         return 2
+    if args.seed < 0:
+        print(f"coop-env stress: error: --seed must be >= 0, got {args.seed}", file=sys.stderr)
+        return 2
     check_outputs({"--json": args.json, "--markdown": args.markdown}, {"--plots": args.plots})
     config = None if args.config is None else load_controller_config(args.config)
     cells = stress(args.groups, args.episodes, args.seed, fusions=args.fusion,

@@ -63,15 +63,22 @@ class _Link:
     stats: LinkStats = field(default_factory=LinkStats)
 
 
+def _float(name: str, value) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):  # None, a string that is no number
+        raise ValueError(f"{name}: must be a number, got {value!r}") from None
+
+
 def _check_nonneg(name: str, value: float) -> float:
-    v = float(value)
+    v = _float(name, value)
     if not (math.isfinite(v) and v >= 0.0):
         raise ValueError(f"{name}: must be finite and >= 0, got {value}")
     return v
 
 
 def _check_probability(name: str, value: float) -> float:
-    v = float(value)
+    v = _float(name, value)
     if not (0.0 <= v <= 1.0):  # also rejects NaN
         raise ValueError(f"{name}: must be a probability in [0, 1], got {value}")
     return v

@@ -27,7 +27,8 @@ import numpy as np
 
 from controllers.cooperation import _core
 from controllers.cooperation.agent import CooperativeAgent, JointHold, solve_alone
-from controllers.cooperation.channel import Channel
+from controllers.cooperation.channel import Channel, _check_nonneg, _check_probability
+from controllers.cooperation.channel import _float as _float_arg
 from controllers.cooperation.config import DEFAULT_CONFIG, ControllerConfig
 from controllers.cooperation.diagnostics import CycleDiagnostics, diagnose
 from controllers.cooperation.view import ObservationParser
@@ -187,6 +188,15 @@ class ScriptedPolicy:
         cfg = DEFAULT_CONFIG if config is None else config
         if not isinstance(cfg, ControllerConfig):
             raise ValueError(f"config: expected a ControllerConfig, got {type(cfg).__name__}")
+        # checked here under their own names (every policy kind: a reference policy ignores
+        # the channel, but a bad value is a mistake all the same)
+        channel_loss = _check_probability("channel_loss", channel_loss)
+        channel_delay = _check_nonneg("channel_delay", channel_delay)
+        channel_jitter = _check_nonneg("channel_jitter", channel_jitter)
+        if channel_timeout is not None:
+            t = _float_arg("channel_timeout", channel_timeout)
+            if not t > 0.0:  # inf allowed (never time out); NaN refused
+                raise ValueError(f"channel_timeout: must be > 0, got {channel_timeout!r}")
         changes = {k: v for k, v in (("mu0", mu0), ("squeeze", squeeze),
                                      ("hold_gain", hold_gain), ("arm_agreement", arm_agreement),
                                      ("timeout", channel_timeout)) if v is not None}
