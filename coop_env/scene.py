@@ -47,7 +47,9 @@ FAR_AWAY = 50.0
 
 
 def agent_names(n_agents: int) -> list[str]:
-    if not isinstance(n_agents, int | np.integer) or not 1 <= n_agents <= len(AGENT_LETTERS):
+    # bool is an int subclass: n_agents=True would build one robot
+    if isinstance(n_agents, bool) or not isinstance(n_agents, int | np.integer) \
+            or not 1 <= n_agents <= len(AGENT_LETTERS):
         raise ValueError(f"n_agents must be an int in 1..{len(AGENT_LETTERS)}, got {n_agents!r}")
     return [f"youbot_{AGENT_LETTERS[k]}" for k in range(n_agents)]
 
@@ -132,12 +134,38 @@ def check_timing(max_cycles, control_hz: float, physics_hz: float, base_noise: f
     return int(round(substeps))
 
 
+def check_base_time_constant(base_time_constant, physics_hz: float) -> float:
+    """``base_time_constant`` [s] as a float; ValueError unless it is finite and longer than one
+    physics step. The base servo's gain is ``kv = M / tau`` and the physics integrates it one
+    step at a time: at or below a step the base answers a command within one step whatever tau
+    says (a velocity source, not the first-order lag asked for), and the grasped team, stiff
+    at its bases, loads the arms until their joints stall."""
+    step = 1.0 / float(physics_hz)
+    try:
+        tau = float(base_time_constant)
+    except (TypeError, ValueError):
+        raise ValueError(f"base_time_constant must be a number [s], got "
+                         f"{base_time_constant!r}") from None
+    if not (np.isfinite(tau) and tau > step):
+        raise ValueError(f"base_time_constant must be finite and longer than the physics step "
+                         f"1/physics_hz = {step:g} s, got {base_time_constant!r}")
+    return tau
+
+
 def check_obstacles(obstacles, max_obstacles: int) -> np.ndarray | None:
     """Validate user obstacles ``[(x, y, radius), ...]`` -> (k, 3) array (None passes through)."""
     if obstacles is None:
         return None
-    arr = np.asarray(obstacles, dtype=np.float64).reshape(-1, 3) if len(obstacles) else \
-        np.zeros((0, 3))
+    try:
+        arr = np.asarray(obstacles, dtype=np.float64)
+    except (TypeError, ValueError):  # ragged rows, strings
+        raise ValueError(f"obstacles must be rows (x, y, radius), shape (k, 3), got "
+                         f"{obstacles!r}") from None
+    if arr.size == 0:
+        arr = np.zeros((0, 3))
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"obstacles must be rows (x, y, radius), shape (k, 3), got shape "
+                         f"{arr.shape}")
     if arr.shape[0] > max_obstacles:
         raise ValueError(f"{arr.shape[0]} obstacles given but max_obstacles={max_obstacles}")
     if not np.all(np.isfinite(arr)) or np.any(arr[:, 2] <= 0):

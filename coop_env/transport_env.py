@@ -143,8 +143,10 @@ class CoopTransportEnv(ParallelEnv):
     stays usable. The arm commands go to velocity servos (gain ``arm_kv``, force limited to the
     joint efforts, gravity compensated arm); the base command is rotated into the world-frame
     slide joints with the yaw at the start of the cycle and tracked by velocity servos with time
-    constant ``base_time_constant``; ``base_noise`` > 0 adds seeded Gaussian noise (std, in the
-    base frame, m/s and rad/s) to the base command each control cycle (a sloppy base).
+    constant ``base_time_constant`` (longer than one physics step, ``1 / physics_hz``: at or
+    below it the servo is no lag at all; refused); ``base_noise`` > 0 adds seeded Gaussian noise
+    (std, in the base frame, m/s and rad/s) to the base command each control cycle (a sloppy
+    base).
 
     **Observation** of each agent: ``Box(39 + 4 K)``, K = ``max_obstacles``; the layout
     (:func:`coop_env.layout.transport_layout`) is ``env.unwrapped.obs_layout``, and
@@ -165,7 +167,9 @@ class CoopTransportEnv(ParallelEnv):
     | 39:55 | obstacles | 4 x (dx, dy, radius, valid), nearest first; unused rows 0 | m |
 
     ``obstacles``: per row the obstacle centre minus the base position (world axes), the
-    radius and 1.0, sorted nearest surface first.
+    radius and 1.0, sorted nearest surface first. K = 0 (no rows) is a valid environment for a
+    learner of its own; the scripted controllers (``controllers.ScriptedPolicy``, the learning
+    envs built on them) need K >= 1 and refuse 0 when they are built.
 
     ``grasp_pos``/``grasp_quat`` are the nominal grasp transform of the episode (the weld's
     definition), which the agent knows; the weld is stiff, so the measured one differs by < 1 mm.
@@ -269,6 +273,7 @@ class CoopTransportEnv(ParallelEnv):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or "
                              f"None, got {render_mode!r}")
         substeps = scn.check_timing(max_cycles, control_hz, physics_hz, base_noise)
+        scn.check_base_time_constant(base_time_constant, physics_hz)
         if reference not in ("auto", "profile", "position_loop", "keyboard"):
             raise ValueError(f"reference must be 'auto', 'profile', 'position_loop' or "
                              f"'keyboard', got {reference!r}")
@@ -288,6 +293,10 @@ class CoopTransportEnv(ParallelEnv):
         self.randomize = bool(randomize)
         self.wrench_limit = np.asarray(wrench_limit, dtype=np.float64)
         self.goal_tolerance = np.asarray(goal_tolerance, dtype=np.float64)
+        if self.goal_tolerance.shape != (2,) or not np.all(np.isfinite(self.goal_tolerance)) \
+                or np.any(self.goal_tolerance <= 0):
+            raise ValueError(f"goal_tolerance must be (position_m, yaw_rad), both finite and > 0, "
+                             f"got {goal_tolerance!r}")
         self._f_limit, self._t_limit = (float(v) for v in np.ravel(wrench_limit)[:2])
         if self.wrench_limit.shape != (2,) or np.any(self.wrench_limit <= 0):
             raise ValueError(f"wrench_limit must be (force_N, torque_Nm) > 0, got {wrench_limit}")
@@ -320,7 +329,7 @@ class CoopTransportEnv(ParallelEnv):
             self.reference = sc.TeleopProfile(profile if profile is not None
                                               else sc.DEFAULT_TELEOP_PROFILE)
         elif reference == "position_loop":
-            self.reference = sc.GoalPositionLoop(**(position_loop or {}))
+            self.reference = sc.GoalPositionLoop.from_dict(position_loop)
         else:
             self.reference = sc.KeyboardReference()
         if reference_accel is not None:
@@ -538,10 +547,17 @@ class CoopTransportEnv(ParallelEnv):
                 try:
                     shape = np.shape(a)
                 except (TypeError, ValueError):
-                    shape = "not an array"
+                    shape = None
                 if shape != (8,):
-                    raise ValueError(f"action of agent {agent!r} must have shape (8,), "
-                                     f"got {shape}")
+                    # None, a string, a number: say what it is; a sequence: its shape
+                    got = f"shape {shape}" if shape not in (None, ()) else type(a).__name__
+                    raise ValueError(f"action of agent {agent!r} must be a numeric array of "
+                                     f"shape (8,), got {got}")
+            kind = getattr(getattr(a, "dtype", None), "kind", None)
+            if kind is None:  # a list or tuple: the dtype numpy reads it as
+                kind = np.asarray(a).dtype.kind
+            if kind == "c":  # numpy would drop the imaginary part with a ComplexWarning
+                raise ValueError(f"action of agent {agent!r} must be real, got complex values")
             try:
                 act[i] = a
             except (TypeError, ValueError) as exc:
@@ -552,6 +568,8 @@ class CoopTransportEnv(ParallelEnv):
         return act
 
     def step(self, actions):
+        if not self._ever_reset:  # the state is the model's, not an episode's start
+            raise ValueError("step() called before reset(): call reset() first")
         if not self.agents:
             raise ValueError("step() called after the episode ended: call reset()")
         act = self._read_actions(actions)

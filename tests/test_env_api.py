@@ -129,6 +129,11 @@ def _zero(env):
     ({"youbot_a": np.zeros(8), "youbot_b": np.r_[np.zeros(7), np.inf]}, "youbot_b.*inf"),
     ({"youbot_a": np.zeros(8), "youbot_b": np.zeros(8), "youbot_z": np.zeros(8)}, "youbot_z"),
     ({"youbot_a": ["x"] * 8, "youbot_b": np.zeros(8)}, "youbot_a"),
+    ({"youbot_a": np.zeros(8), "youbot_b": None}, r"youbot_b.*numeric array of shape \(8,\), "
+                                                  r"got NoneType"),
+    ({"youbot_a": "01234567", "youbot_b": np.zeros(8)}, "youbot_a.*got str"),
+    ({"youbot_a": np.zeros(8), "youbot_b": np.full(8, 0.1 + 1j)}, "youbot_b.*must be real"),
+    ({"youbot_a": [0.0] * 7 + [1j], "youbot_b": np.zeros(8)}, "youbot_a.*must be real"),
 ])
 def test_bad_actions_raise_and_leave_env_usable(bad, match):
     env = coop_env.parallel_env("teleop", max_cycles=10)
@@ -140,6 +145,14 @@ def test_bad_actions_raise_and_leave_env_usable(bad, match):
     np.testing.assert_array_equal(env.unwrapped.state(), before)
     obs, *_ = env.step(_zero(env))
     assert all(np.all(np.isfinite(o)) for o in obs.values())
+
+
+def test_step_before_the_first_reset_is_refused():
+    env = coop_env.parallel_env("teleop", max_cycles=10)
+    with pytest.raises(ValueError, match=r"call reset\(\) first"):
+        env.step({a: np.zeros(8) for a in env.possible_agents})
+    env.reset(seed=0)
+    env.step(_zero(env))
 
 
 def test_out_of_bound_actions_are_clipped():
@@ -169,6 +182,32 @@ def test_bad_constructor_arguments():
         coop_env.parallel_env("teleop", reference="keyboard")
     with pytest.raises(ValueError, match="n_agents"):
         coop_env.parallel_env("teleop", n_agents=0)
+    with pytest.raises(ValueError, match="n_agents must be an int.*got True"):
+        coop_env.parallel_env("teleop", n_agents=True)  # bool is an int: it built one robot
+    with pytest.raises(ValueError, match=r"obstacles must be rows .*shape \(k, 3\).*\(1, 2\)"):
+        coop_env.parallel_env("obstacle", obstacles=[(1, 2)])
+    with pytest.raises(ValueError, match="obstacles must be rows"):
+        coop_env.parallel_env("obstacle", obstacles=[(1, 2, 0.1), (1,)])
+    with pytest.raises(ValueError, match="position_loop: unknown key 'bogus'"):
+        coop_env.parallel_env("obstacle", position_loop={"bogus": 1})
+    for tol in [(-1, 0), (0.05, 0.0), (0.05, np.inf), (0.05,)]:
+        with pytest.raises(ValueError, match="goal_tolerance"):
+            coop_env.parallel_env("obstacle", goal_tolerance=tol)
+
+
+@pytest.mark.parametrize("tau", [0.002, 0.001, 0.0, -0.05, float("nan")])
+def test_a_base_time_constant_within_one_physics_step_is_refused(tau):
+    # kv = M / tau integrated at the physics step: at or below one step the base is no lag
+    # at all, and the team stopped on a false arm-joint fault (obstacle, 3 robots, 0.002 s)
+    with pytest.raises(ValueError, match=r"base_time_constant.*physics step 1/physics_hz = "
+                                         r"0\.002 s"):
+        coop_env.parallel_env("obstacle", n_agents=3, base_time_constant=tau)
+    with pytest.raises(ValueError, match="base_time_constant"):
+        gymnasium.make("coop_env/YouBotReach-v0", base_time_constant=tau)
+    # the limit follows the physics rate
+    coop_env.parallel_env("obstacle", base_time_constant=0.002, physics_hz=1000)
+    with pytest.raises(ValueError, match="base_time_constant must be a number"):
+        coop_env.parallel_env("obstacle", base_time_constant="fast")
 
 
 def test_seeded_rollouts_are_deterministic_over_many_steps():

@@ -27,7 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, check_ranges, one_line_errors, output_path
+from baselines._cli import (
+    ArgumentParser,
+    check_outputs,
+    check_ranges,
+    one_line_errors,
+    output_path,
+)
 from baselines.experiments._options import (
     add_config_option,
     add_episode_options,
@@ -63,6 +69,15 @@ def evaluate(scenario: str, policy_spec: str, episodes: int = 1, seed: int = 0, 
     every episode (:mod:`baselines.experiments.faults`)."""
     if int(episodes) != episodes or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    given = [f"{k}={v}" for k, v in (("channel_loss", channel_loss),
+                                     ("channel_delay", channel_delay),
+                                     ("channel_jitter", channel_jitter),
+                                     ("channel_timeout", channel_timeout))
+             if v is not None and v != 0.0]
+    if policy_spec in ("noncoop", "centralized") and given:
+        # as the link-down fault: a channel these policies never use would go unnoticed
+        raise ValueError(f"{', '.join(given)}: policy {policy_spec!r} has no channel (use a "
+                         "cooperative policy: tpik, equal, leader-<agent>)")
     env_kwargs = dict(env_kwargs or {})
     render_mode = None
     if video_path is not None:
@@ -125,7 +140,8 @@ def evaluate(scenario: str, policy_spec: str, episodes: int = 1, seed: int = 0, 
 
 
 #: ranges of the numeric flags (baselines._cli.check_ranges)
-RANGES = {"episodes": (1, None, False), "n_agents": (2, None, False), "mu0": (0.0, None, True),
+RANGES = {"episodes": (1, None, False), "seed": (0, None, False), "n_agents": (2, None, False),
+          "mu0": (0.0, None, True),
           "channel_loss": (0.0, 1.0, False), "channel_delay": (0.0, None, False),
           "channel_jitter": (0.0, None, False), "channel_timeout": (0.0, None, True),
           "base_time_constant": (0.0, None, True), "base_noise": (0.0, None, False),
@@ -230,6 +246,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(reach_main(rest) or 0)
     args = build_parser().parse_args(argv)
     check_ranges(args, RANGES)
+    check_outputs({"--json": args.json, "--trace": args.trace, "--video": args.video},
+                  {"--plots": args.plots})
     policy_kwargs = {"squeeze": args.squeeze} if args.squeeze else {}
     if args.config is not None:
         policy_kwargs["config"] = load_controller_config(args.config)

@@ -27,7 +27,8 @@ import numpy as np
 
 from controllers.cooperation import _core
 from controllers.cooperation.agent import CooperativeAgent, JointHold, solve_alone
-from controllers.cooperation.channel import Channel
+from controllers.cooperation.channel import Channel, _check_nonneg, _check_probability
+from controllers.cooperation.channel import _float as _float_arg
 from controllers.cooperation.config import DEFAULT_CONFIG, ControllerConfig
 from controllers.cooperation.diagnostics import CycleDiagnostics, diagnose
 from controllers.cooperation.view import ObservationParser
@@ -114,12 +115,14 @@ class NoncoopAgent:
 
 def make_agent(name: str, team: Sequence[str], obs_index: Mapping[str, slice],
                policy: str = "tpik", *, config: ControllerConfig | None = None,
-               dt: float = 0.01) -> CooperativeAgent | NoncoopAgent:
+               dt: float = 0.01, latency: float = 0.0) -> CooperativeAgent | NoncoopAgent:
     """One agent of ``policy`` built from what the environment publishes (the team's names in
     fusion order, the observation layout, the control period) and the controller's
     parameters: a :class:`~controllers.cooperation.agent.CooperativeAgent` for ``tpik``,
     ``paper``, ``equal`` and ``leader-<agent>``, a :class:`NoncoopAgent` for ``noncoop``. The
     in-process policies build the same agents; this is what one process per robot calls.
+    ``latency`` [s]: the most a datagram takes to arrive, which sizes a cooperative agent's
+    fusion history (:func:`~controllers.cooperation.agent.history_cycles`).
     ``centralized`` reads every robot's observation and has no per-agent form (ValueError)."""
     team = [str(a) for a in team]
     kind, weighting, leader = parse_policy(policy, team)
@@ -133,7 +136,7 @@ def make_agent(name: str, team: Sequence[str], obs_index: Mapping[str, slice],
     if kind == "noncoop":
         return NoncoopAgent(name, team, tpik, obs_index, config=cfg, dt=dt)
     return CooperativeAgent(name, team, tpik, obs_index, config=cfg, weighting=weighting,
-                            leader=leader, dt=dt)
+                            leader=leader, dt=dt, latency=latency)
 
 
 class ScriptedPolicy:
@@ -185,6 +188,15 @@ class ScriptedPolicy:
         cfg = DEFAULT_CONFIG if config is None else config
         if not isinstance(cfg, ControllerConfig):
             raise ValueError(f"config: expected a ControllerConfig, got {type(cfg).__name__}")
+        # checked here under their own names (every policy kind: a reference policy ignores
+        # the channel, but a bad value is a mistake all the same)
+        channel_loss = _check_probability("channel_loss", channel_loss)
+        channel_delay = _check_nonneg("channel_delay", channel_delay)
+        channel_jitter = _check_nonneg("channel_jitter", channel_jitter)
+        if channel_timeout is not None:
+            t = _float_arg("channel_timeout", channel_timeout)
+            if not t > 0.0:  # inf allowed (never time out); NaN refused
+                raise ValueError(f"channel_timeout: must be > 0, got {channel_timeout!r}")
         changes = {k: v for k, v in (("mu0", mu0), ("squeeze", squeeze),
                                      ("hold_gain", hold_gain), ("arm_agreement", arm_agreement),
                                      ("timeout", channel_timeout)) if v is not None}
@@ -295,14 +307,20 @@ class CooperativePolicy(ScriptedPolicy):
 
     def _setup(self) -> None:
         self.channel = Channel(self.agents, **self._channel_kw)
+        latency = self.channel.delay + self.channel.jitter
         self.cooperative_agents = [
             CooperativeAgent(a, self.agents, t, self.obs_index, config=self.config,
-                             weighting=self.weighting, leader=self.leader, dt=self.dt)
+                             weighting=self.weighting, leader=self.leader, dt=self.dt,
+                             latency=latency)
             for a, t in zip(self.agents, self.tpiks, strict=True)]
 
     def _reset(self, seed: int | None) -> None:
         self.channel.reset(seed)
+        # the channel may have been reconfigured or replaced since the last episode: every
+        # agent's fusion history must reach across its latency
+        latency = self.channel.delay + self.channel.jitter
         for ag in self.cooperative_agents:
+            ag.latency = latency
             ag.reset(0.0)
         self._apply_correction(self._correction)
 
