@@ -552,3 +552,26 @@ def test_base_lead_is_the_base_velocity_the_arm_compensates(lead):
     assert checked > 50
     with pytest.raises(ValueError, match="base_lead"):
         ControllerConfig(base_lead=1.5)
+
+
+def test_teams_beyond_the_measured_sizes_get_a_warning_and_still_run():
+    """Four robots are the largest team the stress grid measures; five run, with a warning that
+    says so (their grasp is squeezed hard: 57 N on the default obstacle scene)."""
+    import warnings
+
+    import coop_env
+    from controllers import ScriptedPolicy
+    from controllers.cooperation.policies import MEASURED_TEAM_SIZES
+
+    assert max(MEASURED_TEAM_SIZES) == 4
+    env = coop_env.parallel_env("teleop", n_agents=4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ScriptedPolicy(env)
+    env = coop_env.parallel_env("teleop", n_agents=5)
+    with pytest.warns(UserWarning, match="5 agents.*measured for 2-4 robots"):
+        policy = ScriptedPolicy(env)
+    obs, _ = env.reset(seed=0)
+    policy.reset(obs, seed=0)
+    obs, *_ = env.step(policy.act(obs))
+    assert set(obs) == set(env.possible_agents)

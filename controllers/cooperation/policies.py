@@ -21,6 +21,7 @@ says what the cycle computed.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -35,8 +36,9 @@ from controllers.cooperation.view import ObservationParser
 from controllers.tpik import TPIKSolver
 from controllers.youbot import CooperativeYouBotTPIK
 
-__all__ = ["POLICIES", "CentralizedPolicy", "CooperativePolicy", "NoncoopAgent",
-           "NoncoopPolicy", "ScriptedPolicy", "agent_tpik", "make_agent", "parse_policy"]
+__all__ = ["MEASURED_TEAM_SIZES", "POLICIES", "CentralizedPolicy", "CooperativePolicy",
+           "NoncoopAgent", "NoncoopPolicy", "ScriptedPolicy", "agent_tpik", "make_agent",
+           "parse_policy"]
 
 POLICIES = ("tpik", "paper", "equal", "leader-<agent>", "noncoop", "centralized")
 _N_ARM = 5
@@ -139,6 +141,11 @@ def make_agent(name: str, team: Sequence[str], obs_index: Mapping[str, slice],
                             leader=leader, dt=dt, latency=latency)
 
 
+#: The team sizes the scripted controllers are measured for (the stress campaign's agents grid,
+#: the paper-claim tests); a larger team gets a warning (:class:`ScriptedPolicy`).
+MEASURED_TEAM_SIZES = range(2, 5)
+
+
 class ScriptedPolicy:
     """A scripted policy for the ``coop_env`` ParallelEnv (module docstring); the class built
     depends on ``policy``.
@@ -159,6 +166,10 @@ class ScriptedPolicy:
 
     Reference policies ignore the correction (there is no fusion), the eq. 20 request and the
     channel; the arm agreement is a cooperative-policy feature.
+
+    Team sizes: measured for 2-4 robots (:data:`MEASURED_TEAM_SIZES`). Larger teams run, with a
+    warning: the internal force of the over-constrained grasp grows with the team (five robots
+    on the default obstacle scene: 57 N peak; six overload a grasp, ``end_reason`` "overload").
     """
 
     def __new__(cls, *args, **kwargs):
@@ -181,6 +192,12 @@ class ScriptedPolicy:
         self.agents: list[str] = list(u.possible_agents)
         if len(self.agents) < 2:
             raise ValueError(f"cooperation needs at least 2 agents, got {self.agents}")
+        if len(self.agents) > max(MEASURED_TEAM_SIZES):
+            warnings.warn(f"ScriptedPolicy: {len(self.agents)} agents; the scripted controllers "
+                          f"are measured for {min(MEASURED_TEAM_SIZES)}-"
+                          f"{max(MEASURED_TEAM_SIZES)} robots, and larger teams squeeze the "
+                          "object hard (six robots overload a grasp on the default obstacle "
+                          "scene)", UserWarning, stacklevel=2)
         self.obs_index = dict(u.obs_index)
         self.dt = 1.0 / float(u.control_hz)
         self.policy = policy
