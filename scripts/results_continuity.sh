@@ -23,7 +23,7 @@ python scripts/results_tables.py continuity "$out"
 # the scenes table: 50 randomized obstacle scenes (seeds 100-149), 30 more (500-529) and 20
 # randomized teleop scenes (100-119) per configuration (SCENES=0 skips it; about 10 minutes)
 if [ "${SCENES:-1}" != 0 ]; then
-  for cfg in ${SCENE_CONFIGS:-default jl_eta_weight_1 no_release_limit smooth wrist_band}; do
+  for cfg in ${SCENE_CONFIGS:-default jl_eta_weight_1 wrist_band}; do
     opt=""; [ $cfg != default ] && opt="--config $cfg"
     [ -f docs/results/configs/$cfg.json ] && opt="--config docs/results/configs/$cfg.json"
     coop-env evaluate --scenario obstacle --randomize --episodes 50 --seed 100 $opt \
