@@ -438,3 +438,21 @@ def test_config_may_be_a_profile_name():
     assert cfg.level_regularization["joint_limits"]["eta_weight"] == 1.0
     assert cfg.replace(task_params=DEFAULT_CONFIG.task_params,
                        level_regularization=DEFAULT_CONFIG.level_regularization) == DEFAULT_CONFIG
+
+
+def test_an_agent_process_sizes_its_fusion_history_from_the_proxy_latency():
+    """The launcher passes the impairment proxy's worst latency (delay + jitter) through the
+    handshake, so an agent process keeps as many cycles as the in-process policy would
+    (controllers.cooperation.history_cycles); without a proxy it keeps the minimum."""
+    import coop_env
+    from baselines.launch.agent import build_controller
+    from controllers.cooperation import DEFAULT_CONFIG
+    from controllers.cooperation.agent import HISTORY, history_cycles
+
+    u = coop_env.parallel_env("obstacle").unwrapped
+    facts = {"team": list(u.possible_agents), "policy": "tpik", "dt": 0.01,
+             "obs_index": {k: [s.start, s.stop] for k, s in u.obs_index.items()},
+             "config": DEFAULT_CONFIG.replace(timeout=2.0).to_dict()}
+    agent = build_controller("youbot_a", {**facts, "latency": 0.75})
+    assert agent.history_length == history_cycles(0.75, 2.0, 0.01) > HISTORY
+    assert build_controller("youbot_a", facts).history_length == history_cycles(0.0, 2.0, 0.01)

@@ -75,7 +75,7 @@ def build_controller(name: str, facts: dict):
     obs_index = {k: slice(int(a), int(b)) for k, (a, b) in facts["obs_index"].items()}
     config = ControllerConfig.from_dict(facts["config"], where="simulator's config")
     return make_agent(name, facts["team"], obs_index, facts["policy"], config=config,
-                      dt=float(facts["dt"]))
+                      dt=float(facts["dt"]), latency=float(facts.get("latency", 0.0)))
 
 
 def warm_up(name: str, facts: dict, obs) -> None:

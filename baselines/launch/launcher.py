@@ -419,6 +419,9 @@ class Launch:
                 "listen": f"{sim_addr[0]}:{sim_addr[1]}", "run_id": f"{run_id:016x}",
                 "key_file": key_file, "faults": faults,
                 "exchange_budget": args.exchange_budget,
+                # the proxy's worst latency sizes each agent's fusion history
+                # (controllers.cooperation.history_cycles)
+                "latency": float(args.net_delay + args.net_jitter) if net else 0.0,
                 "trace": str(self.run_dir / "trace.npz") if args.trace else None,
                 "result": str(self.run_dir / "result.json"),
                 "progress_every": 25, "lockstep_grace": 5.0,

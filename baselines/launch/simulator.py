@@ -171,7 +171,8 @@ class RemoteTeam:
                 "exchange_budget": EXCHANGE_BUDGET * self.dt
                 if self.spec.get("exchange_budget") is None else self.spec["exchange_budget"],
                 "watchdog": self.spec["watchdog"], "first_step_s": self.spec["first_step_s"],
-                "ping": not self.lockstep, "warmup_obs": self.warmup_obs}
+                "ping": not self.lockstep, "warmup_obs": self.warmup_obs,
+                "latency": float(self.spec.get("latency", 0.0))}
 
     def _poll(self, timeout: float) -> None:
         """Accept connections, read every link, handle complete frames; waits up to
