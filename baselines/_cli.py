@@ -120,17 +120,19 @@ def output_problem(path: str | Path, *, directory: bool = False) -> str | None:
 
 
 def check_outputs(files: dict[str, str | Path | None] | None = None,
-                  dirs: dict[str, str | Path | None] | None = None) -> None:
-    """UserError naming the flag of the first output path that cannot be written: ``files``
-    and ``dirs`` map a flag to its value (None: not given). Called before any episode runs, so
-    that a mistyped path does not cost the run it was to hold."""
+                  dirs: dict[str, str | Path | None] | None = None, *,
+                  error: type[Exception] = UserError) -> None:
+    """``error`` (UserError, or the command's own usage error) naming the flag of the first
+    output path that cannot be written: ``files`` and ``dirs`` map a flag to its value (None:
+    not given). Called before any episode runs, so that a mistyped path does not cost the run
+    it was to hold."""
     for paths, directory in ((files or {}, False), (dirs or {}, True)):
         for flag, path in paths.items():
             if path is None:
                 continue
             why = output_problem(path, directory=directory)
             if why is not None:
-                raise UserError(f"{flag}: {why}")
+                raise error(f"{flag}: {why}")
 
 
 def positive(flag: str, value, *, allow_zero: bool = False) -> None:

@@ -86,7 +86,7 @@ def test_level_regularization_reaches_every_solve():
 
 @pytest.mark.parametrize("reg,match", [
     ({"joint_limits": {"eta_weight": -1}}, "joint_limits.*eta_weight"),
-    ({"joint_limits": {"eta_weight": "x"}}, "joint_limits.*numbers"),
+    ({"joint_limits": {"eta_weight": "x"}}, "joint_limits.*eta_weight: must be a number"),
     ({"joint_limits": {"eta": 0.1}}, "joint_limits.*'eta_weight'"),
     ({"joint_limits": {"lam": 1e-4}}, "joint_limits.*both 'lam' and 'theta'"),
     ({"tool": {"eta_weight": 0.1}}, "unknown level 'tool'"),

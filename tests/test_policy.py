@@ -559,8 +559,6 @@ def test_teams_beyond_the_measured_sizes_get_a_warning_and_still_run():
     says so (their grasp is squeezed hard: 57 N on the default obstacle scene)."""
     import warnings
 
-    import coop_env
-    from controllers import ScriptedPolicy
     from controllers.cooperation.policies import MEASURED_TEAM_SIZES
 
     assert max(MEASURED_TEAM_SIZES) == 4

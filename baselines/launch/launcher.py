@@ -53,7 +53,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from baselines._cli import ArgumentParser, output_path, output_problem
+from baselines._cli import ArgumentParser, check_outputs, output_path
 from baselines.launch._util import child_env, free_ports
 from baselines.launch.config import (
     LOOPBACK,
@@ -286,11 +286,8 @@ def _check_args(args) -> None:
         raise UsageError("--exchange-budget must be in [0, 0.01) s (within the control period)")
     if args.key is not None and len(args.key.encode()) < MIN_KEY_BYTES:
         raise UsageError(f"--key must have at least {MIN_KEY_BYTES} characters")
-    for flag, path, directory in (("--json", args.json, False), ("--trace", args.trace, False),
-                                  ("--run-dir", args.run_dir, True)):
-        why = None if path is None else output_problem(path, directory=directory)
-        if why is not None:
-            raise UsageError(f"{flag}: {why}")
+    check_outputs({"--json": args.json, "--trace": args.trace}, {"--run-dir": args.run_dir},
+                  error=UsageError)
 
 
 def _faults(args, agents: list[str]) -> list[dict]:

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from baselines._cli import output_problem
+from baselines._cli import check_outputs
 
 ENV_NAME = "coop_env_pettingzoo"
 """The name the env creator is registered under in Ray (``ray.tune.registry``)."""
@@ -125,9 +125,7 @@ def validate(args: RLlibArgs) -> None:
         raise ValueError("num_cpus: a positive count, and only for a local Ray (no --address)")
     if args.resume is not None and not (Path(args.resume) / _STATE_FILE).is_file():
         raise ValueError(f"resume: no checkpoint written by this command at {args.resume}")
-    why = output_problem(args.out, directory=True)
-    if why is not None:
-        raise ValueError(f"out: {why}")
+    check_outputs(dirs={"out": args.out}, error=ValueError)
 
 
 # ------------------------------------------------------------------------------------------------

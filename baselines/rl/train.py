@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
-from baselines._cli import output_problem
+from baselines._cli import check_outputs
 
 
 @dataclass
@@ -310,9 +310,7 @@ def validate(args: TrainArgs) -> None:
         raise ValueError(f"beta: must be finite, got {args.beta}")
     if args.resume is not None and not Path(args.resume).exists():
         raise ValueError(f"resume: no checkpoint at {args.resume}")
-    why = output_problem(args.out, directory=True)
-    if why is not None:
-        raise ValueError(f"out: {why}")
+    check_outputs(dirs={"out": args.out}, error=ValueError)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controllers.cooperation.datagram import Datagram
+from controllers.tpik import check_number
 
 __all__ = ["Channel", "LinkStats"]
 
@@ -63,22 +64,17 @@ class _Link:
     stats: LinkStats = field(default_factory=LinkStats)
 
 
-def _float(name: str, value) -> float:
-    try:
-        return float(value)
-    except (TypeError, ValueError):  # None, a string that is no number
-        raise ValueError(f"{name}: must be a number, got {value!r}") from None
-
-
-def _check_nonneg(name: str, value: float) -> float:
-    v = _float(name, value)
+def check_nonneg(name: str, value: float) -> float:
+    """A delay or jitter [s]: finite and >= 0, else ValueError naming ``name``."""
+    v = check_number(name, value)
     if not (math.isfinite(v) and v >= 0.0):
         raise ValueError(f"{name}: must be finite and >= 0, got {value}")
     return v
 
 
-def _check_probability(name: str, value: float) -> float:
-    v = _float(name, value)
+def check_probability(name: str, value: float) -> float:
+    """A loss rate: in [0, 1], else ValueError naming ``name``."""
+    v = check_number(name, value)
     if not (0.0 <= v <= 1.0):  # also rejects NaN
         raise ValueError(f"{name}: must be a probability in [0, 1], got {value}")
     return v
@@ -106,11 +102,11 @@ class Channel:
         if len(set(names)) != len(names):
             raise ValueError(f"agents: names must be unique, got {names}")
         self.agents: tuple[str, ...] = tuple(names)
-        self.loss = _check_probability("loss", loss)
-        self.delay = _check_nonneg("delay", delay)
-        self.jitter = _check_nonneg("jitter", jitter)
+        self.loss = check_probability("loss", loss)
+        self.delay = check_nonneg("delay", delay)
+        self.jitter = check_nonneg("jitter", jitter)
         if cycle is not None:
-            cycle = _check_nonneg("cycle", cycle)
+            cycle = check_nonneg("cycle", cycle)
             if cycle == 0.0:
                 raise ValueError("cycle: must be > 0 (or None for continuous arrival times)")
         self.cycle = cycle
@@ -139,19 +135,19 @@ class Channel:
         """Change the channel's parameters between episodes (None keeps one); every link's
         loss returns to ``loss``. Datagrams in flight keep their arrival times."""
         if loss is not None:
-            self.loss = _check_probability("loss", loss)
+            self.loss = check_probability("loss", loss)
             for link in self._links.values():
                 link.loss = self.loss
         if delay is not None:
-            self.delay = _check_nonneg("delay", delay)
+            self.delay = check_nonneg("delay", delay)
         if jitter is not None:
-            self.jitter = _check_nonneg("jitter", jitter)
+            self.jitter = check_nonneg("jitter", jitter)
 
     def set_loss(self, loss: float, *, sender: str | None = None,
                  receiver: str | None = None) -> None:
         """Change the loss probability of the links from ``sender`` to ``receiver`` (None:
         all), e.g. ``set_loss(1.0, sender="youbot_b")`` cuts b off."""
-        p = _check_probability("loss", loss)
+        p = check_probability("loss", loss)
         for name, what in ((sender, "sender"), (receiver, "receiver")):
             if name is not None:
                 self._check_agent(what, name)

@@ -20,20 +20,12 @@ from typing import Any
 
 from controllers.cooperation.force import ForceRegulation
 from controllers.cooperation.monitor import FaultDetection
-from controllers.tpik import SolverSettings
+from controllers.tpik import SolverSettings, check_number
 
 __all__ = ["DEFAULT_CONFIG", "FUSIONS", "ControllerConfig", "load_config"]
 
 #: The fusion rules of :attr:`ControllerConfig.fusion`.
 FUSIONS = ("consistent", "latest")
-
-
-def _number(key: str, value) -> float:
-    """``value`` as a float; ValueError naming ``key`` when it is no number (None, "abc")."""
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{key}: must be a number, got {value!r}") from None
 
 
 def _frozen_params(params: Mapping[str, Mapping[str, Any]] | None) -> dict:
@@ -118,23 +110,23 @@ class ControllerConfig:
 
     def __post_init__(self) -> None:
         put = object.__setattr__
-        mu0 = _number("mu0", self.mu0)
+        mu0 = check_number("mu0", self.mu0)
         if not (math.isfinite(mu0) and mu0 > 0.0):
             raise ValueError(f"mu0: must be finite and > 0, got {self.mu0!r}")
         put(self, "mu0", mu0)
-        timeout = _number("timeout", self.timeout)
+        timeout = check_number("timeout", self.timeout)
         if not timeout > 0.0:  # inf allowed (never time out); NaN rejected
             raise ValueError(f"timeout: must be > 0, got {self.timeout!r}")
         put(self, "timeout", timeout)
         for key in ("squeeze", "hold_gain"):
-            v = _number(key, getattr(self, key))
+            v = check_number(key, getattr(self, key))
             if not math.isfinite(v) or (key == "hold_gain" and v < 0.0):
                 raise ValueError(f"{key}: must be finite{' and >= 0' if key == 'hold_gain' else ''}"
                                  f", got {getattr(self, key)!r}")
             put(self, key, v)
         put(self, "arm_agreement", bool(self.arm_agreement))
         put(self, "shared_damping", bool(self.shared_damping))
-        lead = _number("base_lead", self.base_lead)
+        lead = check_number("base_lead", self.base_lead)
         if not (math.isfinite(lead) and 0.0 <= lead <= 1.0):
             raise ValueError(f"base_lead: must lie in [0, 1], got {self.base_lead!r}")
         put(self, "base_lead", lead)
@@ -167,7 +159,7 @@ class ControllerConfig:
 
         level_regularization(self.level_regularization)  # ValueError naming what is wrong
         put(self, "level_regularization", _frozen_params(self.level_regularization))
-        period = _number("vehicle_period", self.vehicle_period)
+        period = check_number("vehicle_period", self.vehicle_period)
         if not math.isfinite(period) or int(period) != period or period < 1:
             raise ValueError(f"vehicle_period: a positive integer, got {self.vehicle_period!r}")
 

@@ -28,12 +28,11 @@ import numpy as np
 
 from controllers.cooperation import _core
 from controllers.cooperation.agent import CooperativeAgent, JointHold, solve_alone
-from controllers.cooperation.channel import Channel, _check_nonneg, _check_probability
-from controllers.cooperation.channel import _float as _float_arg
+from controllers.cooperation.channel import Channel, check_nonneg, check_probability
 from controllers.cooperation.config import DEFAULT_CONFIG, ControllerConfig
 from controllers.cooperation.diagnostics import CycleDiagnostics, diagnose
 from controllers.cooperation.view import ObservationParser
-from controllers.tpik import TPIKSolver
+from controllers.tpik import TPIKSolver, check_number
 from controllers.youbot import CooperativeYouBotTPIK
 
 __all__ = ["MEASURED_TEAM_SIZES", "POLICIES", "CentralizedPolicy", "CooperativePolicy",
@@ -168,8 +167,8 @@ class ScriptedPolicy:
     channel; the arm agreement is a cooperative-policy feature.
 
     Team sizes: measured for 2-4 robots (:data:`MEASURED_TEAM_SIZES`). Larger teams run, with a
-    warning: the internal force of the over-constrained grasp grows with the team (five robots
-    on the default obstacle scene: 57 N peak; six overload a grasp, ``end_reason`` "overload").
+    warning: the internal force of the over-constrained grasp grows with the team (measured:
+    the README's environment section, "Team size").
     """
 
     def __new__(cls, *args, **kwargs):
@@ -196,8 +195,7 @@ class ScriptedPolicy:
             warnings.warn(f"ScriptedPolicy: {len(self.agents)} agents; the scripted controllers "
                           f"are measured for {min(MEASURED_TEAM_SIZES)}-"
                           f"{max(MEASURED_TEAM_SIZES)} robots, and larger teams squeeze the "
-                          "object hard (six robots overload a grasp on the default obstacle "
-                          "scene)", UserWarning, stacklevel=2)
+                          "object hard enough to overload a grasp", UserWarning, stacklevel=2)
         self.obs_index = dict(u.obs_index)
         self.dt = 1.0 / float(u.control_hz)
         self.policy = policy
@@ -207,11 +205,11 @@ class ScriptedPolicy:
             raise ValueError(f"config: expected a ControllerConfig, got {type(cfg).__name__}")
         # checked here under their own names (every policy kind: a reference policy ignores
         # the channel, but a bad value is a mistake all the same)
-        channel_loss = _check_probability("channel_loss", channel_loss)
-        channel_delay = _check_nonneg("channel_delay", channel_delay)
-        channel_jitter = _check_nonneg("channel_jitter", channel_jitter)
+        channel_loss = check_probability("channel_loss", channel_loss)
+        channel_delay = check_nonneg("channel_delay", channel_delay)
+        channel_jitter = check_nonneg("channel_jitter", channel_jitter)
         if channel_timeout is not None:
-            t = _float_arg("channel_timeout", channel_timeout)
+            t = check_number("channel_timeout", channel_timeout)
             if not t > 0.0:  # inf allowed (never time out); NaN refused
                 raise ValueError(f"channel_timeout: must be > 0, got {channel_timeout!r}")
         changes = {k: v for k, v in (("mu0", mu0), ("squeeze", squeeze),

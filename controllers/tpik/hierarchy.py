@@ -33,7 +33,7 @@ from numba import njit
 
 from controllers.tpik.activations import dec_bell_scalar, inc_bell_scalar
 from controllers.tpik.solver import TPIKSolver
-from controllers.tpik.task import Task, TaskRows
+from controllers.tpik.task import Task, TaskRows, check_number
 
 __all__ = ["Action", "Level", "Stack", "TaskHierarchy"]
 
@@ -86,11 +86,7 @@ class Level:
         if lam is not None and not (math.isfinite(lam) and lam >= 0 and math.isfinite(theta)
                                     and theta > 0):
             raise ValueError(f"level {name!r}: need lam >= 0 and theta > 0, got {lam}, {theta}")
-        try:
-            eta_weight = float(eta_weight)
-        except (TypeError, ValueError):
-            raise ValueError(f"level {name!r}: eta_weight must be a number >= 0, got "
-                             f"{eta_weight!r}") from None
+        eta_weight = check_number(f"level {name!r}: eta_weight", eta_weight)
         if not (math.isfinite(eta_weight) and eta_weight >= 0.0):
             raise ValueError(f"level {name!r}: eta_weight must be finite and >= 0, got "
                              f"{eta_weight!r}")
@@ -141,7 +137,7 @@ class Stack:
         self.level_sizes = tuple(lv.dim for lv in levels)
         self.level_lams = tuple(lv.lam for lv in levels)
         self.level_thetas = tuple(lv.theta for lv in levels)
-        self.level_eta_weights = tuple(getattr(lv, "eta_weight", 1.0) for lv in levels)
+        self.level_eta_weights = tuple(lv.eta_weight for lv in levels)
         self.offsets = np.concatenate([[0], np.cumsum(self.level_sizes)]).astype(np.int64)
         self.n = int(n)
         self.top = int(top)

@@ -61,12 +61,18 @@ def saturate(v: np.ndarray, bound: float) -> np.ndarray:
     return v
 
 
+def check_number(name: str, value) -> float:
+    """``float(value)``; ValueError naming ``name`` when it is no number (None, "abc", a
+    list). The one conversion every parameter check of the control layer starts with."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: must be a number, got {value!r}") from None
+
+
 def check_positive(name: str, value: float, allow_inf: bool = False) -> float:
     """``float(value)`` if it is > 0 (and finite unless ``allow_inf``), else ValueError."""
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    value = check_number(name, value)
     if math.isnan(value) or value <= 0.0 or (math.isinf(value) and not allow_inf):
         raise ValueError(f"{name} must be a positive{'' if allow_inf else ' finite'} number, "
                          f"got {value!r}")

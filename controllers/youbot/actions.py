@@ -16,7 +16,7 @@ import math
 from collections.abc import Mapping, Sequence
 from types import MappingProxyType
 
-from controllers.tpik import Action, Level, Task, TaskHierarchy
+from controllers.tpik import Action, Level, Task, TaskHierarchy, check_number
 from controllers.youbot.tasks import (
     JointLimitsTask,
     ManipulabilityTask,
@@ -126,14 +126,12 @@ def level_regularization(overrides: Mapping[str, Mapping] | None = None
         if lam0 is None and ({"lam", "theta"} & set(kw)) and not {"lam", "theta"} <= set(kw):
             raise ValueError(f"level_regularization[{name!r}]: give both 'lam' and 'theta' "
                              f"(this level has no own values to keep one of), got {kw!r}")
-        try:
-            lam = None if "lam" not in kw and lam0 is None else float(kw.get("lam", lam0))
-            theta = None if "theta" not in kw and theta0 is None else float(kw.get("theta",
-                                                                                  theta0))
-            w = float(kw.get("eta_weight", w0))
-        except (TypeError, ValueError):
-            raise ValueError(f"level_regularization[{name!r}]: values must be numbers, got "
-                             f"{kw!r}") from None
+        where = f"level_regularization[{name!r}]"
+        lam = None if "lam" not in kw and lam0 is None else \
+            check_number(f"{where}.lam", kw.get("lam", lam0))
+        theta = None if "theta" not in kw and theta0 is None else \
+            check_number(f"{where}.theta", kw.get("theta", theta0))
+        w = check_number(f"{where}.eta_weight", kw.get("eta_weight", w0))
         if lam is not None and not (math.isfinite(lam) and lam >= 0.0 and math.isfinite(theta)
                                     and theta > 0.0):
             raise ValueError(f"level_regularization[{name!r}]: need lam >= 0 and theta > 0, "
