@@ -33,17 +33,28 @@ def test_a_lasting_fault_stops_the_team_in_bounded_time(spec, detector, bound):
     assert r["team_stop_after_s"] is not None and r["team_stop_after_s"] <= bound
     assert r["object_rest_after_s"] is not None and r["object_rest_after_s"] <= bound + 1.0
     assert r["internal_force_max_after_N"] < 15.0
+    # every episode's JSON says who stopped first, why and when: the detector on its own
+    # fault, the other agent on the detector's stop (or both on the silent link's time-out)
+    stops = m["stops"]
+    assert set(stops) == set(AGENTS)
+    assert all(T <= v["time_s"] <= T + bound for v in stops.values())
     if detector is not None:
         who, what = detector
         assert r["detected"][who]["fault"] == what
+        other = next(a for a in AGENTS if a != who)
+        assert stops[who]["cause"] == f"fault: {what}"
+        assert stops[other]["cause"] == f"peer stopped: {who}"
+        assert stops[other]["time_s"] >= stops[who]["time_s"]  # ideal channel: same cycle
     else:
         assert r["detected"]["youbot_a"]["timed_out"] == ["youbot_b"]
+        assert stops["youbot_a"]["cause"] == "timeout: youbot_b"
 
 
 @pytest.mark.parametrize("spec", ["link-down:youbot_b@2+0.1", "sensor-freeze:youbot_a@2+0.03"])
 def test_a_short_fault_is_ridden_through(spec):
     m, r, _ = _run(spec)
     assert not m["cooperation_stopped"] and r["team_stop_after_s"] is None
+    assert m["stops"] == {}
     assert r["internal_force_max_after_N"] < 4.0  # as without the fault (3.0 N)
 
 

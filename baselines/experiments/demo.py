@@ -97,7 +97,9 @@ def _summary_lines(m: dict, checks: dict, files: dict[str, Path],
         + (f" in {ttg:.1f} s simulated" if ttg is not None else "")
         + f"; collision: {'YES' if m['collision'] else 'no'}; grasp broken: "
         f"{'YES' if m['grasp_broken'] else 'no'}; cooperation stopped: "
-        f"{'YES' if m['cooperation_stopped'] else 'no'}",
+        f"{'YES' if m['cooperation_stopped'] else 'no'}"
+        + "".join(f"\n    {a} stopped at {v['time_s']:.2f} s ({v['cause']})"
+                  for a, v in m.get("stops", {}).items()),
         f"  min clearance to the obstacle: {_fmt(m['min_clearance_m'], ' m')}",
         f"  internal force on the grasps: max {m['internal_force_max_N']:.1f} N, "
         f"rms {m['internal_force_rms_N']:.2f} N (grasp force max "

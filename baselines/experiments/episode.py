@@ -117,6 +117,18 @@ def make_env(scenario: str, *, n_agents: int = 2, randomize: bool = False,
     return CoopTransportEnv(scenario, **kw)
 
 
+def stop_causes(policy) -> dict[str, dict]:
+    """Why and when each agent of ``policy`` that stopped cooperating stopped (its first
+    cause: ``"fault: <what its monitor saw>"``, ``"timeout: <peers>"`` or ``"peer stopped:
+    <peers>"``), by agent; empty when nobody stopped (and for the non-cooperative policies)."""
+    out = {}
+    for ag in getattr(policy, "cooperative_agents", ()):
+        cause = getattr(ag, "stop_cause", None)
+        if cause is not None:
+            out[ag.name] = {"cause": cause, "time_s": round(float(ag.stop_time), 6)}
+    return out
+
+
 def run_episode(env, policy, *, seed: int, record_trace: bool = False, video=None,
                 progress: bool = False, faults=()) -> tuple[dict, dict | None]:
     """Run one episode of ``policy`` on ``env`` from ``env.reset(seed=seed)``.
@@ -179,6 +191,7 @@ def run_episode(env, policy, *, seed: int, record_trace: bool = False, video=Non
         if bar is not None:
             bar.close()
     result = metrics.finish(end_reason, bool(getattr(policy, "stopped", False)), seed)
+    result["stops"] = stop_causes(policy)
     if injector is not None:
         result["fault_reaction"] = injector.report()
     arrays = None if trace is None else trace.arrays(u.obstacles, goal)

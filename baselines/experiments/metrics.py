@@ -10,7 +10,10 @@ Per episode:
 
 - ``success`` (obstacle: goal reached; teleop: the profile ran to the end without collision,
   broken grasp or cooperation stop), ``collision``, ``grasp_broken`` (a grasp overloaded),
-  ``cooperation_stopped`` (an agent stopped on a channel time-out), ``end_reason``;
+  ``cooperation_stopped`` (an agent stopped: a channel time-out, a peer's stop or its own
+  fault monitor), ``end_reason``; ``stops`` (added by
+  :func:`~baselines.experiments.episode.run_episode`): by stopped agent, the first ``cause``
+  and its ``time_s``;
 - ``time_to_goal_s`` (None if not reached), ``duration_s``, ``cycles``;
 - ``min_clearance_m``, ``min_manipulability``, ``max_act_manipulability``,
   ``max_act_obstacle``, ``leader_share`` (fraction of cycles in which the agent has the
@@ -182,6 +185,17 @@ def summarize(episodes: Sequence[dict]) -> dict:
     for key in ("success", "collision", "grasp_broken", "cooperation_stopped"):
         out[f"{key}_rate"] = float(np.mean([bool(e[key]) for e in episodes]))
     out["time_to_goal_s"] = _mean(e["time_to_goal_s"] for e in episodes)
+    # how often each kind of first stop happened, over agents and episodes (the peers named
+    # in a cause are left out, so that the counts pool over scenes)
+    causes: dict[str, int] = {}
+    for e in episodes:
+        for stop in e.get("stops", {}).values():
+            kind = stop["cause"].split(":")[0]
+            if kind == "fault":
+                kind = stop["cause"]
+            causes[kind] = causes.get(kind, 0) + 1
+    if causes:
+        out["stop_causes"] = dict(sorted(causes.items()))
     for key in MEAN_KEYS:
         if key in episodes[0]:
             out[key] = _mean(e[key] for e in episodes)

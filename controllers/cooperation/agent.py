@@ -253,6 +253,10 @@ class CooperativeAgent:
         self.base_model.reset()
         self.fault: str | None = None  # what the monitor saw, once it stopped the agent
         self.fault_time: float | None = None
+        # why and when the agent stopped cooperating, first cause only: "fault: <what the
+        # monitor saw>", "timeout: <peers>" or "peer stopped: <peers>" (None: it cooperates)
+        self.stop_cause: str | None = None
+        self.stop_time: float | None = None
         self._last_command = np.zeros(8)
         self._last_reference: np.ndarray | None = None  # what TPIK 2's top task last tracked
         self.record: AgentRecord | None = None
@@ -280,6 +284,7 @@ class CooperativeAgent:
         if fault is not None and not self.stopped:
             self.stopped = True  # for good, as on a time-out; the datagram below says so
             self.fault, self.fault_time = fault, float(now)
+            self.stop_cause, self.stop_time = f"fault: {fault}", float(now)
         rec, J = solve_alone(float(now), view, self.tpik)
         cfg = self.config
         xw = self.regulator.request.copy()  # from the last fused cycle's sensor readings
@@ -416,8 +421,11 @@ class CooperativeAgent:
                      if now - self.arrival.get(p, self._t0) > timeout + _TIME_EPS)
         peer_stopped = tuple(p for p in self.peers
                              if p in self.latest and not self.latest[p].cooperating)
-        if lost or peer_stopped:
+        if (lost or peer_stopped) and not self.stopped:
             self.stopped = True  # the paper stops the cooperation; it does not resume
+            self.stop_cause = f"timeout: {', '.join(lost)}" if lost else \
+                f"peer stopped: {', '.join(peer_stopped)}"
+            self.stop_time = now
         missing = tuple(p for p in self.peers if p not in self.latest)
         rec.stopped = self.stopped
         rec.fault = self.fault
