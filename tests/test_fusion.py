@@ -67,6 +67,28 @@ def test_agents_fusing_the_same_cycle_agree_bitwise(n_agents):
     assert diff > 1e-4
 
 
+def test_datagrams_overtaken_on_the_link_still_fill_the_history():
+    # 20 ms of delay and up to 50 ms of jitter, no loss: datagrams overtake each other, and
+    # one that arrives after a later one is not the latest, but its cycle is still needed.
+    # With three agents, a hole in one peer's history where the other peer lacks the next
+    # cycle pushed the fused cycle back (up to 13 cycles, where every datagram is in after 7)
+    channel = dict(channel_delay=0.02, channel_jitter=0.05, channel_loss=0.0)
+    out, pol = _run(3, "consistent", 150, **channel)
+    assert all(ag.reordered > 0 for ag in pol.cooperative_agents)
+    assert all(ag.dropped["stale"] == 0 for ag in pol.cooperative_agents)
+    ages = [r.fusion_age for _, recs in out[20:] for r in recs]
+    assert max(ages) <= 7  # ceil((20 + 50) ms / 10 ms): the newest cycle that all of have
+    fused = {}
+    for _, recs in out:
+        for r in recs:
+            if r.cooperating and r.fusion_cycle is not None:
+                fused.setdefault(r.fusion_cycle, []).append(r)
+    assert sum(len(g) > 1 for g in fused.values()) > 50
+    for group in fused.values():  # and the agents that fuse a cycle still agree bitwise
+        for r in group[1:]:
+            np.testing.assert_array_equal(r.step.xtilde, group[0].step.xtilde)
+
+
 def test_cycle_stamps_that_do_not_line_up_fall_back_to_the_latest():
     agents, ch, *_, obs = setup(2)
     cycle(agents, ch, obs, 0.0)

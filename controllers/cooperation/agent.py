@@ -18,7 +18,11 @@ action Ac). ``act`` reuses ``send``'s solution when it is given the same observa
 
 What a receiver does with datagrams, as a UDP receiver with sequence numbers would: a datagram
 from an agent outside the team, from itself, or older than (or as old as) the latest one held
-from its sender is dropped and counted (:attr:`CooperativeAgent.dropped`).
+from its sender is dropped and counted (:attr:`CooperativeAgent.dropped`). One exception: a
+datagram that a later one overtook on the link (a jitter of more than a cycle reorders them)
+still fills its cycle's place in the consistent fusion's history, if that cycle is not held and
+the history has room for it (or it is newer than the oldest one kept) (counted in :attr:`CooperativeAgent.reordered`); it never
+becomes the latest one.
 
 Delay-consistent fusion (``config.fusion = "consistent"``, the default): every datagram
 carries its sender's control-cycle stamp, and the agent keeps the last
@@ -239,6 +243,7 @@ class CooperativeAgent:
         self.latest: dict[str, Datagram] = {}
         self.arrival: dict[str, float] = {}
         self.dropped = {"foreign": 0, "own": 0, "stale": 0}
+        self.reordered = 0  # overtaken datagrams kept for the consistent fusion's history
         self._t0 = float(now)
         self._seq = 0
         self._cycle = 0
@@ -333,7 +338,16 @@ class CooperativeAgent:
             elif s not in self.peers:
                 self.dropped["foreign"] += 1
             elif s in self.latest and dg.seq <= self.latest[s].seq:
-                self.dropped["stale"] += 1
+                # overtaken on the link (jitter larger than a cycle reorders datagrams): not
+                # the latest, but the consistent fusion still needs its cycle, which would
+                # otherwise stay a hole in the history and push the fused cycle back
+                h = self.history[s]
+                if self.config.fusion == "consistent" and dg.cycle not in h and \
+                        (len(h) < self.history_length or dg.cycle > min(h)):
+                    self._remember(s, dg)
+                    self.reordered += 1
+                else:
+                    self.dropped["stale"] += 1
             else:
                 self.latest[s] = dg
                 self.arrival[s] = now
