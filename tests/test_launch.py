@@ -214,6 +214,8 @@ def test_junk_and_strangers_on_the_wire_change_nothing_in_a_keyed_run(tmp_path):
                        "unknown_sender", "session"):
             assert d[reason] > 0, (a, reason, d)
         assert d["stale"] == 0 and d["own"] == 0
+        # one socket per sender and receiver on loopback keeps its order: nothing overtaken
+        assert data["launch"]["agents"][a]["reordered"] == 0
 
 
 def test_kill_drill_then_restart_rejoins_only_by_the_handshake(tmp_path):

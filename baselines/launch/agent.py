@@ -330,6 +330,8 @@ class AgentProcess:
             "exit_reason": self.exit_reason, "startup_s": self.startup_s,
             "simulator_lost_mono": self.lost_mono,
             "cycles": self.cycles, "epoch": self.epoch, "dropped": dropped,
+            # overtaken on the link, kept for the consistent fusion's history only
+            "reordered": 0 if self.agent is None else self.agent.reordered,
             "sent": ep["sent"], "accepted": ep["accepted"], "send_errors": ep["send_errors"],
             "pings_sent": ep["pings_sent"],
             "rtt_ms": {p: percentiles(v, 1e3) for p, v in self.endpoint.rtt.items()},

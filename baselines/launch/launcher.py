@@ -624,7 +624,8 @@ class Launch:
                     dropped[k] = dropped.get(k, 0) + v
             startup = [p["stats"]["startup_s"] for p in incs
                        if p["stats"] and p["stats"].get("startup_s") is not None]
-            agents[a] = {"dropped": dropped, "startup_s": startup,
+            reordered = sum((p["stats"] or {}).get("reordered", 0) for p in incs)
+            agents[a] = {"dropped": dropped, "reordered": reordered, "startup_s": startup,
                          "incarnations": len(incs)}
             if sim is not None:
                 agents[a].update({k: v for k, v in sim["agents"][a].items()

@@ -21,8 +21,8 @@ from an agent outside the team, from itself, or older than (or as old as) the la
 from its sender is dropped and counted (:attr:`CooperativeAgent.dropped`). One exception: a
 datagram that a later one overtook on the link (a jitter of more than a cycle reorders them)
 still fills its cycle's place in the consistent fusion's history, if that cycle is not held and
-the history has room for it (or it is newer than the oldest one kept) (counted in :attr:`CooperativeAgent.reordered`); it never
-becomes the latest one.
+the history has room for it (or it is newer than the oldest one kept); it is counted in
+:attr:`CooperativeAgent.reordered` and never becomes the latest one.
 
 Delay-consistent fusion (``config.fusion = "consistent"``, the default): every datagram
 carries its sender's control-cycle stamp, and the agent keeps the last
