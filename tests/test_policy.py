@@ -179,7 +179,14 @@ def test_the_receiver_keeps_the_newest_datagram_and_counts_what_it_drops():
     mine = Datagram("youbot_a", 1, 1, 0.0, np.zeros(6), IDENTITY6)
     a.receive([new, old, replay, stranger, mine], 0.0)
     assert a.latest["youbot_b"] is new
-    assert a.dropped == {"foreign": 1, "own": 1, "stale": 2}
+    # the overtaken one is not the latest, but fills its cycle in the fusion's history; the
+    # replay of a held cycle is dropped
+    assert a.dropped == {"foreign": 1, "own": 1, "stale": 1} and a.reordered == 1
+    assert a.history["youbot_b"] == {5: new, 4: old}
+    late = Datagram("youbot_b", 3, 3, 0.0, np.zeros(6), IDENTITY6)
+    a.history_length = 2  # full: an overtaken cycle older than every held one is not kept
+    a.receive([late], 0.0)
+    assert a.dropped["stale"] == 2 and 3 not in a.history["youbot_b"]
 
 
 def test_silence_is_measured_on_the_receivers_clock_from_arrival():
