@@ -443,6 +443,14 @@ class MuCorrectionPolicy(res._CorrectedPolicy):
         self.inner.set_mu_correction(self.beta * a + self.external)
         return a
 
+    def _apply_checked(self, a: np.ndarray) -> np.ndarray:
+        """:meth:`apply` of actions already checked (float64 (n,), finite: the env's
+        ``_read_actions``)."""
+        a = np.clip(a, -1.0, 1.0)
+        self.last_action = a
+        self.inner.set_mu_correction(self.beta * a + self.external)
+        return a
+
     def act(self, observations):
         if self._cycle % self.hold == 0:
             if self.model is None:
@@ -583,6 +591,7 @@ class MuCorrectionEnv(ParallelEnv):
         self._cycles = 0
         self.scenario_seed: int | None = None
         self.conditions: dict[str, float] = {}
+        self._condition_info: dict[str, float] = {}
 
     def observation_space(self, agent: str) -> spaces.Box:
         """The same space object for every agent and call (PettingZoo's API asks for one)."""
@@ -603,8 +612,7 @@ class MuCorrectionEnv(ParallelEnv):
     def _infos(self, terms: Mapping[str, float], time: float, success: bool,
                end_reason: int) -> dict[str, dict[str, Any]]:
         team = res._episode_info(terms, self._cycles, self.scenario_seed, time, success,
-                                 end_reason, **{k: float(self.conditions[k])
-                                                for k in sorted(self.conditions)})
+                                 end_reason, **self._condition_info)
         out = {}
         for ag, a in zip(self.team.cooperative_agents, self.team.last_action, strict=True):
             rec = ag.record
@@ -620,6 +628,7 @@ class MuCorrectionEnv(ParallelEnv):
         s = res._scenario_seed(self._seed_rng, options, self.seed_split, strict=False)
         self.scenario_seed = s
         self.conditions = scene_conditions(s, self.conditions_name, self.channel)
+        self._condition_info = {k: float(self.conditions[k]) for k in sorted(self.conditions)}
         res.apply_conditions(self.par, self.conditions)
         set_channel(self.team, self.conditions)
         obs, _ = self.par.reset(seed=s)
@@ -664,7 +673,7 @@ class MuCorrectionEnv(ParallelEnv):
         if not self.agents:
             raise ValueError("step() called after the episode ended: call reset()")
         a_prev = self.team.last_action
-        a = self.team.apply(self._read_actions(actions))
+        a = self.team._apply_checked(self._read_actions(actions))
         inner = self.team.inner
         coop = inner.cooperative_agents
         infos, terminated, truncated, end_reason = res._run_held_cycles(
