@@ -18,7 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
                  "evaluate a policy over seeded episodes (JSON, plots)"),
     "policies": ("baselines.experiments.policy_table",
                  "the six scripted policies in one markdown table"),
-    "bench": ("baselines.bench", "benchmarks: env | tpik | policy"),
+    "bench": ("baselines.bench", "benchmarks: env | tpik | policy | learn"),
     "train": ("baselines.rl.train", "train: the residual mu-correction with stable-baselines3, "
               "or PPO with Ray RLlib (--engine rllib)"),
     "compare": ("baselines.experiments.compare",

@@ -22,6 +22,7 @@ def _run(capsys, argv):
     (["bench", "env", "--cycles", "0"], "--cycles must be >= 10"),
     (["bench", "policy", "--repeats", "0"], "--repeats must be >= 1"),
     (["bench", "tpik", "--reps", "0"], "--reps must be >= 1"),
+    (["bench", "learn", "--steps", "0"], "--steps must be >= 1"),
     (["evaluate", "--episodes", "0"], "--episodes must be >= 1"),
     (["evaluate", "--channel-loss", "1.5"], "--channel-loss must be >= 0 and <= 1"),
     (["evaluate", "--n-agents", "1"], "--n-agents must be >= 2"),

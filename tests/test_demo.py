@@ -1,4 +1,4 @@
-"""``coop-env demo`` (short version) and ``coop-env bench policy`` smoke runs."""
+"""``coop-env demo`` (short version), ``coop-env bench policy`` and ``bench learn`` smoke runs."""
 
 import json
 
@@ -78,6 +78,17 @@ def test_bench_policy_prints_figures(capsys):
         line = next(ln for ln in text.splitlines() if ln.startswith("full cycle"))
         ratio = float(line.split("=", 1)[1].split("x raw physics")[0])
         assert 1.0 < ratio < 100.0
+
+
+def test_bench_learn_prints_the_learning_env_next_to_the_plain_cycle(capsys):
+    from baselines.bench import main
+
+    assert main(["learn", "--steps", "4", "--warmup", "2", "--repeats", "3", "--no-pin"]) == 0
+    text = capsys.readouterr().out
+    assert "agent-steps/s" in text and "plain cycle" in text and "raw physics" in text
+    line = next(ln for ln in text.splitlines() if ln.startswith("ratio learning env"))
+    ratio = float(line.split(":", 1)[1].split("(")[0])
+    assert 0.2 < ratio < 20.0  # the same cycles: near 1 (a few steps are noisy)
 
 
 def test_paper_checks_measure_who_the_cooperative_velocity_follows():

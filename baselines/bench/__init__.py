@@ -1,7 +1,7 @@
-"""``coop-env bench {env,tpik,policy}``: speed benchmarks that print figures.
+"""``coop-env bench {env,tpik,policy,learn}``: speed benchmarks that print figures.
 
-Each benchmark lives in its own module (``bench_env``, ``bench_tpik``, ``bench_policy``) with a
-``main(argv) -> int``; this module only dispatches.
+Each benchmark lives in its own module (``bench_env``, ``bench_tpik``, ``bench_policy``,
+``bench_learn``) with a ``main(argv) -> int``; this module only dispatches.
 """
 
 from __future__ import annotations
@@ -36,6 +36,8 @@ BENCHMARKS = {
     "env": ("baselines.bench.env", "control cycles/s of the parallel env vs raw mj_step"),
     "tpik": ("baselines.bench.tpik", "median time of one TPIK solve and one coordinated cycle"),
     "policy": ("baselines.bench.policy", "cooperative policy + env: cycles/s and real-time factor"),
+    "learn": ("baselines.bench.learn", "learning env (mu correction): agent-steps/s vs the plain "
+              "cycle"),
 }
 
 
