@@ -10,9 +10,11 @@ scene's conditions and channel applied), which a zero correction is bit for bit 
 states: the final one is checked, the run fails otherwise), and the raw physics of those cycles
 (``mj_step`` x substeps from a copy of each cycle's state, as ``coop-env bench policy``). What the
 learning env costs beyond the plain cycle is its own work (features, reward, infos); the rest is
-the controller's and the physics'. Resets are not timed; each repeat is one scene, the two loops
-of a repeat run back to back (the same machine load) and the median repeat (by the ratio) is
-printed with the range. Single-threaded and pinned to one core, as the other benchmarks.
+the controller's and the physics'. Resets are not timed; each repeat is one scene (its first
+``--steps`` learner steps), the two loops of a repeat run back to back, which one first
+alternating between repeats (short repeats, so both see the same machine load), and the medians
+over the repeats are printed, the ratio's with its range. Single-threaded and pinned to one
+core, as the other benchmarks.
 """
 
 from __future__ import annotations
@@ -76,9 +78,9 @@ def _time_learning(env, seed: int, cycles: int) -> tuple[float, int, int, tuple]
 @one_line_errors("coop-env bench learn")
 def main(argv: list[str] | None = None) -> int:
     parser = ArgumentParser(prog="coop-env bench learn", description=__doc__.split("\n")[0])
-    parser.add_argument("--steps", type=int, default=200,
+    parser.add_argument("--steps", type=int, default=40,
                         help="learner steps per repeat (each hold control cycles)")
-    parser.add_argument("--repeats", type=int, default=5, help="repeats, one scene each")
+    parser.add_argument("--repeats", type=int, default=15, help="repeats, one scene each")
     parser.add_argument("--warmup", type=int, default=20,
                         help="untimed learner steps first, for the JIT")
     parser.add_argument("--seed", type=int, default=0, help="draws the repeats' scenes")
@@ -107,23 +109,29 @@ def main(argv: list[str] | None = None) -> int:
     startup = time.perf_counter() - t_start
 
     rows = []
-    for s in seeds[1:]:
-        t_cyc, t_raw, k, plain_end = _time_plain(env, s, cycles, scratch)
-        t_env, steps, k_env, env_end = _time_learning(env, s, k)
+    for r, s in enumerate(seeds[1:]):
+        if r % 2 == 0:  # alternate which loop runs first: the same share of the machine's drift
+            t_cyc, t_raw, k, plain_end = _time_plain(env, s, cycles, scratch)
+            t_env, steps, k_env, env_end = _time_learning(env, s, k)
+        else:
+            t_env, steps, k_env, env_end = _time_learning(env, s, cycles)
+            t_cyc, t_raw, k, plain_end = _time_plain(env, s, k_env, scratch)
         if k_env != k or env_end != plain_end:
             raise UserError(f"scene {s}: the learning env with zero corrections left the "
                             f"plain cycle (a bug: a zero correction is the rule bit for bit)")
-        rows.append((t_env / k, t_cyc / k, t_raw / k, steps / t_env, k, steps))
-    rows.sort(key=lambda r: r[0] / r[1])
-    env_c, plain_c, raw_c, learner_rate, _, _ = rows[len(rows) // 2]  # the median repeat
-    lo, hi = rows[0][0] / rows[0][1], rows[-1][0] / rows[-1][1]
+        rows.append((t_env / k, t_cyc / k, t_raw / k, k, steps))
+    ratios = sorted(r[0] / r[1] for r in rows)
+    ratio = float(np.median(ratios))
+    env_c, plain_c, raw_c = (float(np.median([r[j] for r in rows])) for j in range(3))
+    lo, hi = ratios[0], ratios[-1]
     n = env.n
-    total_cycles = sum(r[4] for r in rows)
-    total_steps = sum(r[5] for r in rows)
+    total_cycles = sum(r[3] for r in rows)
+    total_steps = sum(r[4] for r in rows)
     print(f"MuCorrectionEnv obstacle ({env.conditions_name}, hold={env.hold}, {n} agents, "
           f"preset mu-correction), zero corrections, {args.repeats} scenes x up to "
           f"{args.steps} learner steps ({total_steps} steps, {total_cycles} control cycles in "
           f"all; startup + JIT + warm-up {startup:.1f} s), single thread, {pin}")
+    learner_rate = 1.0 / (env.hold * env_c)
     print(f"learning env: {n * learner_rate:8.1f} agent-steps/s ({learner_rate:.1f} learner "
           f"steps/s, {1e6 * env_c:7.1f} us per control cycle)")
     print(f"plain cycle (ScriptedPolicy.act + env.step, same scenes and cycles): "
@@ -131,10 +139,10 @@ def main(argv: list[str] | None = None) -> int:
           f"equivalent")
     print(f"raw physics (mj_step x{env.par.n_substeps}, same states): {1e6 * raw_c:7.1f} "
           f"us/cycle")
-    print(f"ratio learning env / plain cycle: {env_c / plain_c:.3f} (median of {len(rows)}; "
-          f"range {lo:.3f}-{hi:.3f}); learning env / raw physics: {env_c / raw_c:.2f}x")
-    own = env_c - plain_c
-    print(f"the learning env's own work (features, reward, infos): {1e6 * own * env.hold:7.1f} "
-          f"us per learner step ({100 * own / env_c:.1f} % of it)")
+    print(f"ratio learning env / plain cycle: {ratio:.3f} (median of {len(rows)} scenes; range "
+          f"{lo:.3f}-{hi:.3f}); learning env / raw physics: {env_c / raw_c:.2f}x")
+    own = 1.0 - 1.0 / ratio
+    print(f"the learning env's own work (features, reward, infos): {100 * own:.1f} % of its "
+          f"step, {1e6 * own * env_c * env.hold:7.1f} us per learner step")
     env.close()
     return 0
