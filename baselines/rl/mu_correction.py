@@ -31,11 +31,9 @@ the rule, bit for bit (a zero log-correction takes the uncorrected path of the f
   the part that acts. (A parametrization that subtracts the mean before sending would need the
   peers' raw actions, i.e. a new datagram field, and gives the same fusion.)
 - **Observation** of each agent ``Box(-10, 10, (25,))`` (dtype ``obs_dtype``, float32 by
-  default), every entry O(1), finite (:data:`FEATURE_NAMES`), defined by :func:`agent_features`
-  (the env and the deployed policy build the same rows for the whole team in one pass, tested
-  bit for bit against it) from agent i's observation, its own controller record of the last
-  control cycle (``CooperativeAgent.record``) and the datagrams it holds
-  (``CooperativeAgent.latest``):
+  default), every entry O(1), finite (:data:`FEATURE_NAMES`), built by :func:`agent_features`
+  from agent i's observation, its own controller record of the last control cycle
+  (``CooperativeAgent.record``) and the datagrams it holds (``CooperativeAgent.latest``):
 
   ==================== ============================================================== ========
   name                 meaning                                                        scale
