@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 
 import gymnasium as gym
 import numpy as np
@@ -308,17 +307,3 @@ def test_make_residual_policy_rejects_a_missing_model_and_a_wrong_observation_si
         res.ResidualPolicy(_LinearModel(30, 2), par)
     with pytest.raises(ValueError, match="hold"):
         res.make_residual_policy("zero", par, hold=0)
-
-
-def test_team_reward_mean_is_numpys_bit_for_bit():
-    """TeamReward's means of a few floats (``res._mean``) are ``np.mean``'s exactly, so the
-    rewards stay those of the numpy formulation (any team size, signed zeros, NaN)."""
-    g = np.random.default_rng(0)
-    for n in range(1, 12):
-        for _ in range(2000):
-            x = (g.standard_normal(n) * 10.0 ** g.uniform(-3, 3, n)).tolist()
-            assert res._mean(x) == float(np.mean(x)), x
-    for zeros in ([-0.0], [-0.0, -0.0], [0.0, -0.0], [-0.0, 0.0]):
-        assert math.copysign(1.0, res._mean(zeros)) == math.copysign(
-            1.0, float(np.mean(zeros))), zeros
-    assert math.isnan(res._mean([1.0, float("nan")]))

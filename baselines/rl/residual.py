@@ -305,12 +305,11 @@ def check_reward_weights(reward_weights: Mapping[str, float] | None,
 def _mean(values) -> float:
     """``float(np.mean(values))`` of a few Python floats, bit for bit: numpy sums fewer than
     eight values one after the other (its pairwise blocks start at eight), so the same sum in
-    Python, from +0.0 as numpy's (the mean of negative zeros is +0.0), then the same division;
-    more: numpy's own."""
+    Python, from -0.0 as numpy's, then the same division; more: numpy's own."""
     n = len(values)
     if n >= 8:
         return float(np.mean(values))
-    s = 0.0
+    s = -0.0
     for v in values:
         s += v
     return s / n
