@@ -132,56 +132,6 @@ def test_common_mode_has_no_effect_on_the_commands():
     assert i["reward_correction_common"] == pytest.approx(-0.05 * 0.7**2, rel=1e-6)
 
 
-def _reference_features(pol, observations):
-    """The policy's rows one agent at a time through ``agent_features`` (the reference)."""
-    ref = np.zeros((pol.n, muc.N_FEATURES))
-    for i, ag in enumerate(pol.cooperative_agents):
-        muc.agent_features(ag, observations[ag.name], pol.obs_index, float(pol.last_action[i]),
-                           pol.beta, ref[i])
-    return ref
-
-
-@pytest.mark.parametrize("n_agents, scenario, channel, beta", [
-    (2, "obstacle", dict(channel_loss=0.3, channel_delay=0.03, channel_jitter=0.02), 1.0),
-    (3, "obstacle", dict(channel_loss=0.6, channel_delay=0.05), 0.5),
-    (2, "teleop", {}, 0.0),  # no obstacle row: the clearance's upper bound
-])
-def test_team_features_are_agent_features_bit_for_bit(n_agents, scenario, channel, beta):
-    """The batched features the env and the deployed policy use (``_TeamFeatures``) are the
-    reference ``agent_features`` exactly, every cycle: before the first one, while waiting for
-    a peer, fused, after a time-out stop (a lossy, delayed channel), random corrections."""
-    par = CoopTransportEnv(scenario, n_agents=n_agents, randomize=True, max_cycles=400)
-    pol = muc.MuCorrectionPolicy(None, par, hold=5, beta=beta, seed=3, **channel)
-    obs, _ = par.reset(seed=4)
-    pol.reset(obs, seed=4)
-    g = np.random.default_rng(5)
-    seen = set()
-    for cycle in range(400):
-        f = np.zeros((pol.n, muc.N_FEATURES))
-        pol._team_features(pol.cooperative_agents, [obs[a] for a in pol.agents],
-                           pol.last_action.tolist(), pol.beta, f)
-        assert f.tobytes() == _reference_features(pol, obs).tobytes(), cycle
-        recs = [ag.record for ag in pol.cooperative_agents]
-        seen.update("none" if r is None else "wait" if r.step is None and r.cooperating is False
-                    and not r.stopped else "stopped" if r.stopped else "fused" for r in recs)
-        if cycle % 5 == 0:
-            pol.apply(g.uniform(-1.2, 1.2, pol.n))
-        if cycle == 150:  # a peer cut off: the others time out and stop
-            pol.channel.set_loss(1.0, sender=pol.agents[-1])
-        obs, _, _, _, _ = par.step(pol.inner.act(obs))
-        if not par.agents:
-            break
-    assert {"none", "fused", "stopped"} <= seen
-    if n_agents == 3:
-        assert "wait" in seen
-    bad = dict(obs)
-    name = pol.agents[-1]
-    bad[name] = obs[name].copy()
-    bad[name][par.obs_index["goal"]] = np.nan
-    with pytest.raises(ValueError, match=f"features of {name!r}: not finite"):
-        pol.features(bad)
-
-
 def test_parallel_api_and_registry():
     from pettingzoo.test import parallel_api_test
 

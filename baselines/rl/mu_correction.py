@@ -240,112 +240,6 @@ def agent_features(agent, obs: np.ndarray, ix: Mapping[str, slice], last_action:
                          f"contains NaN or inf)")
 
 
-class _TeamFeatures:
-    """:func:`agent_features` for the whole team, bit for bit the same rows (a test compares
-    them) with less overhead: the observation layout read once, Python floats instead of numpy
-    scalars and small arrays where the reference takes numbers one at a time (the same IEEE
-    operations; C's ``hypot`` through numpy, as the reference), and one finiteness check for
-    the team."""
-
-    def __init__(self, ix: Mapping[str, slice], n_agents: int) -> None:
-        from coop_env.robot import BASE_BOX_HALF
-
-        self.n = n_agents
-        self.base_vel = ix["base_vel"]
-        self.xdot_ref = ix["xdot_ref"]
-        self.goal = ix["goal"]
-        self.object_pos = ix["object_pos"]
-        self.object_quat = ix["object_quat"]
-        self.obstacles = ix["obstacles"]
-        self.yaw = ix["base_pose"].start + 2
-        self.half_x, self.half_y = float(BASE_BOX_HALF[0]), float(BASE_BOX_HALF[1])
-
-    def clearance(self, o: np.ndarray) -> float:
-        """``res._clearance_from_obs(o, ix, BASE_BOX_HALF)``, the same operations on floats."""
-        flat = o[self.obstacles].tolist()
-        psi = float(o[self.yaw])
-        c, s = math.cos(psi), math.sin(psi)
-        hx, hy = self.half_x, self.half_y
-        best = None
-        for k in range(0, len(flat) - 3, 4):
-            if not flat[k + 3] > 0.5:
-                continue
-            dx, dy = flat[k], flat[k + 1]
-            lx = abs(c * dx + s * dy) - hx
-            ly = abs(-s * dx + c * dy) - hy
-            if lx > 0.0 and ly > 0.0:
-                h = float(np.hypot(lx, ly))
-            else:  # hypot(x, 0) = |x|, exactly (NaN: caught below)
-                h = float(np.hypot(max(lx, 0.0), max(ly, 0.0))) if lx != lx or ly != ly \
-                    else max(lx, 0.0) + max(ly, 0.0)
-            d = (h + min(max(lx, ly), 0.0)) - flat[k + 2]
-            if d != d:
-                return d  # np.min propagates NaN
-            if best is None or d < best:
-                best = d
-        return res.CLEAR_RANGE[1] if best is None else best
-
-    def __call__(self, agents, obs: list[np.ndarray], last_action: list[float], beta: float,
-                 out: np.ndarray) -> None:
-        """Fill ``out`` (N, :data:`N_FEATURES`) with every agent's :func:`agent_features`."""
-        lo, hi = res.CLEAR_RANGE
-        two_pi = 2 * math.pi
-        for i, (agent, o, a) in enumerate(zip(agents, obs, last_action, strict=True)):
-            r = [0.0] * N_FEATURES
-            rec = agent.record
-            if rec is None:
-                r[10] = 1.0
-            else:
-                step = rec.step
-                if step is not None:
-                    e = step.error_norm
-                    el = e.tolist()
-                    k = agent.index
-                    peers = el[:k] + el[k + 1:]
-                    mu0 = agent.config.mu0
-                    total = (mu0 + el[0]) + (mu0 + el[1]) if len(el) == 2 else \
-                        float((mu0 + e).sum())  # numpy's sum of two is their one sum
-                    r[0] = el[k] / res.ERR_SCALE
-                    r[1] = sum(peers) / len(peers) / res.ERR_SCALE
-                    r[2] = max(peers) / res.ERR_SCALE
-                    r[3] = len(el) * (mu0 + el[k]) / total - 1.0
-                else:
-                    d = rec.view.xdot_ref - rec.xdot_noncoop
-                    r[0] = math.sqrt(float(d @ d)) / res.ERR_SCALE
-                r[4], r[5], r[6] = rec.activations
-                r[7] = rec.manipulability / res.MANIP_SCALE
-                r[8] = rec.joint_limit_margin / res.JL_SCALE
-                r[10] = 1.0 if rec.cooperating else 0.0
-                r[11] = rec.fusion_age / AGE_SCALE
-                arrival, t = agent.arrival, rec.time
-                silence = max(t - arrival.get(p, 0.0) for p in agent.peers)
-                r[12] = min(max(silence / agent.config.timeout, 0.0), SILENCE_MAX)
-                c5, c6, c7 = rec.command[5:8].tolist()
-                v0, v1, v2 = o[self.base_vel].tolist()
-                r[13] = math.sqrt((c5 - v0) ** 2 + (c6 - v1) ** 2
-                                  + (YAW_LEVER * (c7 - v2)) ** 2) / LAG_SCALE
-            r[9] = min(max(self.clearance(o), lo), hi) / res.CLEAR_SCALE
-            received = [dg.log_correction for dg in agent.latest.values()]
-            peer_a = [c / beta for c in received] if beta > 0 else [0.0] * len(received)
-            r[14] = a
-            r[15] = a - (a + sum(peer_a)) / (1 + len(peer_a))
-            x = o[self.xdot_ref].tolist()
-            g0, g1, g2 = o[self.goal].tolist()
-            p0, p1, _ = o[self.object_pos].tolist()
-            qw, qx, qy, qz = o[self.object_quat].tolist()
-            yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-            r[16], r[17], r[18] = x[0] / res.V_SCALE, x[1] / res.V_SCALE, x[2] / res.V_SCALE
-            r[19], r[20], r[21] = x[3] / res.W_SCALE, x[4] / res.W_SCALE, x[5] / res.W_SCALE
-            r[22] = (g0 - p0) / res.POS_SCALE
-            r[23] = (g1 - p1) / res.POS_SCALE
-            r[24] = ((g2 - yaw + math.pi) % two_pi - math.pi) / res.YAW_SCALE
-            out[i] = r
-        if not np.isfinite(out).all():
-            bad = int(np.flatnonzero(~np.isfinite(out).all(axis=1))[0])
-            raise ValueError(f"features of {agents[bad].name!r}: not finite (observation or "
-                             f"record contains NaN or inf)")
-
-
 def _check_actions(a, n: int) -> np.ndarray:
     """``a`` (n,) of every agent, finite, clipped to [-1, 1]."""
     try:
@@ -409,7 +303,6 @@ class MuCorrectionPolicy(res._CorrectedPolicy):
                                      f"model trained on coop_env/MuCorrection-*)")
         self.external = np.zeros(self.n)
         self._features = np.zeros((self.n, N_FEATURES))
-        self._team_features = _TeamFeatures(self.obs_index, self.n)
         self.reset_state()
 
     @property
@@ -428,10 +321,10 @@ class MuCorrectionPolicy(res._CorrectedPolicy):
     def features(self, observations: Mapping[str, np.ndarray], dtype=np.float32) -> np.ndarray:
         """``(N, 25)``: row i is agent i's features (its own observation and controller only),
         rounded to float32 first so that both dtypes carry the same values."""
-        f = self._features
-        agents = self.inner.cooperative_agents
-        self._team_features(agents, [observations[ag.name] for ag in agents],
-                            self.last_action.tolist(), self.beta, f)
+        f, ix = self._features, self.obs_index
+        for i, ag in enumerate(self.inner.cooperative_agents):
+            agent_features(ag, observations[ag.name], ix, float(self.last_action[i]), self.beta,
+                           f[i])
         np.clip(f, -res.OBS_BOUND, res.OBS_BOUND, out=f)
         return f.astype(np.float32).astype(dtype, copy=False)
 
