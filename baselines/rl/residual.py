@@ -302,19 +302,6 @@ def check_reward_weights(reward_weights: Mapping[str, float] | None,
     return weights
 
 
-def _mean(values) -> float:
-    """``float(np.mean(values))`` of a few Python floats, bit for bit: numpy sums fewer than
-    eight values one after the other (its pairwise blocks start at eight), so the same sum in
-    Python, from -0.0 as numpy's, then the same division; more: numpy's own."""
-    n = len(values)
-    if n >= 8:
-        return float(np.mean(values))
-    s = -0.0
-    for v in values:
-        s += v
-    return s / n
-
-
 class TeamReward:
     """The team reward of one learner step (module docstring, "Reward"), over its control cycles.
 
@@ -346,7 +333,8 @@ class TeamReward:
         clear = min([i["clearance"] for i in per])
         sums["progress"] += info0["reward_progress"]
         sums["tracking"] += info0["reward_tracking"]
-        sums["internal_force"] += _mean([i["internal_force"] for i in per]) / F_INTERNAL_REF
+        sums["internal_force"] += float(np.mean([i["internal_force"] for i in per])) \
+            / F_INTERNAL_REF
         sums["clearance"] += max(0.0, 1.0 - clear / CLEARANCE_SAFE)
         sums["manipulability"] += act_manipulability_max
         self.cycles += 1
@@ -362,8 +350,8 @@ class TeamReward:
             "internal_force": -w["internal_force"] * sums["internal_force"] / k,
             "clearance": -w["clearance"] * sums["clearance"] / k,
             "manipulability": -w["manipulability"] * sums["manipulability"] / k,
-            "correction": -w["correction"] * _mean((a * a).tolist()),
-            "correction_change": -w["correction_change"] * _mean(((a - a_prev) ** 2).tolist()),
+            "correction": -w["correction"] * float(np.mean(a**2)),
+            "correction_change": -w["correction_change"] * float(np.mean((a - a_prev) ** 2)),
         }
         if "correction_common" in w:
             out["correction_common"] = -w["correction_common"] * float(common or 0.0) ** 2
