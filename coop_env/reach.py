@@ -233,7 +233,9 @@ class YouBotReachEnv(gymnasium.Env):
         self._renderer = None
         self._camera = None
         self._ever_reset = False
-        self.np_random, self._seed = seeding.np_random(None)
+        # through gymnasium's own attributes: ``np_random_seed`` reports the seed of the last
+        # seeded reset (assigning ``self.np_random`` would set it to -1)
+        self._np_random, self._np_random_seed = seeding.np_random(None)
 
     def __getstate__(self) -> dict:
         # the renderer holds a GL context (ctypes pointers) and MjvCamera does not pickle
@@ -342,7 +344,7 @@ class YouBotReachEnv(gymnasium.Env):
     # -----------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None or not self._ever_reset:
-            self.np_random, self._seed = seeding.np_random(seed)
+            self._np_random, self._np_random_seed = seeding.np_random(seed)
         self._ever_reset = True
         rng = self.np_random
         m, d = self.model, self.data

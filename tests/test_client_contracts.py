@@ -138,3 +138,26 @@ def test_bad_obs_dtype_is_a_one_line_error(bad):
         coop_env.parallel_env("teleop", obs_dtype=bad)
     with pytest.raises(ValueError, match="obs_dtype must be one of"):
         gymnasium.make("coop_env/CoopTransportCentral-Teleop-v0", obs_dtype=bad)
+
+
+GYM_IDS = ["coop_env/CoopTransportCentral-Obstacle-v0", "coop_env/MuResidual-Teleop-v0",
+           "coop_env/YouBotReach-v0"]
+
+
+@pytest.mark.parametrize("env_id", GYM_IDS)
+def test_np_random_seed_reports_the_reset_seed(env_id):
+    """Gymnasium's ``env.np_random_seed`` (and a vector env's, per copy) is the seed of the last
+    seeded reset; the reach env used to assign ``np_random`` directly, which reads -1."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        env = gymnasium.make(env_id, max_cycles=15)
+        env.reset(seed=5)
+        assert env.unwrapped.np_random_seed == 5
+        env.reset()  # an unseeded reset keeps the generator and its seed
+        assert env.unwrapped.np_random_seed == 5
+        env.reset(seed=7)
+        assert env.np_random_seed == 7
+        vec = gymnasium.make_vec(env_id, num_envs=2, max_cycles=15)
+        vec.reset(seed=3)
+        assert vec.np_random_seed == (3, 4)
+        vec.close()
