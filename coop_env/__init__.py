@@ -48,26 +48,22 @@ def env(scenario: str = "obstacle", **kwargs):
     return parallel_to_aec(parallel_env(scenario, **kwargs))
 
 
-def _parallel_teleop(**kw):
-    return parallel_env("teleop", **kw)
+def _register_pettingzoo(pid: str, parallel_entry: str, aec_entry: str, kwargs: dict) -> None:
+    """Both PettingZoo registries; skipped where the id is there already (a reload of this
+    module, as for the Gymnasium ids), instead of PettingZoo's "Overriding" warning."""
+    from pettingzoo.env_registry.registration import aec_registry, parallel_registry
 
-
-def _parallel_obstacle(**kw):
-    return parallel_env("obstacle", **kw)
-
-
-def _aec_teleop(**kw):
-    return env("teleop", **kw)
-
-
-def _aec_obstacle(**kw):
-    return env("obstacle", **kw)
+    for kind, entry, registry in (("parallel", parallel_entry, parallel_registry),
+                                  ("aec", aec_entry, aec_registry)):
+        if pid not in registry:
+            pettingzoo.register(kind, pid, entry_point=entry, kwargs=dict(kwargs))
 
 
 for _name in ("Teleop", "Obstacle"):
+    # the scenario as a spec kwarg (like every other id here): make(..., scenario=...) overrides it
     _pid = f"coop_env/CoopTransport-{_name}-v0"
-    pettingzoo.register("parallel", _pid, entry_point=f"coop_env:_parallel_{_name.lower()}")
-    pettingzoo.register("aec", _pid, entry_point=f"coop_env:_aec_{_name.lower()}")
+    _register_pettingzoo(_pid, "coop_env:parallel_env", "coop_env:env",
+                         {"scenario": _name.lower()})
     _gid = f"coop_env/CoopTransportCentral-{_name}-v0"
     if _gid not in gymnasium.registry:
         gymnasium.register(_gid, entry_point="coop_env.central:CentralTransportEnv",
@@ -77,10 +73,8 @@ for _name in ("Teleop", "Obstacle"):
         gymnasium.register(_rid, entry_point="baselines.rl.residual:MuResidualEnv",
                            kwargs={"scenario": _name.lower()})
     _mid = f"coop_env/MuCorrection-{_name}-v0"  # decentralized mu (baselines.rl.mu_correction)
-    pettingzoo.register("parallel", _mid, entry_point="baselines.rl.mu_correction:parallel_env",
-                        kwargs={"scenario": _name.lower()})
-    pettingzoo.register("aec", _mid, entry_point="baselines.rl.mu_correction:aec_env",
-                        kwargs={"scenario": _name.lower()})
+    _register_pettingzoo(_mid, "baselines.rl.mu_correction:parallel_env",
+                         "baselines.rl.mu_correction:aec_env", {"scenario": _name.lower()})
 del _name, _pid, _gid, _rid, _mid
 if "coop_env/YouBotReach-v0" not in gymnasium.registry:
     gymnasium.register("coop_env/YouBotReach-v0", entry_point="coop_env.reach:YouBotReachEnv")

@@ -45,6 +45,28 @@ def test_registries():
     assert g.action_space.shape == (16,) and g.observation_space.shape == (110,)
 
 
+@pytest.mark.parametrize("kind", ["parallel", "aec"])
+@pytest.mark.parametrize("family", ["CoopTransport", "MuCorrection"])
+def test_pettingzoo_ids_take_the_scenario_as_a_spec_kwarg(family, kind):
+    """Every id's scenario is a spec kwarg that make(..., scenario=...) overrides, as for the
+    Gymnasium ids; the CoopTransport ids used to bind it in the entry point, so that an
+    override raised TypeError ("multiple values for argument 'scenario'")."""
+    pid = f"coop_env/{family}-Obstacle-v0"
+    assert pettingzoo.spec(kind, pid).kwargs == {"scenario": "obstacle"}
+    env = pettingzoo.make(kind, pid, scenario="teleop", max_cycles=10)
+    assert env.unwrapped.scenario == "teleop"
+    assert pettingzoo.make(kind, pid, max_cycles=10).unwrapped.scenario == "obstacle"
+
+
+def test_reimporting_coop_env_registers_nothing_twice():
+    import importlib
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # PettingZoo warns "Overriding environment ..."
+        importlib.reload(coop_env)
+    assert pettingzoo.make("parallel", "coop_env/CoopTransport-Teleop-v0").scenario == "teleop"
+
+
 @pytest.mark.parametrize("scenario", ["Teleop", "Obstacle"])
 def test_central_view_check_env(scenario):
     from gymnasium.utils.env_checker import check_env
