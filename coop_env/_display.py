@@ -21,7 +21,7 @@ import subprocess
 import sys
 
 __all__ = ["NoDisplayError", "display_missing", "human_render_available",
-           "human_render_problem", "render_modes_here", "require_human_render"]
+           "human_render_problem", "render_fps", "render_modes_here", "require_human_render"]
 
 _PROBE = ("import sys, warnings; warnings.simplefilter('ignore'); import glfw; "
           "glfw.set_error_callback(lambda code, text: print(text.decode(errors='replace'), "
@@ -69,6 +69,14 @@ def render_modes_here(modes: list[str]) -> list[str]:
     """``modes`` without ``"human"`` when :func:`display_missing` (an instance's metadata: what
     checkers that loop over the declared modes can render on this machine)."""
     return [m for m in modes if not (m == "human" and display_missing())]
+
+
+def render_fps(control_hz: float, cycles_per_step: int = 1) -> float | int:
+    """An instance's ``metadata["render_fps"]``: one frame per ``step`` of ``cycles_per_step``
+    control cycles at ``control_hz``, so that a video of its frames (Gymnasium's
+    ``RecordVideo``) plays in simulated time (an int when whole)."""
+    fps = float(control_hz) / int(cycles_per_step)
+    return int(fps) if fps.is_integer() else fps
 
 
 def human_render_available() -> bool:

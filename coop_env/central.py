@@ -59,7 +59,8 @@ class CentralTransportEnv(gymnasium.Env):
         # float64 inside: the parallel env's own default, the joint observation is cast once
         self.par = CoopTransportEnv(scenario, render_mode=render_mode, **kwargs)
         self.metadata = {**type(self).metadata,
-                         "render_modes": list(self.par.metadata["render_modes"])}
+                         "render_modes": list(self.par.metadata["render_modes"]),
+                         "render_fps": self.par.metadata["render_fps"]}
         self.render_mode = render_mode
         agents = self.par.possible_agents
         lows = [self.par.action_space(a).low for a in agents]

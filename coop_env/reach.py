@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 from gymnasium.utils import seeding
 
+from coop_env import _display
 from coop_env import _kernels as kn
 from coop_env import robot as rb
 from coop_env import scene as scn
@@ -168,6 +169,8 @@ class YouBotReachEnv(gymnasium.Env):
                              f"got {target_distance!r}")
         self.obs_dtype = check_obs_dtype(obs_dtype)
         self.render_mode = render_mode
+        # one frame per step: a recorded video plays in simulated time (class: the default rate)
+        self.metadata = {**type(self).metadata, "render_fps": _display.render_fps(control_hz)}
         self.width, self.height = int(width), int(height)
         self.max_cycles = int(max_cycles)
         self.control_hz, self.physics_hz = float(control_hz), float(physics_hz)

@@ -225,6 +225,8 @@ class CoopTransportEnv(ParallelEnv):
     ``RuntimeError``) at the first render, i.e. at the first ``reset``, instead of letting GLFW end
     the process; construction still works (checkers build a ``human`` env only to read its
     ``metadata``) and the instance's ``metadata["render_modes"]`` then leaves ``human`` out.
+    The instance's ``metadata["render_fps"]`` is ``control_hz`` (one frame per step), so that a
+    video recorded from the frames (Gymnasium's ``RecordVideo``) plays in simulated time.
 
     **Copies**: ``pickle``, ``cloudpickle`` and ``copy.deepcopy`` give an environment that
     continues exactly as the original would (bitwise-equal seeded rollouts), fresh or mid-episode;
@@ -284,7 +286,8 @@ class CoopTransportEnv(ParallelEnv):
         self.render_mode = render_mode
         # what this instance can render here: checkers loop over these (class: all modes)
         self.metadata = {**type(self).metadata,
-                         "render_modes": _display.render_modes_here(self.metadata["render_modes"])}
+                         "render_modes": _display.render_modes_here(self.metadata["render_modes"]),
+                         "render_fps": _display.render_fps(control_hz)}
         self.width, self.height = int(width), int(height)
         self.max_cycles = int(max_cycles)
         self.control_hz, self.physics_hz = float(control_hz), float(physics_hz)

@@ -150,6 +150,35 @@ def test_record_video_writes_one_short_episode(tmp_path, monkeypatch):
     assert max(float(f.std()) for f in frames) > 5.0  # a rendered scene, not a blank
 
 
+def test_render_fps_is_the_rate_of_the_steps():
+    """``metadata["render_fps"]``, which RecordVideo writes the video at, is one frame per step
+    of each instance: the control rate, over ``hold`` for the learning envs. It used to be the
+    class's fixed 100 (20), so a video at another rate played too fast or too slow."""
+    import gymnasium
+    import pettingzoo
+
+    import coop_env
+
+    par = coop_env.parallel_env("teleop", control_hz=50.0)
+    assert par.metadata["render_fps"] == 50 and coop_env.env("teleop").metadata["render_fps"] == 100
+    assert type(par).metadata["render_fps"] == 100  # the class keeps the default rate
+    assert coop_env.parallel_env("teleop", control_hz=125.0, physics_hz=500.0
+                                 ).metadata["render_fps"] == 125
+    for env_id, kw, fps in [("coop_env/CoopTransportCentral-Teleop-v0", {"control_hz": 50.0}, 50),
+                            ("coop_env/YouBotReach-v0", {"control_hz": 50.0}, 50),
+                            ("coop_env/YouBotReach-v0", {}, 100),
+                            ("coop_env/MuResidual-Teleop-v0", {"hold": 10}, 10),
+                            ("coop_env/MuResidual-Teleop-v0", {"hold": 3}, 100 / 3),
+                            ("coop_env/MuResidual-Teleop-v0", {}, 20)]:
+        env = gymnasium.make(env_id, **kw)
+        assert env.metadata["render_fps"] == fps, (env_id, kw)
+    for kw, fps in [({"hold": 2}, 50), ({}, 20), ({"hold": 5, "control_hz": 50.0}, 10)]:
+        env = pettingzoo.make("parallel", "coop_env/MuCorrection-Teleop-v0", **kw)
+        assert env.metadata["render_fps"] == fps, kw
+        assert pettingzoo.make("aec", "coop_env/MuCorrection-Teleop-v0", **kw
+                               ).metadata["render_fps"] == fps
+
+
 def _marked(source: str) -> dict[str, str]:
     out = {}
     for m in re.finditer(r"\n( *)# README: (\S+)\n(.*?)\n *# /README", source, re.S):

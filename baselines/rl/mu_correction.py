@@ -105,6 +105,7 @@ from pettingzoo import ParallelEnv
 
 from baselines.experiments.episode import load_named_config
 from baselines.rl import residual as res
+from coop_env._display import render_fps
 from coop_env.transport_env import END_REASONS
 
 __all__ = [
@@ -465,6 +466,9 @@ class MuCorrectionEnv(ParallelEnv):
         pk.update(self.channel)
         self.team = MuCorrectionPolicy(None, self.par, hold=hold, beta=beta, mu0=mu0, **pk)
         self.hold, self.beta = self.team.hold, self.team.beta
+        # one frame per learner step of `hold` control cycles: videos play in simulated time
+        self.metadata = {**type(self).metadata,
+                         "render_fps": render_fps(self.par.control_hz, self.hold)}
         self.n = len(self.possible_agents)
         self._reward = res.TeamReward(scenario, weights, self.possible_agents)
         self._obs_space = spaces.Box(-res.OBS_BOUND, res.OBS_BOUND, (N_FEATURES,),

@@ -96,6 +96,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from coop_env._display import render_fps
 from coop_env.transport_env import END_REASONS
 
 if TYPE_CHECKING:
@@ -641,6 +642,9 @@ class MuResidualEnv(gym.Env):
         self.par = CoopTransportEnv(scenario, n_agents=n_agents, randomize=randomize,
                                     render_mode=render_mode, **env_kwargs)
         self.render_mode = render_mode
+        # one frame per learner step of `hold` control cycles: videos play in simulated time
+        self.metadata = {**type(self).metadata,
+                         "render_fps": render_fps(self.par.control_hz, self.hold)}
         self.agents = list(self.par.possible_agents)
         self.n = len(self.agents)
         pk = dict(policy_kwargs or {})
