@@ -21,7 +21,8 @@ import subprocess
 import sys
 
 __all__ = ["NoDisplayError", "display_missing", "human_render_available",
-           "human_render_problem", "render_fps", "render_modes_here", "require_human_render"]
+           "fit_offscreen", "frame_size", "human_render_problem", "render_fps", "render_modes_here",
+           "require_human_render"]
 
 _PROBE = ("import sys, warnings; warnings.simplefilter('ignore'); import glfw; "
           "glfw.set_error_callback(lambda code, text: print(text.decode(errors='replace'), "
@@ -77,6 +78,31 @@ def render_fps(control_hz: float, cycles_per_step: int = 1) -> float | int:
     ``RecordVideo``) plays in simulated time (an int when whole)."""
     fps = float(control_hz) / int(cycles_per_step)
     return int(fps) if fps.is_integer() else fps
+
+
+def frame_size(width, height) -> tuple[int, int]:
+    """``(width, height)`` of the rendered frames as ints >= 1 (whole numbers accepted);
+    ValueError otherwise, at construction rather than at the first render."""
+    out = []
+    for name, v in (("width", width), ("height", height)):
+        try:
+            n = int(v)
+            ok = n == v and n >= 1 and not isinstance(v, bool)
+        except (TypeError, ValueError, OverflowError):
+            ok = False
+        if not ok:
+            raise ValueError(f"{name} must be a positive int (pixels), got {v!r}")
+        out.append(n)
+    return out[0], out[1]
+
+
+def fit_offscreen(model, width: int, height: int) -> None:
+    """Grow ``model``'s offscreen framebuffer (``vis.global_.offwidth``/``offheight``) to hold
+    a ``width`` x ``height`` frame: ``mujoco.Renderer`` refuses a frame larger than the model's
+    buffer and asks for an XML change these generated models do not offer. Visual only."""
+    g = model.vis.global_
+    g.offwidth = max(int(g.offwidth), int(width))
+    g.offheight = max(int(g.offheight), int(height))
 
 
 def human_render_available() -> bool:

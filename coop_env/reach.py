@@ -171,7 +171,7 @@ class YouBotReachEnv(gymnasium.Env):
         self.render_mode = render_mode
         # one frame per step: a recorded video plays in simulated time (class: the default rate)
         self.metadata = {**type(self).metadata, "render_fps": _display.render_fps(control_hz)}
-        self.width, self.height = int(width), int(height)
+        self.width, self.height = _display.frame_size(width, height)
         self.max_cycles = int(max_cycles)
         self.control_hz, self.physics_hz = float(control_hz), float(physics_hz)
         self.n_substeps = substeps
@@ -189,6 +189,7 @@ class YouBotReachEnv(gymnasium.Env):
         self.params = rb.RobotParams(arm_kv=arm_kv, base_time_constant=base_time_constant)
         self.model = self._build_model()
         self.model.opt.timestep = 1.0 / self.physics_hz
+        _display.fit_offscreen(self.model, self.width, self.height)
         self.data = mujoco.MjData(self.model)
         self._scratch = mujoco.MjData(self.model)  # FK of candidate targets
 

@@ -288,7 +288,7 @@ class CoopTransportEnv(ParallelEnv):
         self.metadata = {**type(self).metadata,
                          "render_modes": _display.render_modes_here(self.metadata["render_modes"]),
                          "render_fps": _display.render_fps(control_hz)}
-        self.width, self.height = int(width), int(height)
+        self.width, self.height = _display.frame_size(width, height)
         self.max_cycles = int(max_cycles)
         self.control_hz, self.physics_hz = float(control_hz), float(physics_hz)
         self.n_substeps = substeps
@@ -309,6 +309,7 @@ class CoopTransportEnv(ParallelEnv):
                                                params=self.params)
         self.model = self.scene.model
         self.model.opt.timestep = 1.0 / self.physics_hz
+        _display.fit_offscreen(self.model, self.width, self.height)
         self.data = mujoco.MjData(self.model)
         self.possible_agents = list(self.scene.agents)
         self.agents = list(self.possible_agents)

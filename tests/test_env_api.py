@@ -217,6 +217,16 @@ def test_bad_constructor_arguments():
             coop_env.parallel_env("obstacle", goal_tolerance=tol)
 
 
+@pytest.mark.parametrize("bad", [0, -5, 640.5, "640", None])
+def test_bad_frame_sizes_are_refused_at_construction(bad):
+    # they used to be taken (int(640.5) silently) and fail, if at all, at the first render
+    with pytest.raises(ValueError, match="width must be a positive int"):
+        coop_env.parallel_env("teleop", width=bad)
+    with pytest.raises(ValueError, match="height must be a positive int"):
+        gymnasium.make("coop_env/YouBotReach-v0", height=bad)
+    assert coop_env.parallel_env("teleop", width=320.0, height=np.int64(240)).width == 320
+
+
 @pytest.mark.parametrize("tau", [0.002, 0.001, 0.0, -0.05, float("nan")])
 def test_a_base_time_constant_within_one_physics_step_is_refused(tau):
     # kv = M / tau integrated at the physics step: at or below one step the base is no lag

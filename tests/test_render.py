@@ -44,3 +44,25 @@ def test_render_without_mode_returns_none():
     env.reset(seed=0)
     with pytest.warns(UserWarning, match="render_mode"):
         assert env.render() is None
+
+
+def test_frames_larger_than_the_models_default_buffer_render():
+    """A full-HD frame (or any above the 1280 x 960 offscreen buffer the scene is built with)
+    renders: the env grows the model's buffer. It used to fail at the first render with
+    MuJoCo's "Image width 1920 > framebuffer width 1280 ... in the model XML"."""
+    import gymnasium
+
+    env = coop_env.parallel_env("obstacle", render_mode="rgb_array", width=1920, height=1080)
+    env.reset(seed=0)
+    assert env.render().shape == (1080, 1920, 3)
+    env.close()
+    depth = coop_env.parallel_env("teleop", render_mode="depth_array", width=200, height=1200)
+    depth.reset(seed=0)
+    assert depth.render().shape == (1200, 200)
+    depth.close()
+    reach = gymnasium.make("coop_env/YouBotReach-v0", render_mode="rgb_array", width=1600,
+                           height=1000)
+    reach.reset(seed=0)
+    assert reach.render().shape == (1000, 1600, 3)
+    reach.close()
+
