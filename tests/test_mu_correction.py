@@ -367,3 +367,27 @@ def test_supersuit_vec_env_keeps_how_the_episode_ended():
         assert info["cycles"] == 30 and info["end_reason"] > 0 and "episode" in info
         assert info["TimeLimit.truncated"] is True and "terminal_observation" in info
     venv.close()
+
+
+def test_frame_skip_wrappers_draw_from_the_envs_seeded_np_random():
+    """PettingZoo's and SuperSuit's frame_skip read ``env.unwrapped.np_random`` (seeded by
+    ``reset(seed)``, as the transport env's); the env had none (AttributeError at the first
+    step). Its stream is its own: the scenario seeds stay those of the seed."""
+    import supersuit as ss
+    from pettingzoo.utils.wrappers import FrameSkipParallelV1
+
+    def run(wrap, seed):
+        env = wrap(pettingzoo.make("parallel", "coop_env/MuCorrection-Teleop-v0",
+                                   max_cycles=60))
+        _, infos = env.reset(seed=seed)
+        cycles = []
+        while env.agents:
+            _, _, _, _, infos = env.step({a: np.zeros(1, np.float32) for a in env.agents})
+            cycles.append(infos["youbot_a"]["cycles"])
+        return infos["youbot_a"]["scenario_seed"], cycles
+
+    plain = run(lambda e: e, 3)
+    for wrap in (lambda e: FrameSkipParallelV1(e, (1, 3)), lambda e: ss.frame_skip_v0(e, (1, 3))):
+        a, b, c = run(wrap, 3), run(wrap, 3), run(wrap, 4)
+        assert a == b and a[0] == plain[0] and a[1][-1] == 60  # seeded; the same scene
+        assert len(a[1]) < len(plain[1]) and c[0] != a[0]

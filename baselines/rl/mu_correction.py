@@ -389,6 +389,10 @@ def make_mu_correction_policy(path: str | Path, env, **kw: Any) -> MuCorrectionP
 # the learning environment
 
 
+_WRAPPER_STREAM = 0x57A9
+"""Second word of the seed of :attr:`MuCorrectionEnv.np_random` (``[seed, this]``)."""
+
+
 class MuCorrectionEnv(ParallelEnv):
     """Every agent learning its own mu correction (module docstring).
 
@@ -476,6 +480,10 @@ class MuCorrectionEnv(ParallelEnv):
         self._act_space = spaces.Box(-1.0, 1.0, (1,), self.obs_dtype)
         self.feature_names = FEATURE_NAMES
         self._seed_rng = np.random.default_rng()
+        # what wrappers draw from (PettingZoo's and SuperSuit's frame_skip read
+        # env.unwrapped.np_random), seeded by reset(seed): a stream of its own, so that using
+        # it leaves the scenario draws as they are
+        self.np_random = np.random.default_rng()
         self._obs: dict[str, np.ndarray] = {}
         self._cycles = 0
         self.scenario_seed: int | None = None
@@ -514,6 +522,7 @@ class MuCorrectionEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self._seed_rng = np.random.default_rng(seed)
+            self.np_random = np.random.default_rng([seed, _WRAPPER_STREAM])
         s = res._scenario_seed(self._seed_rng, options, self.seed_split, strict=False)
         self.scenario_seed = s
         self.conditions = scene_conditions(s, self.conditions_name, self.channel)
