@@ -405,6 +405,9 @@ class YouBotReachEnv(gymnasium.Env):
             raise ValueError(f"action must have shape (8,), got {a.shape}")
         self._act[0] = a
         if self.base_noise > 0:
+            # refuse a non-finite action before the draw: it leaves the generator as it was
+            if not np.isfinite(self._act).all():
+                raise ValueError("action contains NaN or inf")
             self._noise[0] = self.np_random.normal(0.0, self.base_noise, 3)
         d = self.data
         bad = kn.apply_actions(self._act, rb.ACTION_LOW, rb.ACTION_HIGH, self._noise, d.qpos,

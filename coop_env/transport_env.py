@@ -571,6 +571,9 @@ class CoopTransportEnv(ParallelEnv):
             raise ValueError(f"actions for unknown agents {extra}")
         return act
 
+    def _raise_nonfinite(self, i: int):
+        raise ValueError(f"action of agent {self.possible_agents[i]!r} contains NaN or inf")
+
     def step(self, actions):
         if not self._ever_reset:  # the state is the model's, not an episode's start
             raise ValueError("step() called before reset(): call reset() first")
@@ -578,6 +581,10 @@ class CoopTransportEnv(ParallelEnv):
             raise ValueError("step() called after the episode ended: call reset()")
         act = self._read_actions(actions)
         if self.base_noise > 0:
+            # refuse a non-finite action before the draw: it leaves the generator as it was
+            finite = np.isfinite(act).all(axis=1)
+            if not finite.all():
+                self._raise_nonfinite(int(np.argmin(finite)))
             noise = self.np_random.normal(0.0, self.base_noise, (self.n, 3))
         else:
             noise = self._zero_noise
@@ -587,8 +594,7 @@ class CoopTransportEnv(ParallelEnv):
                                self._base_cmd, h.qpos_arm, self._arm_lo, self._arm_hi,
                                self._dt)
         if bad >= 0:
-            raise ValueError(f"action of agent {self.possible_agents[bad]!r} contains NaN "
-                             f"or inf")
+            self._raise_nonfinite(bad)
         d = self.data
         mujoco.mj_step(self.model, d, self.n_substeps)  # positional: pybind11 kwargs cost
         self._cycle += 1

@@ -169,6 +169,34 @@ def test_bad_actions_raise_and_leave_env_usable(bad, match):
     assert all(np.all(np.isfinite(o)) for o in obs.values())
 
 
+@pytest.mark.parametrize("kind", ["parallel", "central", "reach"])
+def test_a_refused_nonfinite_action_leaves_the_noise_generator_as_it_was(kind):
+    """With base_noise > 0 the noise used to be drawn before the NaN/inf check, so an episode
+    went on differently after a refused action than without it."""
+    def run(refuse_first: bool):
+        if kind == "parallel":
+            env = coop_env.parallel_env("teleop", base_noise=0.05)
+            zero = {a: np.zeros(8) for a in env.possible_agents}
+            bad = {**zero, "youbot_b": np.r_[np.zeros(7), np.nan]}
+        else:
+            env_id = ("coop_env/CoopTransportCentral-Teleop-v0" if kind == "central"
+                      else "coop_env/YouBotReach-v0")
+            env = gymnasium.make(env_id, base_noise=0.05).unwrapped
+            zero = np.zeros(env.action_space.shape)
+            bad = np.r_[zero[:-1], np.inf]
+        env.reset(seed=0)
+        if refuse_first:
+            with pytest.raises(ValueError, match="NaN or inf"):
+                env.step(bad)
+        out = []
+        for _ in range(4):
+            obs = env.step(zero)[0]
+            out.append(np.concatenate(list(obs.values())) if kind == "parallel" else obs)
+        return np.array(out)
+
+    np.testing.assert_array_equal(run(True), run(False))
+
+
 def test_step_before_the_first_reset_is_refused():
     env = coop_env.parallel_env("teleop", max_cycles=10)
     with pytest.raises(ValueError, match=r"call reset\(\) first"):
