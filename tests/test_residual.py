@@ -307,3 +307,18 @@ def test_make_residual_policy_rejects_a_missing_model_and_a_wrong_observation_si
         res.ResidualPolicy(_LinearModel(30, 2), par)
     with pytest.raises(ValueError, match="hold"):
         res.make_residual_policy("zero", par, hold=0)
+
+
+@pytest.mark.parametrize("bad", [2.5, "4", True, None, -2])
+def test_scenario_seed_option_must_be_a_whole_number(bad):
+    """``options["scenario_seed"]`` went through int(): 2.5 played scene 2, "4" scene 4 and
+    True scene 1, silently; both learning envs now refuse what is not a whole number >= 0."""
+    from baselines.rl import mu_correction as muc
+
+    env = res.MuResidualEnv("teleop", seed_split="train", max_cycles=5)
+    par = muc.MuCorrectionEnv("teleop", seed_split="train", max_cycles=5)
+    for e in (env, par):
+        with pytest.raises(ValueError, match="scenario_seed"):
+            e.reset(options={"scenario_seed": bad})
+    assert env.reset(options={"scenario_seed": 4.0})[1]["scenario_seed"] == 4
+    assert par.reset(options={"scenario_seed": np.int64(6)})[1]["youbot_a"]["scenario_seed"] == 6

@@ -205,8 +205,15 @@ def draw_scenario_seed(rng: np.random.Generator, seed_split: str) -> int:
 
 
 def check_scenario_seed(seed, seed_split: str) -> int:
-    """``seed`` as an int when it belongs to ``seed_split`` (parity), else ValueError."""
-    s = int(seed)
+    """``seed`` as an int when it is a whole number >= 0 of ``seed_split`` (parity), else
+    ValueError (2.5, "4" or True are not taken for 2, 4 or 1)."""
+    try:
+        s = int(seed)
+        whole = s == seed and not isinstance(seed, bool | np.bool_)
+    except (TypeError, ValueError, OverflowError):
+        whole = False
+    if not whole:
+        raise ValueError(f"options['scenario_seed']: expected a whole number >= 0, got {seed!r}")
     if s < 0 or scenario_seed_split(s) != seed_split:
         raise ValueError(f"options['scenario_seed']: {s} is not a {seed_split!r} "
                          f"seed (train: even >= 0, eval: odd >= 0)")
