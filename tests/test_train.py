@@ -262,3 +262,26 @@ def test_training_is_deterministic_under_a_seed():
     a, b, c = run(5), run(5), run(6)
     assert all(th.equal(x, y) for x, y in zip(a, b, strict=True))
     assert not all(th.equal(x, y) for x, y in zip(a, c, strict=True))
+
+
+def test_make_vec_env_in_spawned_workers_and_with_a_module_prefix():
+    """Workers started with spawn (macOS' and Windows' default) or forkserver are fresh
+    interpreters: gym.make("coop_env/...") failed there (the namespace not imported, the
+    worker died: ConnectionResetError in the parent), and the documented "module:EnvId" form
+    was refused by the id check in the parent ("unknown Gymnasium id")."""
+    from baselines.rl.sb3 import ensure_registered
+
+    ensure_registered("coop_env:coop_env/MuResidual-Teleop-v0")
+    with pytest.raises(ValueError, match="^env: unknown"):
+        ensure_registered("no_such_module:coop_env/MuResidual-Teleop-v0")
+    with pytest.raises(ValueError, match="^env: unknown"):
+        ensure_registered("coop_env:coop_env/Nothing-v0")
+    venv = make_vec_env("coop_env/CoopTransportCentral-Teleop-v0", 2, seed=0,
+                        start_method="spawn", env_kwargs={"max_cycles": 5})
+    try:
+        obs = venv.reset()
+        assert obs.shape == (2, 110)
+        obs, *_ = venv.step(np.zeros((2, 16), np.float32))
+        assert np.isfinite(obs).all()
+    finally:
+        venv.close()

@@ -197,22 +197,40 @@ ALGORITHMS: dict[str, type[ResidualSAC] | type[ResidualPPO]] = {
 # environments
 
 
-def ensure_registered(env_id: str) -> None:
-    """Make ``env_id`` known to Gymnasium, importing its namespace's module if needed.
+def _import_registering_module(env_id: str) -> str:
+    """Import the module that registers ``env_id``: the ``module`` of ``"module:EnvId"``, else
+    the namespace of a ``namespace/Name-vN`` id not registered yet, when it is an importable
+    module. Returns the id without the ``module:`` prefix. Runs in the parent and, for workers
+    started with spawn or forkserver (a fresh interpreter, without the parent's imports), in
+    each worker before ``gym.make``."""
+    import importlib
 
-    ``coop_env/...`` ids are registered on ``import coop_env``; any ``namespace/Name-vN`` id whose
-    namespace is an importable module is handled the same way. Raises ValueError naming ``env``
-    for an unknown id (early, in the parent process rather than in a worker).
-    """
-    if env_id not in gym.registry and "/" in env_id and ":" not in env_id:
-        import importlib
-
+    module, sep, name = env_id.partition(":")
+    if sep:
+        importlib.import_module(module)
+        return name
+    if env_id not in gym.registry and "/" in env_id:
         try:
             importlib.import_module(env_id.split("/", 1)[0])
         except ImportError:
             pass
+    return env_id
+
+
+def ensure_registered(env_id: str) -> None:
+    """Make ``env_id`` known to Gymnasium, importing its namespace's module if needed.
+
+    ``coop_env/...`` ids are registered on ``import coop_env``; any ``namespace/Name-vN`` id whose
+    namespace is an importable module is handled the same way, and ``"module:EnvId"`` imports
+    ``module`` first (as ``gym.make`` does). Raises ValueError naming ``env`` for an unknown id
+    (early, in the parent process rather than in a worker).
+    """
     try:
-        gym.spec(env_id)
+        name = _import_registering_module(env_id)
+    except ImportError as exc:
+        raise ValueError(f"env: unknown Gymnasium id {env_id!r} ({exc})") from exc
+    try:
+        gym.spec(name)
     except gym.error.Error as exc:
         raise ValueError(f"env: unknown Gymnasium id {env_id!r} ({exc})") from exc
 
@@ -351,7 +369,8 @@ class TimedVecEnv(VecEnvWrapper):
 
 def _env_factory(env_id: str, env_kwargs: dict[str, Any]) -> Callable[[], gym.Env]:
     def make() -> gym.Env:
-        return gym.make(env_id, **env_kwargs)
+        # a spawn/forkserver worker has not imported what registered the id in the parent
+        return gym.make(_import_registering_module(env_id), **env_kwargs)
 
     return make
 
