@@ -162,7 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
                         randomize_help="draw the goal, the obstacle and the arm poses from the "
                                        "seed")
     p.add_argument("--obstacle-near", default=None, metavar="AGENT",
-                   help="the robot whose path the cylinder blocks (default: youbot_b)")
+                   help="the robot whose path the cylinder blocks (default: the outermost on "
+                        "the right of the way to the goal: youbot_b for 2-3 robots, youbot_c "
+                        "for 4)")
     p.add_argument("--mu0", type=float, default=None,
                    help="eq. 19's weight floor mu0 > 0 (default: the config's, 0.01)")
     p.add_argument("--squeeze", type=float, default=0.0,
