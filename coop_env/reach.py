@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 from gymnasium.utils import seeding
 
+from coop_env import _display
 from coop_env import _kernels as kn
 from coop_env import robot as rb
 from coop_env import scene as scn
@@ -168,7 +169,9 @@ class YouBotReachEnv(gymnasium.Env):
                              f"got {target_distance!r}")
         self.obs_dtype = check_obs_dtype(obs_dtype)
         self.render_mode = render_mode
-        self.width, self.height = int(width), int(height)
+        # one frame per step: a recorded video plays in simulated time (class: the default rate)
+        self.metadata = {**type(self).metadata, "render_fps": _display.render_fps(control_hz)}
+        self.width, self.height = _display.frame_size(width, height)
         self.max_cycles = int(max_cycles)
         self.control_hz, self.physics_hz = float(control_hz), float(physics_hz)
         self.n_substeps = substeps
@@ -186,6 +189,7 @@ class YouBotReachEnv(gymnasium.Env):
         self.params = rb.RobotParams(arm_kv=arm_kv, base_time_constant=base_time_constant)
         self.model = self._build_model()
         self.model.opt.timestep = 1.0 / self.physics_hz
+        _display.fit_offscreen(self.model, self.width, self.height)
         self.data = mujoco.MjData(self.model)
         self._scratch = mujoco.MjData(self.model)  # FK of candidate targets
 
@@ -233,7 +237,9 @@ class YouBotReachEnv(gymnasium.Env):
         self._renderer = None
         self._camera = None
         self._ever_reset = False
-        self.np_random, self._seed = seeding.np_random(None)
+        # through gymnasium's own attributes: ``np_random_seed`` reports the seed of the last
+        # seeded reset (assigning ``self.np_random`` would set it to -1)
+        self._np_random, self._np_random_seed = seeding.np_random(None)
 
     def __getstate__(self) -> dict:
         # the renderer holds a GL context (ctypes pointers) and MjvCamera does not pickle
@@ -342,7 +348,7 @@ class YouBotReachEnv(gymnasium.Env):
     # -----------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None or not self._ever_reset:
-            self.np_random, self._seed = seeding.np_random(seed)
+            self._np_random, self._np_random_seed = seeding.np_random(seed)
         self._ever_reset = True
         rng = self.np_random
         m, d = self.model, self.data
@@ -399,6 +405,9 @@ class YouBotReachEnv(gymnasium.Env):
             raise ValueError(f"action must have shape (8,), got {a.shape}")
         self._act[0] = a
         if self.base_noise > 0:
+            # refuse a non-finite action before the draw: it leaves the generator as it was
+            if not np.isfinite(self._act).all():
+                raise ValueError("action contains NaN or inf")
             self._noise[0] = self.np_random.normal(0.0, self.base_noise, 3)
         d = self.data
         bad = kn.apply_actions(self._act, rb.ACTION_LOW, rb.ACTION_HIGH, self._noise, d.qpos,

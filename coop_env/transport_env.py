@@ -225,6 +225,8 @@ class CoopTransportEnv(ParallelEnv):
     ``RuntimeError``) at the first render, i.e. at the first ``reset``, instead of letting GLFW end
     the process; construction still works (checkers build a ``human`` env only to read its
     ``metadata``) and the instance's ``metadata["render_modes"]`` then leaves ``human`` out.
+    The instance's ``metadata["render_fps"]`` is ``control_hz`` (one frame per step), so that a
+    video recorded from the frames (Gymnasium's ``RecordVideo``) plays in simulated time.
 
     **Copies**: ``pickle``, ``cloudpickle`` and ``copy.deepcopy`` give an environment that
     continues exactly as the original would (bitwise-equal seeded rollouts), fresh or mid-episode;
@@ -284,8 +286,9 @@ class CoopTransportEnv(ParallelEnv):
         self.render_mode = render_mode
         # what this instance can render here: checkers loop over these (class: all modes)
         self.metadata = {**type(self).metadata,
-                         "render_modes": _display.render_modes_here(self.metadata["render_modes"])}
-        self.width, self.height = int(width), int(height)
+                         "render_modes": _display.render_modes_here(self.metadata["render_modes"]),
+                         "render_fps": _display.render_fps(control_hz)}
+        self.width, self.height = _display.frame_size(width, height)
         self.max_cycles = int(max_cycles)
         self.control_hz, self.physics_hz = float(control_hz), float(physics_hz)
         self.n_substeps = substeps
@@ -306,6 +309,7 @@ class CoopTransportEnv(ParallelEnv):
                                                params=self.params)
         self.model = self.scene.model
         self.model.opt.timestep = 1.0 / self.physics_hz
+        _display.fit_offscreen(self.model, self.width, self.height)
         self.data = mujoco.MjData(self.model)
         self.possible_agents = list(self.scene.agents)
         self.agents = list(self.possible_agents)
@@ -567,6 +571,9 @@ class CoopTransportEnv(ParallelEnv):
             raise ValueError(f"actions for unknown agents {extra}")
         return act
 
+    def _raise_nonfinite(self, i: int):
+        raise ValueError(f"action of agent {self.possible_agents[i]!r} contains NaN or inf")
+
     def step(self, actions):
         if not self._ever_reset:  # the state is the model's, not an episode's start
             raise ValueError("step() called before reset(): call reset() first")
@@ -574,6 +581,10 @@ class CoopTransportEnv(ParallelEnv):
             raise ValueError("step() called after the episode ended: call reset()")
         act = self._read_actions(actions)
         if self.base_noise > 0:
+            # refuse a non-finite action before the draw: it leaves the generator as it was
+            finite = np.isfinite(act).all(axis=1)
+            if not finite.all():
+                self._raise_nonfinite(int(np.argmin(finite)))
             noise = self.np_random.normal(0.0, self.base_noise, (self.n, 3))
         else:
             noise = self._zero_noise
@@ -583,8 +594,7 @@ class CoopTransportEnv(ParallelEnv):
                                self._base_cmd, h.qpos_arm, self._arm_lo, self._arm_hi,
                                self._dt)
         if bad >= 0:
-            raise ValueError(f"action of agent {self.possible_agents[bad]!r} contains NaN "
-                             f"or inf")
+            self._raise_nonfinite(bad)
         d = self.data
         mujoco.mj_step(self.model, d, self.n_substeps)  # positional: pybind11 kwargs cost
         self._cycle += 1

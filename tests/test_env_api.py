@@ -45,6 +45,28 @@ def test_registries():
     assert g.action_space.shape == (16,) and g.observation_space.shape == (110,)
 
 
+@pytest.mark.parametrize("kind", ["parallel", "aec"])
+@pytest.mark.parametrize("family", ["CoopTransport", "MuCorrection"])
+def test_pettingzoo_ids_take_the_scenario_as_a_spec_kwarg(family, kind):
+    """Every id's scenario is a spec kwarg that make(..., scenario=...) overrides, as for the
+    Gymnasium ids; the CoopTransport ids used to bind it in the entry point, so that an
+    override raised TypeError ("multiple values for argument 'scenario'")."""
+    pid = f"coop_env/{family}-Obstacle-v0"
+    assert pettingzoo.spec(kind, pid).kwargs == {"scenario": "obstacle"}
+    env = pettingzoo.make(kind, pid, scenario="teleop", max_cycles=10)
+    assert env.unwrapped.scenario == "teleop"
+    assert pettingzoo.make(kind, pid, max_cycles=10).unwrapped.scenario == "obstacle"
+
+
+def test_reimporting_coop_env_registers_nothing_twice():
+    import importlib
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # PettingZoo warns "Overriding environment ..."
+        importlib.reload(coop_env)
+    assert pettingzoo.make("parallel", "coop_env/CoopTransport-Teleop-v0").scenario == "teleop"
+
+
 @pytest.mark.parametrize("scenario", ["Teleop", "Obstacle"])
 def test_central_view_check_env(scenario):
     from gymnasium.utils.env_checker import check_env
@@ -147,6 +169,34 @@ def test_bad_actions_raise_and_leave_env_usable(bad, match):
     assert all(np.all(np.isfinite(o)) for o in obs.values())
 
 
+@pytest.mark.parametrize("kind", ["parallel", "central", "reach"])
+def test_a_refused_nonfinite_action_leaves_the_noise_generator_as_it_was(kind):
+    """With base_noise > 0 the noise used to be drawn before the NaN/inf check, so an episode
+    went on differently after a refused action than without it."""
+    def run(refuse_first: bool):
+        if kind == "parallel":
+            env = coop_env.parallel_env("teleop", base_noise=0.05)
+            zero = {a: np.zeros(8) for a in env.possible_agents}
+            bad = {**zero, "youbot_b": np.r_[np.zeros(7), np.nan]}
+        else:
+            env_id = ("coop_env/CoopTransportCentral-Teleop-v0" if kind == "central"
+                      else "coop_env/YouBotReach-v0")
+            env = gymnasium.make(env_id, base_noise=0.05).unwrapped
+            zero = np.zeros(env.action_space.shape)
+            bad = np.r_[zero[:-1], np.inf]
+        env.reset(seed=0)
+        if refuse_first:
+            with pytest.raises(ValueError, match="NaN or inf"):
+                env.step(bad)
+        out = []
+        for _ in range(4):
+            obs = env.step(zero)[0]
+            out.append(np.concatenate(list(obs.values())) if kind == "parallel" else obs)
+        return np.array(out)
+
+    np.testing.assert_array_equal(run(True), run(False))
+
+
 def test_step_before_the_first_reset_is_refused():
     env = coop_env.parallel_env("teleop", max_cycles=10)
     with pytest.raises(ValueError, match=r"call reset\(\) first"):
@@ -193,6 +243,16 @@ def test_bad_constructor_arguments():
     for tol in [(-1, 0), (0.05, 0.0), (0.05, np.inf), (0.05,)]:
         with pytest.raises(ValueError, match="goal_tolerance"):
             coop_env.parallel_env("obstacle", goal_tolerance=tol)
+
+
+@pytest.mark.parametrize("bad", [0, -5, 640.5, "640", None])
+def test_bad_frame_sizes_are_refused_at_construction(bad):
+    # they used to be taken (int(640.5) silently) and fail, if at all, at the first render
+    with pytest.raises(ValueError, match="width must be a positive int"):
+        coop_env.parallel_env("teleop", width=bad)
+    with pytest.raises(ValueError, match="height must be a positive int"):
+        gymnasium.make("coop_env/YouBotReach-v0", height=bad)
+    assert coop_env.parallel_env("teleop", width=320.0, height=np.int64(240)).width == 320
 
 
 @pytest.mark.parametrize("tau", [0.002, 0.001, 0.0, -0.05, float("nan")])

@@ -105,6 +105,7 @@ from pettingzoo import ParallelEnv
 
 from baselines.experiments.episode import load_named_config
 from baselines.rl import residual as res
+from coop_env._display import render_fps
 from coop_env.transport_env import END_REASONS
 
 __all__ = [
@@ -396,6 +397,10 @@ def make_mu_correction_policy(path: str | Path, env, **kw: Any) -> MuCorrectionP
 # the learning environment
 
 
+_WRAPPER_STREAM = 0x57A9
+"""Second word of the seed of :attr:`MuCorrectionEnv.np_random` (``[seed, this]``)."""
+
+
 class MuCorrectionEnv(ParallelEnv):
     """Every agent learning its own mu correction (module docstring).
 
@@ -473,6 +478,9 @@ class MuCorrectionEnv(ParallelEnv):
         pk.update(self.channel)
         self.team = MuCorrectionPolicy(None, self.par, hold=hold, beta=beta, mu0=mu0, **pk)
         self.hold, self.beta = self.team.hold, self.team.beta
+        # one frame per learner step of `hold` control cycles: videos play in simulated time
+        self.metadata = {**type(self).metadata,
+                         "render_fps": render_fps(self.par.control_hz, self.hold)}
         self.n = len(self.possible_agents)
         self._reward = res.TeamReward(scenario, weights, self.possible_agents)
         self._obs_space = spaces.Box(-res.OBS_BOUND, res.OBS_BOUND, (N_FEATURES,),
@@ -480,6 +488,10 @@ class MuCorrectionEnv(ParallelEnv):
         self._act_space = spaces.Box(-1.0, 1.0, (1,), self.obs_dtype)
         self.feature_names = FEATURE_NAMES
         self._seed_rng = np.random.default_rng()
+        # what wrappers draw from (PettingZoo's and SuperSuit's frame_skip read
+        # env.unwrapped.np_random), seeded by reset(seed): a stream of its own, so that using
+        # it leaves the scenario draws as they are
+        self.np_random = np.random.default_rng()
         self._obs: dict[str, np.ndarray] = {}
         self._cycles = 0
         self.scenario_seed: int | None = None
@@ -518,6 +530,7 @@ class MuCorrectionEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self._seed_rng = np.random.default_rng(seed)
+            self.np_random = np.random.default_rng([seed, _WRAPPER_STREAM])
         s = res._scenario_seed(self._seed_rng, options, self.seed_split, strict=False)
         self.scenario_seed = s
         self.conditions = scene_conditions(s, self.conditions_name, self.channel)

@@ -96,6 +96,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from coop_env._display import render_fps
 from coop_env.transport_env import END_REASONS
 
 if TYPE_CHECKING:
@@ -204,8 +205,15 @@ def draw_scenario_seed(rng: np.random.Generator, seed_split: str) -> int:
 
 
 def check_scenario_seed(seed, seed_split: str) -> int:
-    """``seed`` as an int when it belongs to ``seed_split`` (parity), else ValueError."""
-    s = int(seed)
+    """``seed`` as an int when it is a whole number >= 0 of ``seed_split`` (parity), else
+    ValueError (2.5, "4" or True are not taken for 2, 4 or 1)."""
+    try:
+        s = int(seed)
+        whole = s == seed and not isinstance(seed, bool | np.bool_)
+    except (TypeError, ValueError, OverflowError):
+        whole = False
+    if not whole:
+        raise ValueError(f"options['scenario_seed']: expected a whole number >= 0, got {seed!r}")
     if s < 0 or scenario_seed_split(s) != seed_split:
         raise ValueError(f"options['scenario_seed']: {s} is not a {seed_split!r} "
                          f"seed (train: even >= 0, eval: odd >= 0)")
@@ -642,6 +650,9 @@ class MuResidualEnv(gym.Env):
         self.par = CoopTransportEnv(scenario, n_agents=n_agents, randomize=randomize,
                                     render_mode=render_mode, **env_kwargs)
         self.render_mode = render_mode
+        # one frame per learner step of `hold` control cycles: videos play in simulated time
+        self.metadata = {**type(self).metadata,
+                         "render_fps": render_fps(self.par.control_hz, self.hold)}
         self.agents = list(self.par.possible_agents)
         self.n = len(self.agents)
         pk = dict(policy_kwargs or {})
