@@ -99,6 +99,9 @@ class CoopTransportEnv(ParallelEnv):
       cylinder is then moved along it until it is 0.8 m clear of every base at the start:
       :func:`coop_env.scenarios.default_obstacles`). ``obstacles=[(x, y, r), ...]`` and
       ``goal=(x, y, yaw)`` override the defaults.
+    - Options that the chosen scene would not use are refused, not ignored: ``goal`` with
+      ``teleop``, ``profile`` unless the reference is ``"profile"``, ``position_loop`` unless it
+      is ``"position_loop"``.
     - ``randomize=True`` draws from the reset seed: initial arm poses (joint1 +-0.05 rad,
       joints 2-4 +-0.08 rad around the default), and for ``obstacle`` the goal
       (x in [3.5, 4.5], y in [-0.5, 0.5], yaw in [-0.3, 0.3]) and the obstacle (radius
@@ -328,6 +331,18 @@ class CoopTransportEnv(ParallelEnv):
 
         if reference == "auto":
             reference = "profile" if scenario == "teleop" else "position_loop"
+        # options that this scene would not use: refused, not silently ignored
+        if scenario == "teleop" and goal is not None:
+            raise ValueError("goal: the teleop scenario has no goal (its observation's goal is "
+                             "the object's start pose); goal= is for the obstacle scenario")
+        if profile is not None and reference != "profile":
+            raise ValueError(f"profile: only the 'profile' reference plays it (the teleop "
+                             f"default, or reference='profile'); this env's reference is "
+                             f"{reference!r}")
+        if position_loop is not None and reference != "position_loop":
+            raise ValueError(f"position_loop: only the 'position_loop' reference uses it (the "
+                             f"obstacle default, or reference='position_loop'); this env's "
+                             f"reference is {reference!r}")
         self.reference_kind = reference
         if reference == "profile":
             self.reference = sc.TeleopProfile(profile if profile is not None

@@ -245,6 +245,22 @@ def test_bad_constructor_arguments():
             coop_env.parallel_env("obstacle", goal_tolerance=tol)
 
 
+def test_options_that_the_scene_would_not_use_are_refused():
+    # they used to be ignored: a teleop env given a goal still played the operator's profile
+    with pytest.raises(ValueError, match="goal: the teleop scenario has no goal"):
+        coop_env.parallel_env("teleop", goal=(4.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="profile: only the 'profile' reference"):
+        coop_env.parallel_env("obstacle", profile=[(1.0, [0.1, 0, 0, 0, 0, 0])])
+    with pytest.raises(ValueError, match="position_loop: only the 'position_loop' reference"):
+        coop_env.parallel_env("teleop", position_loop={"gain": 1.0})
+    # where the reference does use them, they are taken
+    env = coop_env.parallel_env("obstacle", reference="profile",
+                                profile=[(1.0, [0.1, 0, 0, 0, 0, 0])])
+    assert env.reference_kind == "profile"
+    assert coop_env.parallel_env("obstacle", goal=(4.0, 0.2, 0.0)).reference_kind == \
+        "position_loop"
+
+
 @pytest.mark.parametrize("bad", [0, -5, 640.5, "640", None])
 def test_bad_frame_sizes_are_refused_at_construction(bad):
     # they used to be taken (int(640.5) silently) and fail, if at all, at the first render
