@@ -146,6 +146,14 @@ def test_parallel_api_and_registry():
     assert aec.agents == ["youbot_a", "youbot_b"]
     o = aec.observe("youbot_a")
     assert o.shape == (muc.N_FEATURES,) and o.dtype == np.float32
+    # the spaces by agent, as the transport env has them; an unknown agent is named
+    par = aec.unwrapped
+    assert par.observation_spaces["youbot_b"] is par.observation_space("youbot_b")
+    assert par.action_spaces["youbot_a"] is par.action_space("youbot_a")
+    with pytest.raises(KeyError, match="unknown agent 'youbot_z'"):
+        par.observation_space("youbot_z")
+    with pytest.raises(KeyError, match="unknown agent 'youbot_z'"):
+        par.action_space("youbot_z")
 
 
 def test_seeded_determinism_and_seed_splits():

@@ -486,6 +486,9 @@ class MuCorrectionEnv(ParallelEnv):
         self._obs_space = spaces.Box(-res.OBS_BOUND, res.OBS_BOUND, (N_FEATURES,),
                                      self.obs_dtype)
         self._act_space = spaces.Box(-1.0, 1.0, (1,), self.obs_dtype)
+        # the per-agent dicts as the transport env has them (older wrappers read these)
+        self.observation_spaces = dict.fromkeys(self.possible_agents, self._obs_space)
+        self.action_spaces = dict.fromkeys(self.possible_agents, self._act_space)
         self.feature_names = FEATURE_NAMES
         self._seed_rng = np.random.default_rng()
         # what wrappers draw from (PettingZoo's and SuperSuit's frame_skip read
@@ -498,11 +501,18 @@ class MuCorrectionEnv(ParallelEnv):
         self.conditions: dict[str, float] = {}
         self._condition_info: dict[str, float] = {}
 
+    def _check_agent(self, agent: str) -> None:
+        if agent not in self.observation_spaces:
+            raise KeyError(f"unknown agent {agent!r}; this env's agents are "
+                           f"{self.possible_agents}")
+
     def observation_space(self, agent: str) -> spaces.Box:
         """The same space object for every agent and call (PettingZoo's API asks for one)."""
+        self._check_agent(agent)
         return self._obs_space
 
     def action_space(self, agent: str) -> spaces.Box:
+        self._check_agent(agent)
         return self._act_space
 
     @property
