@@ -21,8 +21,8 @@ import subprocess
 import sys
 
 __all__ = ["NoDisplayError", "display_missing", "human_render_available",
-           "fit_offscreen", "frame_size", "human_render_problem", "render_fps", "render_modes_here",
-           "require_human_render"]
+           "fit_offscreen", "frame_size", "human_render_problem", "offscreen_renderer",
+           "render_fps", "render_modes_here", "require_human_render"]
 
 _PROBE = ("import sys, warnings; warnings.simplefilter('ignore'); import glfw; "
           "glfw.set_error_callback(lambda code, text: print(text.decode(errors='replace'), "
@@ -31,7 +31,8 @@ _PROBE_TIMEOUT_S = 20.0
 
 
 class NoDisplayError(RuntimeError):
-    """``render_mode="human"`` was asked for on a machine without a usable display."""
+    """``render_mode="human"`` was asked for on a machine without a usable display, or
+    off-screen rendering could not create an OpenGL context (``MUJOCO_GL`` unset or wrong)."""
 
 
 def _needs_display_variable() -> bool:
@@ -103,6 +104,26 @@ def fit_offscreen(model, width: int, height: int) -> None:
     g = model.vis.global_
     g.offwidth = max(int(g.offwidth), int(width))
     g.offheight = max(int(g.offheight), int(height))
+
+
+def offscreen_renderer(model, height: int, width: int):
+    """``mujoco.Renderer(model, height, width)``; where no OpenGL platform could be loaded
+    (a headless machine with ``MUJOCO_GL`` unset, or set to one it lacks), a
+    :class:`NoDisplayError` that says what to set, in place of MuJoCo's ``FatalError`` about
+    ``mjr_makeContext``."""
+    import mujoco
+
+    try:
+        renderer = mujoco.Renderer(model, height, width)
+    except mujoco.FatalError as exc:
+        if "GL" not in str(exc):  # not the missing context: MuJoCo's own message
+            raise
+        raise NoDisplayError(
+            f"off-screen rendering could not create an OpenGL context (MUJOCO_GL="
+            f"{os.environ.get('MUJOCO_GL', '<unset>')}): on a machine without a display, start "
+            f"Python with MUJOCO_GL=egl (or MUJOCO_GL=osmesa) in its environment; MuJoCo reads "
+            f"it when it is first imported ({exc})") from exc
+    return renderer
 
 
 def human_render_available() -> bool:

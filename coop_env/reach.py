@@ -517,7 +517,7 @@ class YouBotReachEnv(gymnasium.Env):
         self._camera.lookat[:] = [centre[0], centre[1], 0.25]
         self._camera.distance = 2.5 + 1.0 * spread
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+            self._renderer = _display.offscreen_renderer(self.model, self.height, self.width)
         self._renderer.update_scene(d, camera=self._camera)
         return self._renderer.render()
 

@@ -794,11 +794,11 @@ class CoopTransportEnv(ParallelEnv):
         cam = self._update_camera()
         if self.render_mode == "rgb_array":
             if self._renderer is None:
-                self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+                self._renderer = _display.offscreen_renderer(self.model, self.height, self.width)
             self._renderer.update_scene(self.data, camera=cam)
             return self._renderer.render()
         if self._depth_renderer is None:
-            self._depth_renderer = mujoco.Renderer(self.model, self.height, self.width)
+            self._depth_renderer = _display.offscreen_renderer(self.model, self.height, self.width)
             self._depth_renderer.enable_depth_rendering()
         self._depth_renderer.update_scene(self.data, camera=cam)
         return self._depth_renderer.render()

@@ -87,6 +87,36 @@ def test_the_interpreter_survives_human_mode_without_display():
     assert "caught: render_mode='human' needs a display" in res.stdout
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux: GLFW needs a display")
+@pytest.mark.parametrize("make", ['coop_env.parallel_env("teleop", render_mode="rgb_array")',
+                                  'gymnasium.make("coop_env/YouBotReach-v0", '
+                                  'render_mode="rgb_array")'])
+def test_offscreen_rendering_without_mujoco_gl_says_what_to_set(make):
+    # without a display and without MUJOCO_GL, MuJoCo falls back to GLFW, which cannot make a
+    # context: its FatalError about mjr_makeContext used to reach the user as it was. (One
+    # env per process: a second context attempt after a failed one can abort inside MuJoCo.)
+    code = textwrap.dedent(f"""
+        import gymnasium
+        import coop_env
+        env = {make}
+        env.reset(seed=0)
+        try:
+            env.render()
+        except RuntimeError as exc:
+            print("caught:", type(exc).__name__, exc)
+        env.reset(seed=1)  # the env itself is still usable
+        print("reset again")
+    """)
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("DISPLAY", "WAYLAND_DISPLAY", "MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=300, check=False)
+    assert res.returncode == 0, res.stderr
+    assert "caught: NoDisplayError off-screen rendering could not create an OpenGL context " \
+           "(MUJOCO_GL=<unset>)" in res.stdout, res.stdout
+    assert "start Python with MUJOCO_GL=egl" in res.stdout and "reset again" in res.stdout
+
+
 def test_every_env_class_has_class_level_metadata():
     for cls in (CoopTransportEnv, CentralTransportEnv, YouBotReachEnv, MuResidualEnv):
         assert "metadata" in vars(cls), cls
