@@ -100,3 +100,23 @@ def test_regulator_law_deadband_cap_and_rate_limit():
     assert np.isclose(np.linalg.norm(v), 0.03)  # capped
     with pytest.raises(ValueError, match="gain"):
         ForceRegulation(gain=-1.0)
+
+
+def test_the_gain_shrinks_with_the_fused_cycles_age():
+    # the loop closes through the channel twice (2 a + 1 cycles): the gain safe at a = 0
+    # scaled by 3 / (4 a + 3); age_scaling=False keeps the fixed gain at every age
+    W = np.zeros((2, 6))
+    W[0, 0], W[1, 0] = 3.0, -3.0
+    settings = ForceRegulation(gain=0.01, deadband=1.0, max_speed=1.0, rate=1e6)
+    for age in (0, 1, 6, 15):
+        reg = ForceRegulator(settings, 0.01)
+        v = reg.update(W, 0, age)[0]
+        assert v == pytest.approx(-0.01 * 2.0 * 3.0 / (4 * age + 3), rel=1e-12)
+        fixed = ForceRegulator(settings.replace(age_scaling=False), 0.01)
+        assert fixed.update(W, 0, age)[0] == pytest.approx(-0.02, rel=1e-12)
+    with pytest.raises(ValueError, match="age"):
+        ForceRegulator(settings, 0.01).update(W, 0, -1)
+    with pytest.raises(ValueError, match="age_scaling: must be true or false"):
+        ForceRegulation(age_scaling="no")
+    cfg = ControllerConfig.from_dict({"force_regulation": {"age_scaling": False}})
+    assert cfg.force_regulation.age_scaling is False and cfg.force_regulation.gain == 0.002

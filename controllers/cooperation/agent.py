@@ -454,7 +454,8 @@ class CooperativeAgent:
         if self.config.force_regulation.enabled:
             W = None if any(dg.wrench is None for dg in team) else \
                 np.array([dg.wrench for dg in team])
-            self.regulator.update(W, self.index)  # goes out in the next datagram
+            # goes out in the next datagram; the gain knows how old the readings are
+            self.regulator.update(W, self.index, rec.fusion_age)
         X = np.empty((n, 6))
         c = np.empty(n)
         for i, dg in enumerate(team):

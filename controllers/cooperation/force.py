@@ -13,14 +13,23 @@ the reading minus the equal share of the net force)::
 and requests the velocity that relieves it, an admittance with a deadband, a speed cap and a
 rate limit::
 
-    xw_i = -gain * max(0, 1 - deadband / ||f_int,i||) f_int,i      (||xw_i|| <= max_speed)
+    xw_i = -g * max(0, 1 - deadband / ||f_int,i||) f_int,i      (||xw_i|| <= max_speed)
     ||xw_i(k) - xw_i(k-1)|| <= rate * dt
+    g = gain * 3 / (4 a + 3)     (a: the fused cycle's age [cycles]; without age_scaling, g = gain)
 
 (linear part only; the angular part of the request stays zero). ``f_i`` is what agent i's
 gripper applies to the object, so moving the grasp against ``f_int,i`` lowers it; eq. 20's
 projection keeps only the part of the requests that deforms the grasp constraint, so the object
 itself is not moved. The request goes out in the agent's next datagram: every agent projects
 the same requests (one cycle later), as eq. 20 needs.
+
+Over a delayed link the loop closes through the channel twice: the readings are ``a`` cycles
+old when fused, and the request is fused ``a`` cycles after it is sent, so the force answers
+``2 a + 1`` cycles after it is read (1 on an ideal channel). An integrating loop with a delay of
+``D`` cycles stays stable for a loop gain below about ``pi / (2 (2 D + 1))``, so the gain that is
+safe at ``D = 1`` (the default, chosen there) must shrink by ``3 / (2 D + 1) = 3 / (4 a + 3)``:
+without that, four robots over a WiFi-like link squeezed the tray harder with the sensors than
+without them (``docs/results/ft_sensor.md``, "Over a delayed link").
 
 Without a sensor (no reading in every fused datagram) the request decays to zero at the rate
 limit: the paper's policy.
@@ -49,12 +58,16 @@ class ForceRegulation:
             residual a sensor bias leaves).
         max_speed: largest request [m/s].
         rate: largest change of the request [m/s^2].
+        age_scaling: the gain shrinks with the fused cycle's age ``a`` as ``3 / (4 a + 3)``
+            (module docstring: the loop's delay margin); False keeps it fixed, as before
+            this option (measured in ``docs/results/ft_sensor.md``).
     """
 
     gain: float = 0.002
     deadband: float = 1.0
     max_speed: float = 0.05
     rate: float = 1.0
+    age_scaling: bool = True
 
     def __post_init__(self) -> None:
         for key in ("gain", "deadband", "max_speed", "rate"):
@@ -63,6 +76,10 @@ class ForceRegulation:
                 raise ValueError(f"force_regulation.{key}: must be finite and >= 0, got "
                                  f"{getattr(self, key)!r}")
             object.__setattr__(self, key, v)
+        if not isinstance(self.age_scaling, bool | np.bool_):
+            raise ValueError(f"force_regulation.age_scaling: must be true or false, got "
+                             f"{self.age_scaling!r}")
+        object.__setattr__(self, "age_scaling", bool(self.age_scaling))
 
     @property
     def enabled(self) -> bool:
@@ -93,17 +110,22 @@ class ForceRegulator:
         self.request = np.zeros(6)
         self.internal_force = np.zeros(3)
 
-    def update(self, wrenches: np.ndarray | None, index: int) -> np.ndarray:
+    def update(self, wrenches: np.ndarray | None, index: int, age: int = 0) -> np.ndarray:
         """The next request from the fused cycle's readings (N, 6), or None without a sensor
-        reading from every agent (the request then decays to zero); a fresh (6,) array."""
+        reading from every agent (the request then decays to zero); ``age``: how many cycles
+        old the fused cycle is (the gain's delay margin, module docstring). A fresh (6,)
+        array."""
         s = self.settings
+        if age < 0:
+            raise ValueError(f"age: the fused cycle's age in cycles, >= 0, got {age}")
         target = np.zeros(6)
         if wrenches is not None and s.enabled:
             f = internal_forces(wrenches)[index]
             self.internal_force = f
             norm = float(np.sqrt(f @ f))
             if norm > s.deadband:
-                v = -s.gain * (1.0 - s.deadband / norm) * f
+                gain = s.gain * 3.0 / (4.0 * age + 3.0) if s.age_scaling else s.gain
+                v = -gain * (1.0 - s.deadband / norm) * f
                 speed = float(np.sqrt(v @ v))
                 if speed > s.max_speed:
                     v *= s.max_speed / speed
