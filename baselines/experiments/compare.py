@@ -388,11 +388,13 @@ def plot_comparison(results: Mapping[str, Mapping[str, np.ndarray]], baseline: s
 
 def build_parser() -> argparse.ArgumentParser:
     p = ArgumentParser(prog="coop-env compare", description=__doc__.split("\n")[0])
-    p.add_argument("--scenario", default="obstacle", choices=("obstacle", "teleop"))
+    p.add_argument("--scenario", default="obstacle", choices=("obstacle", "teleop"),
+                   help="the scenario (default: obstacle)")
     p.add_argument("--randomize", action=argparse.BooleanOptionalAction, default=True,
-                   help="scene randomization of CoopTransportEnv")
+                   help="scene randomization of CoopTransportEnv (default: on)")
     p.add_argument("--imperfect", action=argparse.BooleanOptionalAction, default=True,
-                   help="per-episode sloppy base (baselines.rl.residual.DEFAULT_IMPERFECTIONS)")
+                   help="per-episode sloppy base (baselines.rl.residual.DEFAULT_IMPERFECTIONS; "
+                        "default: on)")
     p.add_argument("--episodes", type=int, default=50, help="held-out episodes")
     p.add_argument("--seed", type=int, default=0,
                    help="first held-out index k (scenario seeds 2k+1)")
@@ -423,7 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="JSON dict of further CoopTransportEnv keyword arguments")
     p.add_argument("--n-resamples", type=int, default=10_000, help="bootstrap resamples")
     p.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True,
-                   help="paired-difference and box plots")
+                   help="paired-difference and box plots (default: on)")
     return p
 
 
