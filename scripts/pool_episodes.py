@@ -31,7 +31,13 @@ from baselines.experiments.compare import comparison, per_metric
 def _episodes(item: str) -> list[tuple[str, list[dict]]]:
     name, sep, sources = item.partition("=")
     if not sep and Path(item).is_dir():
-        return list(json.loads((Path(item) / "episodes.json").read_text()).items())
+        path = Path(item) / "episodes.json"
+        if not path.is_file():
+            raise ValueError(f"{path} does not exist (a coop-env compare run's folder)")
+        return list(json.loads(path.read_text()).items())
+    if not sep and ":" not in item and "+" not in item:
+        raise ValueError(f"{item!r}: no such folder of a coop-env compare run (a folder with "
+                         f"episodes.json, or NAME=DIR:SPEC[+DIR:SPEC...])")
     if not sep or not name or not sources:
         raise ValueError(f"expected NAME=DIR:SPEC[+DIR:SPEC...], got {item!r}")
     episodes: list[dict] = []
@@ -39,7 +45,10 @@ def _episodes(item: str) -> list[tuple[str, list[dict]]]:
         folder, sep, spec = source.partition(":")
         if not sep:
             raise ValueError(f"{name}: expected DIR:SPEC, got {source!r}")
-        runs = json.loads((Path(folder) / "episodes.json").read_text())
+        path = Path(folder) / "episodes.json"
+        if not path.is_file():
+            raise ValueError(f"{name}: {path} does not exist (a coop-env compare run's folder)")
+        runs = json.loads(path.read_text())
         if spec not in runs:
             raise ValueError(f"{name}: {spec!r} is not among {sorted(runs)} in {folder}")
         episodes += runs[spec]

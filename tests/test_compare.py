@@ -242,3 +242,20 @@ def test_pooled_halves_give_the_whole_run_s_table(tmp_path):
     assert pool.main([str(tmp_path / "rebased"), "better", str(runs["whole"])]) == 0
     rebased = (tmp_path / "rebased" / "table_vs_better.md").read_text()
     assert "| tpik | 10 |" in rebased and "| better | 10 |" not in rebased
+
+
+def test_pool_episodes_names_a_missing_run_folder(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "pool_episodes", Path(__file__).parents[1] / "scripts" / "pool_episodes.py")
+    pool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(pool)
+    missing = tmp_path / "nowhere"
+    assert pool.main([str(tmp_path / "o"), "tpik", str(missing)]) == 2
+    assert "no such folder of a coop-env compare run" in capsys.readouterr().err
+    assert pool.main([str(tmp_path / "o"), "tpik", str(tmp_path)]) == 2  # no episodes.json
+    assert f"{tmp_path / 'episodes.json'} does not exist" in capsys.readouterr().err
+    assert pool.main([str(tmp_path / "o"), "tpik", f"a={missing}:tpik"]) == 2
+    assert f"a: {missing / 'episodes.json'} does not exist" in capsys.readouterr().err
