@@ -123,9 +123,8 @@ def stop_causes(policy) -> dict[str, dict]:
     <peers>"``), by agent; empty when nobody stopped (and for the non-cooperative policies)."""
     out = {}
     for ag in getattr(policy, "cooperative_agents", ()):
-        cause = getattr(ag, "stop_cause", None)
-        if cause is not None:
-            out[ag.name] = {"cause": cause, "time_s": round(float(ag.stop_time), 6)}
+        if ag.stop_cause is not None:
+            out[ag.name] = {"cause": ag.stop_cause, "time_s": round(ag.stop_time, 6)}
     return out
 
 

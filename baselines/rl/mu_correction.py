@@ -332,10 +332,7 @@ class MuCorrectionPolicy(res._CorrectedPolicy):
     def apply(self, a) -> np.ndarray:
         """Set every agent's log-correction ``beta a_i`` (+ the external one); returns ``a``
         as checked and clipped."""
-        a = _check_actions(a, self.n)
-        self.last_action = a
-        self.inner.set_mu_correction(self.beta * a + self.external)
-        return a
+        return self._apply_checked(_check_actions(a, self.n))
 
     def _apply_checked(self, a: np.ndarray) -> np.ndarray:
         """:meth:`apply` of actions already checked (float64 (n,), finite: the env's

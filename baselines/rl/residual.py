@@ -336,13 +336,12 @@ class TeamReward:
     def add_cycle(self, infos: Mapping[str, Mapping[str, Any]],
                   act_manipulability_max: float) -> None:
         sums, agents = self.sums, self.agents
-        per = [infos[ag] for ag in agents]
-        info0 = per[0]
-        clear = min([i["clearance"] for i in per])
+        info0 = infos[agents[0]]
+        clear = min(infos[ag]["clearance"] for ag in agents)
         sums["progress"] += info0["reward_progress"]
         sums["tracking"] += info0["reward_tracking"]
-        sums["internal_force"] += float(np.mean([i["internal_force"] for i in per])) \
-            / F_INTERNAL_REF
+        sums["internal_force"] += float(np.mean(
+            [infos[ag]["internal_force"] for ag in agents])) / F_INTERNAL_REF
         sums["clearance"] += max(0.0, 1.0 - clear / CLEARANCE_SAFE)
         sums["manipulability"] += act_manipulability_max
         self.cycles += 1
