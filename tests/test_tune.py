@@ -74,8 +74,18 @@ def test_space_maps_into_the_config_and_defaults_round_trip():
     for task, kw in got["task_params"].items():
         for key, value in kw.items():
             np.testing.assert_array_equal(getattr(tasks[task], key), value, err_msg=task + key)
-    # a base config whose per-joint bands differ cannot be written as one value
-    uneven = ControllerConfig(task_params={"joint_limits": {"delta": [0.25, 0.25, 0.25, 0.5,
+    # the wrist pitch's band is a parameter of its own; the other joints share one
+    assert params["joint_limits_delta"] == 0.25
+    assert params["joint_limits_wrist_delta"] == 0.4
+    wrist = config_from_params({**params, "joint_limits_wrist_delta": 0.5}, FULL)
+    assert wrist.task_params["joint_limits"]["delta"] == [0.25, 0.25, 0.25, 0.5, 0.25]
+    only_wrist = [p for p in FULL if p.name == "joint_limits_wrist_delta"]
+    smooth = ControllerConfig(task_params={"joint_limits": {"delta": 0.5}})
+    assert config_from_params({"joint_limits_wrist_delta": 0.3}, only_wrist, smooth) \
+        .task_params["joint_limits"]["delta"] == [0.5, 0.5, 0.5, 0.3, 0.5]
+    # a base config whose bands differ between the joints of one parameter cannot be written
+    # as one value
+    uneven = ControllerConfig(task_params={"joint_limits": {"delta": [0.2, 0.25, 0.25, 0.4,
                                                                        0.25]}})
     with pytest.raises(ValueError, match="joint_limits_delta"):
         default_params(FULL, uneven)

@@ -20,7 +20,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from controllers.cooperation.config import DEFAULT_CONFIG, ControllerConfig
+from controllers.youbot.params import N_ARM
 
 __all__ = ["FULL", "SMALL", "SPACES", "Param", "config_from_params", "default_params"]
 
@@ -29,7 +32,8 @@ __all__ = ["FULL", "SMALL", "SPACES", "Param", "config_from_params", "default_pa
 class Param:
     """One tunable parameter: ``name`` (Optuna's), ``path`` into the config dict, ``kind``
     (``"float"``, ``"bool"``, ``"choice"``), a range (``low``, ``high``, ``log``) or
-    ``choices``."""
+    ``choices``. ``joints``: for a per-joint vector (the joint-limit bands), the entries this
+    parameter sets; the others keep the base config's values."""
 
     name: str
     path: str
@@ -38,6 +42,7 @@ class Param:
     high: float = 1.0
     log: bool = False
     choices: tuple = ()
+    joints: tuple[int, ...] | None = None
 
     def suggest(self, trial) -> Any:
         if self.kind == "float":
@@ -59,7 +64,12 @@ FULL: tuple[Param, ...] = (
           log=True),
     Param("manipulability_release_rate", "task_params.manipulability.release_rate", low=0.05,
           high=2.0, log=True),
-    Param("joint_limits_delta", "task_params.joint_limits.delta", low=0.15, high=0.4),
+    # the wrist pitch's band is its own parameter: its default differs (0.4 rad against 0.25,
+    # controllers.youbot.tasks.joint_limits.DEFAULT_DELTA)
+    Param("joint_limits_delta", "task_params.joint_limits.delta", low=0.15, high=0.4,
+          joints=(0, 1, 2, 4)),
+    Param("joint_limits_wrist_delta", "task_params.joint_limits.delta", low=0.2, high=0.6,
+          joints=(3,)),
     Param("joint_limits_gain", "task_params.joint_limits.gain", low=0.3, high=3.0, log=True),
     Param("joint_limits_eta_weight", "level_regularization.joint_limits.eta_weight", low=0.05,
           high=1.0, log=True),
@@ -99,6 +109,8 @@ def default_params(space: Sequence[Param], base: ControllerConfig = DEFAULT_CONF
             for key in keys:
                 v = v[key]
         if isinstance(v, list):  # one value per joint
+            if p.joints is not None:
+                v = [v[j] for j in p.joints]
             if len(set(v)) != 1:
                 raise ValueError(f"{p.name}: {p.path} differs between joints under the base "
                                  f"config ({v}); one value cannot stand for it")
@@ -111,6 +123,7 @@ def config_from_params(params: Mapping[str, Any], space: Sequence[Param],
                        base: ControllerConfig = DEFAULT_CONFIG) -> ControllerConfig:
     """``base`` with the parameters of ``space`` set to ``params`` (by name)."""
     d = base.to_dict()
+    tasks = None
     for p in space:
         if p.name not in params:
             continue
@@ -118,5 +131,18 @@ def config_from_params(params: Mapping[str, Any], space: Sequence[Param],
         node = d
         for k in keys[:-1]:
             node = node.setdefault(k, {})
-        node[keys[-1]] = params[p.name]
+        value = params[p.name]
+        if p.joints is not None:  # set those entries of the vector the base config gives
+            current = node.get(keys[-1])
+            if current is None:  # the task's own default (a cooperating agent's)
+                if tasks is None:
+                    from controllers.youbot.actions import make_cooperative_hierarchy
+
+                    tasks = make_cooperative_hierarchy(1, base.task_params).tasks
+                current = getattr(tasks[keys[1]], keys[2])
+            vector = np.broadcast_to(np.asarray(current, dtype=float), (N_ARM,)).tolist()
+            for j in p.joints:
+                vector[j] = value
+            value = vector
+        node[keys[-1]] = value
     return ControllerConfig.from_dict(d, where="tuned parameters")

@@ -10,6 +10,14 @@ from numba import njit
 from controllers.tpik import Task, check_positive, check_release_rate, saturate_compiled
 from controllers.youbot.params import JOINT_LIMIT_SETS, N_ARM, N_DOF
 
+#: The default band widths [rad], joint 1 to 5. The wrist pitch (joint 4) has 0.4 rad, the
+#: others 0.25: the tool's weak direction near the arm's singular poses runs mostly through
+#: that joint, so the tool-velocity level hands it over while its activation rises, and the
+#: cooperative velocity moves by the slope of that hand-over times how fast the activation
+#: moves. A wider band moves the activation more slowly for the same joint rate
+#: (``docs/tpik.md`` section 4.1, ``docs/results/continuity.md``).
+DEFAULT_DELTA = (0.25, 0.25, 0.25, 0.4, 0.25)
+
 
 @njit(cache=True)
 def _joint_limits_kernel(q, lower, lo_in, hi_in, upper, gain, max_rate, x, a, J, xbar):
@@ -48,7 +56,8 @@ class JointLimitsTask(Task):
             soft limits, slightly inside; use it with ``CoopTransportEnv(arm_limits="driver")``,
             where the driver stops a joint there).
         lower, upper: explicit limits (5,), each overriding the set's.
-        delta: band width [rad] (scalar or (5,)), default 0.25.
+        delta: band width [rad] (scalar or (5,)), default :data:`DEFAULT_DELTA`
+            (0.25, the wrist pitch 0.4).
         gain [1/s], max_rate [rad/s].
         release_rate: the largest fall of a joint's activation per second
             (:meth:`controllers.tpik.TaskHierarchy.update`); None: no limit, eq. 2's activation.
@@ -56,7 +65,7 @@ class JointLimitsTask(Task):
 
     name = "joint_limits"
 
-    def __init__(self, lower=None, upper=None, delta=0.25, gain: float = 1.0,
+    def __init__(self, lower=None, upper=None, delta=DEFAULT_DELTA, gain: float = 1.0,
                  max_rate: float = 0.5, limits: str = "mechanical",
                  release_rate: float | None = None):
         super().__init__(N_ARM, N_DOF)
