@@ -8,7 +8,7 @@
 set -euo pipefail
 out=${1:-out/results/continuity}
 mkdir -p "$out" "$out/scenes"
-for cfg in ${CONFIGS:-default jl_eta_weight_1 no_release_limit manip_lam_1e-6 manip_delta_6e-3 manip_delta_9e-3 wide_bands smooth wide_bands_12_75 wrist_band}; do
+for cfg in ${CONFIGS:-default wrist_band_0.25 jl_eta_weight_1 no_release_limit manip_lam_1e-6 manip_delta_6e-3 manip_delta_9e-3 wide_bands smooth wide_bands_12_75 wrist_band}; do
   # a file of docs/results/configs/, else a profile name (smooth: baselines/profiles/)
   opt=""; [ $cfg != default ] && opt="--config $cfg"
   [ -f docs/results/configs/$cfg.json ] && opt="--config docs/results/configs/$cfg.json"
@@ -23,7 +23,7 @@ python scripts/results_tables.py continuity "$out"
 # the scenes table: 50 randomized obstacle scenes (seeds 100-149), 30 more (500-529) and 20
 # randomized teleop scenes (100-119) per configuration (SCENES=0 skips it; about 10 minutes)
 if [ "${SCENES:-1}" != 0 ]; then
-  for cfg in ${SCENE_CONFIGS:-default jl_eta_weight_1 wrist_band}; do
+  for cfg in ${SCENE_CONFIGS:-default wrist_band_0.25 jl_eta_weight_1}; do
     opt=""; [ $cfg != default ] && opt="--config $cfg"
     [ -f docs/results/configs/$cfg.json ] && opt="--config docs/results/configs/$cfg.json"
     coop-env evaluate --scenario obstacle --randomize --episodes 50 --seed 100 $opt \

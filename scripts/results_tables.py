@@ -62,7 +62,8 @@ def continuity(d: Path) -> None:
           "min manipulability (obstacle / randomized worst) | obstacle: T [s], peak F [N] | "
           "randomized: mean T [s], mean peak F [N] |")
     print("|---|---|---|---|---|---|---|---|---|")
-    names = sorted({f.name.split(".")[0] for f in d.glob("*.json")})
+    # "<config>.<part>.json"; a config name may hold dots (wrist_band_0.25)
+    names = sorted({f.name.rsplit(".", 2)[0] for f in d.glob("*.*.json")})
     for cfg in names:
         row = {}
         for part in ("obstacle", "teleop", "rand"):
@@ -90,7 +91,7 @@ def continuity_scenes(d: Path) -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     sets = (("rand50", "50 obstacle (seeds 100-149)"), ("rand500", "30 obstacle (500-529)"),
             ("teleop20", "20 teleop (100-119)"))
-    names = sorted({f.name.split(".")[0] for f in d.glob("*.json")},
+    names = sorted({f.name.rsplit(".", 2)[0] for f in d.glob("*.*.json")},
                    key=lambda n: (n != "default", n))
     for part, label in sets:
         first = True
