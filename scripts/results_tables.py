@@ -3,6 +3,7 @@
     python scripts/results_tables.py faults DIR      # DIR/<fault spec>.json
     python scripts/results_tables.py accel DIR       # DIR/<scenario>.<robots>.<on|off|ft>.json
     python scripts/results_tables.py continuity DIR  # DIR/<config>.<obstacle|teleop|rand>.json
+    python scripts/results_tables.py stop_ramp DIR   # DIR/<off|on>/<case>.json
 """
 
 from __future__ import annotations
@@ -111,7 +112,33 @@ def continuity_scenes(d: Path) -> None:
             first = False
 
 
+def stop_ramp(d: Path) -> None:
+    """One row per case: the paper's immediate stop (DIR/off) -> the graceful stop (DIR/on)."""
+    print("| robots, fault (seed) | peak internal force after onset [N] | stop decided after "
+          "[s] | commands zero after [s] | object at rest after [s] | grasp broken, "
+          "collision | JSON identical |")
+    print("|---|---|---|---|---|---|---|")
+
+    def pair(f, fmt=".2f"):
+        return " -> ".join(_num(x, fmt) for x in f)
+
+    for f in sorted((d / "off").glob("*.json")):
+        off, on = (json.loads((d / c / f.name).read_text()) for c in ("off", "on"))
+        eps = [x["episodes"][0] for x in (off, on)]
+        rs = [e["fault_reaction"] for e in eps]
+        decided = []
+        for e, r in zip(eps, rs, strict=True):
+            t = [v["time_s"] - r["onset_s"] for v in e["stops"].values()]
+            decided.append(max(t) if t else None)
+        flags = " -> ".join(f"{e['grasp_broken']}, {e['collision']}" for e in eps)
+        print(f"| {f.stem} | {pair([r['internal_force_max_after_N'] for r in rs], '.1f')} | "
+              f"{pair(decided)} | {pair([r['team_stop_after_s'] for r in rs])} | "
+              f"{pair([r['object_rest_after_s'] for r in rs])} | "
+              f"{flags} | "
+              f"{off == on} |")
+
+
 if __name__ == "__main__":
     kind, folder = sys.argv[1], Path(sys.argv[2])
     {"faults": faults, "accel": accel, "continuity": continuity,
-     "continuity_scenes": continuity_scenes}[kind](folder)
+     "continuity_scenes": continuity_scenes, "stop_ramp": stop_ramp}[kind](folder)

@@ -91,6 +91,26 @@ def test_the_layout_is_the_documented_one():
     np.testing.assert_array_equal(np.frombuffer(b, "<f8", 2, 478 + 56 + 96), d.arm_damping[1])
 
 
+def test_a_fault_stop_travels_in_bit_5_and_only_from_a_stopped_sender():
+    d = sample(1)
+    assert not d.fault_stop and not Datagram.from_bytes(d.to_bytes()).fault_stop
+    g = np.random.default_rng(0)
+    f = Datagram("youbot_b", 41, 40, 0.4, g.normal(size=6), IDENTITY6, cooperating=False,
+                 fault_stop=True)
+    b = f.to_bytes()
+    assert b[3] == 2 | 32  # identity, fault stop (not cooperating)
+    e = Datagram.from_bytes(b)
+    assert e.fault_stop and not e.cooperating and e.to_bytes() == b
+    assert pickle.loads(pickle.dumps(f)).fault_stop
+    with pytest.raises(ValueError, match="fault_stop"):
+        Datagram("youbot_b", 41, 40, 0.4, np.zeros(6), IDENTITY6, fault_stop=True)
+    lying = bytearray(b)
+    lying[3] |= 1  # cooperating and a fault stop
+    with pytest.raises(DatagramError, match="fault stop") as info:
+        Datagram.from_bytes(bytes(lying))
+    assert info.value.reason == "malformed"
+
+
 def test_arm_damping_rows_are_checked():
     b = bytearray(sample(1, m=2).to_bytes())
     b[3] &= ~8  # rows without the flag

@@ -1,13 +1,22 @@
 """Faults (baselines.experiments.faults, controllers.cooperation.monitor): a fault that
 outlasts its detection stops the whole team within a bounded time without breaking a grasp;
-a short one is ridden through; healthy sloppy teams raise no false alarm; bad specs are named."""
+a short one is ridden through; healthy sloppy teams raise no false alarm; bad specs are named;
+the graceful stop (``ControllerConfig.stop_ramp``) ramps a time-out down and keeps a fault's
+stop immediate."""
 
 from __future__ import annotations
 
+import math
+from pathlib import Path
+
+import numpy as np
 import pytest
 
 from baselines.experiments.episode import make_env, make_policy, run_episode
 from baselines.experiments.faults import parse_fault
+from controllers.cooperation import ControllerConfig, Datagram, load_config
+from controllers.cooperation._core import IDENTITY6
+from tests.test_policy import DT, cycle, setup
 
 AGENTS = ["youbot_a", "youbot_b"]
 T = 2.0  # fault onset [s]
@@ -96,3 +105,118 @@ def test_link_down_needs_a_channel():
     with pytest.raises(ValueError, match="no channel"):
         run_episode(env, make_policy("noncoop", env), seed=0,
                     faults=[parse_fault("link-down:youbot_a@0", AGENTS)])
+
+
+# ---------------------------------------------------------------------------------------------
+# The graceful stop (ControllerConfig.stop_ramp), on the linear stand-in layer of test_policy:
+# its Ac solution tracks the given twist exactly, so J_i ydot_i is what agent i commands
+# ---------------------------------------------------------------------------------------------
+RAMP = 0.2  # [s], 20 cycles
+
+
+def _staggered_stops(stop_ramp, cycles=60):
+    """b's radio dies after cycle 4: a times out, b hears a's stop one cycle later. Returns
+    the agents, the commanded tool twists (cycles, 2, 6) and the times."""
+    agents, ch, Js, _, obs = setup(2, timeout=0.05, stop_ramp=stop_ramp)
+    twists, times = [], []
+    for k in range(cycles):
+        if k == 5:
+            ch.set_loss(1.0, sender="youbot_b")
+        out = cycle(agents, ch, obs, k * DT)
+        twists.append([J @ y for J, y in zip(Js, out, strict=True)])
+        times.append(k * DT)
+    return agents, np.array(twists), np.array(times)
+
+
+def test_the_graceful_stop_bounds_the_mismatch_of_staggered_stops():
+    agents, x, t = _staggered_stops(RAMP)
+    a, b = agents
+    assert a.stop_cause == "timeout: youbot_b" and b.stop_cause == "peer stopped: youbot_a"
+    assert math.isclose(b.stop_time - a.stop_time, DT)  # staggered by one cycle
+    ref = x[int(round(a.stop_time / DT)) - 1, 0]  # what both tracked last (the same data)
+    np.testing.assert_allclose(x[int(round(a.stop_time / DT)) - 1, 1], ref, atol=1e-12)
+    mismatch = np.linalg.norm(x[:, 0] - x[:, 1], axis=1)
+    # the agents decay the same velocity a cycle apart: they differ by |v| dt / T at most
+    # (the paper's stop: |v|, one agent at zero and the other at full speed)
+    assert mismatch.max() <= np.linalg.norm(ref) * DT / RAMP * (1 + 1e-9) + 1e-12
+    for i, ag in enumerate(agents):
+        for k, tk in enumerate(t):
+            if tk < ag.stop_time - 1e-9:
+                continue
+            scale = 1.0 - (tk - ag.stop_time) / RAMP
+            if scale > 1e-9:  # the ramp: the last velocity scaled down linearly
+                np.testing.assert_allclose(x[k, i], scale * ref, atol=1e-12)
+            else:  # reached zero by T, and zero for good
+                assert not x[k, i].any(), (ag.name, tk)
+    assert not x[-1].any() and t[-1] > b.stop_time + RAMP
+
+
+def test_no_ramp_is_the_papers_immediate_stop():
+    agents, x, t = _staggered_stops(0.0)
+    _, x_ramp, _ = _staggered_stops(RAMP)
+    for i, ag in enumerate(agents):
+        k = int(round(ag.stop_time / DT))
+        assert not x[k:, i].any()  # zeros from the stop cycle on, exactly
+        np.testing.assert_array_equal(x[:k, i], x_ramp[:k, i])  # the same until then
+    mismatch = np.linalg.norm(x[:, 0] - x[:, 1], axis=1)
+    assert mismatch.max() > 0.5 * np.linalg.norm(x[4, 0])  # one stopped, the other at speed
+
+
+def test_a_fault_stop_is_immediate_and_cuts_a_ramp():
+    agents, ch, Js, _, obs = setup(2, timeout=0.05, stop_ramp=RAMP)
+    a, b = agents
+    for k in range(5):
+        cycle(agents, ch, obs, k * DT)
+    ch.set_loss(1.0, sender="youbot_b")
+    k = 5
+    while not a.stopped:
+        out = cycle(agents, ch, obs, k * DT)
+        k += 1
+    assert np.any(out[0]) and not a.fault_stop  # a time-out: a ramps down
+    # b's monitor stops b on a fault: its datagram says so, and a stops at once
+    dg = Datagram("youbot_b", 10_000, 10_000, k * DT, np.zeros(6), IDENTITY6,
+                  cooperating=False, fault_stop=True)
+    a.send(obs, k * DT)
+    np.testing.assert_array_equal(a.act(obs, [dg], k * DT), np.zeros(8))
+    assert a.fault_stop and a.send(obs, (k + 1) * DT).fault_stop  # and tells the others
+    np.testing.assert_array_equal(a.act(obs, [], (k + 1) * DT), np.zeros(8))
+    # a cooperating agent that hears a fault stop does not ramp either
+    agents, ch, _, _, obs = setup(2, stop_ramp=RAMP)
+    for k in range(3):
+        cycle(agents, ch, obs, k * DT)
+    a = agents[0]
+    a.send(obs, 3 * DT)
+    np.testing.assert_array_equal(a.act(obs, [dg], 3 * DT), np.zeros(8))
+    assert a.stop_cause == "peer stopped: youbot_b" and a.fault_stop
+
+
+def test_the_graceful_stop_keeps_a_stall_stop_immediate_on_the_env():
+    """A base stall stops the team as without the ramp (the monitor's fault is a fault
+    stop, which the peer obeys at once), to the bit."""
+    _, r0, _ = _run("base-stall:youbot_b@2")
+    _, r1, _ = _run("base-stall:youbot_b@2", config=ControllerConfig(stop_ramp=0.5))
+    assert r1 == r0
+
+
+def test_the_graceful_stop_brings_a_silent_team_to_rest_on_the_env():
+    m, r, policy = _run("link-down:youbot_b@2", config=ControllerConfig(stop_ramp=0.5))
+    assert m["cooperation_stopped"] and not m["grasp_broken"] and not m["collision"]
+    # the time-out (0.2 s and a cycle), then the ramp, then zero for good
+    assert 0.5 < r["team_stop_after_s"] <= 0.22 + 0.5 + 0.01
+    assert r["object_rest_after_s"] <= r["team_stop_after_s"] + 0.5
+    assert r["internal_force_max_after_N"] < 15.0
+    assert not any(ag.fault_stop for ag in policy.cooperative_agents)
+
+
+@pytest.mark.parametrize("value", [-0.1, float("nan"), float("inf"), "abc", None])
+def test_bad_stop_ramps_are_named(value):
+    with pytest.raises(ValueError, match="stop_ramp"):
+        ControllerConfig(stop_ramp=value)
+    with pytest.raises(ValueError, match="stop_ramp"):
+        load_config({"stop_ramp": value})
+
+
+def test_the_stop_ramp_config_loads():
+    root = Path(__file__).resolve().parents[1]
+    assert load_config(root / "docs/results/configs/stop_ramp_0.5.json").stop_ramp == 0.5
+    assert ControllerConfig().stop_ramp == 0.0

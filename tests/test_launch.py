@@ -103,7 +103,7 @@ def test_lockstep_launch_is_the_in_process_run_bit_for_bit(tmp_path, scenario, n
 
 def test_shared_damping_over_the_wire_is_the_in_process_run_bit_for_bit(tmp_path):
     """``--config shared_damping``: the arm damping rows travel in every datagram (datagram
-    version 4, with the base response) and the three agents, one process each, agree exactly
+    version 5, with the base response) and the three agents, one process each, agree exactly
     as they do in one process."""
     from baselines.experiments.episode import load_named_config
 

@@ -63,6 +63,7 @@ def make_team(names, Js, biases, **kw):
     # call that a frozen sensor, so it is off here (tests/test_faults.py tests it)
     config = ControllerConfig(mu0=kw.pop("mu0", 0.1), arm_agreement=False,
                               timeout=kw.pop("timeout", 0.2),
+                              stop_ramp=kw.pop("stop_ramp", 0.0),
                               fault_detection=FaultDetection(enabled=False))
     return [CooperativeAgent(name, names, LinearTPIK(J, b), IX, config=config, **kw)
             for name, J, b in zip(names, Js, biases, strict=True)]

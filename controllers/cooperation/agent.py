@@ -49,7 +49,13 @@ silent for longer than the time-out (the agent's own clock: since the latest dat
 peer arrived, or since :meth:`CooperativeAgent.reset`) or announced its stop, or once the
 agent's own fault monitor sees a base or arm joint not answering its commands or a frozen
 sensor (:mod:`~controllers.cooperation.monitor`), :meth:`act` returns zero velocities;
-:attr:`CooperativeAgent.record` says why.
+:attr:`CooperativeAgent.record` says why. With ``config.stop_ramp`` > 0 (the graceful stop) a
+stop on a time-out or a peer's stop is not immediate: for ``stop_ramp`` seconds from its own
+stop the agent keeps tracking, through the coordinated TPIK (Ac, safety tasks active), the
+cooperative velocity and arm agreement twist it tracked last, scaled down linearly to zero, and
+then returns zeros for good; agents that fused the same last cycle decay the same velocity. A
+stop on a robot's fault (the agent's own monitor, or a peer whose datagram says ``fault_stop``)
+is immediate, and cuts a ramp in progress.
 
 The robot's kinematic layer is injected (``tpik``): an object with ``observe(view)``,
 ``solve_am() -> ydot``, ``tool_jacobian``, ``solve_ac(xtilde, xtilde_arm=None[,
@@ -258,6 +264,10 @@ class CooperativeAgent:
         self.base_model.reset()
         self.fault: str | None = None  # what the monitor saw, once it stopped the agent
         self.fault_time: float | None = None
+        # stopped because a robot failed (own monitor, or a peer's fault_stop): no ramp
+        self.fault_stop = False
+        # config.stop_ramp: (reference, arm reference) tracked last, ramped down after a stop
+        self._ramp: tuple[np.ndarray, np.ndarray | None] | None = None
         # why and when the agent stopped cooperating, first cause only: "fault: <what the
         # monitor saw>", "timeout: <peers>" or "peer stopped: <peers>" (None: it cooperates)
         self.stop_cause: str | None = None
@@ -286,10 +296,15 @@ class CooperativeAgent:
             self.config.squeeze != 0.0 or bool(np.any(self.regulator.request))
         fault = self.monitor.check(view.qdot, view.base_vel, view.raw, self._last_command,
                                    arm_blocked)
-        if fault is not None and not self.stopped:
+        # a fault stops a cooperating agent, and cuts a graceful stop in progress
+        if fault is not None and not self.fault_stop and \
+                (not self.stopped or self._ramp is not None):
+            if not self.stopped:
+                self.stop_cause, self.stop_time = f"fault: {fault}", float(now)
             self.stopped = True  # for good, as on a time-out; the datagram below says so
-            self.fault, self.fault_time = fault, float(now)
-            self.stop_cause, self.stop_time = f"fault: {fault}", float(now)
+            self.fault_stop, self._ramp = True, None
+            if self.fault is None:
+                self.fault, self.fault_time = fault, float(now)
         rec, J = solve_alone(float(now), view, self.tpik)
         cfg = self.config
         xw = self.regulator.request.copy()  # from the last fused cycle's sensor readings
@@ -313,7 +328,7 @@ class CooperativeAgent:
         self._cycle += 1
         dg = Datagram(self.name, self._seq, self._cycle, float(now), rec.xdot_noncoop,
                       _core.motion_space(J), self.correction, xw, not self.stopped, arm,
-                      view.wrist_wrench_world(), damping, response)
+                      view.wrist_wrench_world(), damping, response, self.fault_stop)
         self._own = (obs, rec, dg)
         self._remember(self.name, dg)
         self._xref_history[dg.cycle] = view.xdot_ref
@@ -417,6 +432,17 @@ class CooperativeAgent:
         self._last_reference = ref.copy()
         return step, ref
 
+    def _ramp_down(self, view: AgentObservation, now: float) -> np.ndarray | None:
+        """The graceful stop (``config.stop_ramp``): Ac tracking the last tracked reference
+        and arm reference scaled by ``1 - (now - stop_time) / stop_ramp``; None (and the ramp
+        dropped) once the scale reaches zero."""
+        scale = 1.0 - (now - self.stop_time) / self.config.stop_ramp
+        if scale <= _TIME_EPS:
+            self._ramp = None
+            return None
+        ref, ref_arm = self._ramp
+        return self._solve_ac(view, scale * ref, None if ref_arm is None else scale * ref_arm)
+
     def act(self, obs, received: Iterable[Datagram] | Mapping[str, Datagram],
             now: float) -> np.ndarray:
         """Lines 6-13: receive, fuse (eqs. 17, 19), project (eq. 18, + eq. 20), coordinated
@@ -440,10 +466,20 @@ class CooperativeAgent:
             self.stop_cause = f"timeout: {', '.join(lost)}" if lost else \
                 f"peer stopped: {', '.join(peer_stopped)}"
             self.stop_time = now
+        if not self.fault_stop and any(self.latest[p].fault_stop for p in peer_stopped):
+            self.fault_stop, self._ramp = True, None  # a robot failed: stop at once
         missing = tuple(p for p in self.peers if p not in self.latest)
         rec.stopped = self.stopped
         rec.fault = self.fault
         rec.timed_out, rec.peer_stopped, rec.waiting_for = lost, peer_stopped, missing
+        if self.stopped and self._ramp is not None:
+            ydot = self._ramp_down(rec.view, now)
+            if ydot is not None:
+                rec.command = ydot
+                self.record = rec
+                cmd = self.hold(ydot, rec.view.q)
+                self._last_command = cmd
+                return cmd
         if self.stopped or missing:
             self.record = rec
             self._last_command = np.zeros(8)
@@ -499,9 +535,12 @@ class CooperativeAgent:
                 rec.xdot_arm = _core.agree_damped(step.xtilde, arms, damping)
             else:
                 rec.xdot_arm = _core.agree(step.xtilde, arms)
-            ydot = self._solve_ac(view, ref, ref + (rec.xdot_arm - step.xtilde))
+            ref_arm = ref + (rec.xdot_arm - step.xtilde)
         else:
-            ydot = self._solve_ac(view, ref, None)
+            ref_arm = None
+        ydot = self._solve_ac(view, ref, ref_arm)
+        if self.config.stop_ramp > 0.0:  # what a graceful stop would ramp down
+            self._ramp = (ref.copy(), None if ref_arm is None else ref_arm.copy())
         rec.command = ydot
         self.record = rec
         cmd = self.hold(ydot, view.q)

@@ -41,6 +41,14 @@ class ControllerConfig:
             matter (a few cm/s when a safety task takes over), so the agent in trouble
             dominates the fusion.
         timeout: silence [s] after which an agent stops cooperating (section 4): 20 cycles.
+        stop_ramp: the graceful stop [s]: an agent that stops on a time-out or on a peer's
+            stop keeps tracking, through its coordinated TPIK (Ac: the safety tasks stay
+            active), the cooperative velocity (and arm agreement twist) it tracked last,
+            scaled down linearly from 1 at its stop to 0 after ``stop_ramp`` seconds, then
+            commands zero for good; agents that fused the same last cycle decay the same
+            velocity. A stop on a robot's fault (the agent's own fault monitor, or a peer's
+            datagram saying ``fault_stop``) stays immediate. 0, the default, is the paper's
+            stop: zero velocities at once (``docs/cooperation.md``).
         arm_agreement: Algorithm 1 across agents (:mod:`~controllers.cooperation.arm_agreement`;
             False: Algorithm 2 exactly as the paper states it).
         shared_damping: the arm agreement damps the arms' weak directions for the whole team
@@ -91,6 +99,7 @@ class ControllerConfig:
 
     mu0: float = 0.01
     timeout: float = 0.2
+    stop_ramp: float = 0.0
     arm_agreement: bool = True
     shared_damping: bool = False
     base_lead: float = 0.0
@@ -118,6 +127,10 @@ class ControllerConfig:
         if not timeout > 0.0:  # inf allowed (never time out); NaN rejected
             raise ValueError(f"timeout: must be > 0, got {self.timeout!r}")
         put(self, "timeout", timeout)
+        ramp = check_number("stop_ramp", self.stop_ramp)
+        if not (math.isfinite(ramp) and ramp >= 0.0):
+            raise ValueError(f"stop_ramp: must be finite and >= 0, got {self.stop_ramp!r}")
+        put(self, "stop_ramp", ramp)
         for key in ("squeeze", "hold_gain"):
             v = check_number(key, getattr(self, key))
             if not math.isfinite(v) or (key == "hold_gain" and v < 0.0):

@@ -21,6 +21,11 @@ field                  type        meaning
 ``wrench_request``     (6,)        ``xw_i``, the internal-wrench request of eq. 20 [m/s, rad/s]
 ``cooperating``        bool        False once the sender has stopped cooperating: a stop
                                    propagates to every agent that still hears it
+``fault_stop``         bool        True once the sender has stopped because a robot failed (its
+                                   own fault monitor, or a peer's ``fault_stop`` it heard):
+                                   receivers stop at once, without the graceful stop's ramp
+                                   (``ControllerConfig.stop_ramp``); only with ``cooperating``
+                                   False
 ``arm_constraint``     None or     ``(N_i (k, 6), c_i (k,))``: the tool twists the sender's arm
                        pair        can produce this cycle (``N_i x = c_i``), for the arm
                                    agreement (:mod:`~controllers.cooperation.arm_agreement`)
@@ -42,14 +47,14 @@ field                  type        meaning
 Adding a field: add it here with a default, to :meth:`Datagram.to_bytes` and
 :meth:`Datagram.from_bytes` (this module only), and bump :data:`VERSION`.
 
-Byte layout, version 4 (little-endian; :data:`HEADER` is the fixed part)::
+Byte layout, version 5 (little-endian; :data:`HEADER` is the fixed part)::
 
     offset  size  field
     0       2     magic b"CM"
-    2       1     version (4)
+    2       1     version (5)
     3       1     flags: bit 0 cooperating, bit 1 motion_space is exactly the identity,
                   bit 2 a wrench reading is present, bit 3 arm damping rows are present,
-                  bit 4 the base response is present
+                  bit 4 the base response is present, bit 5 fault_stop
     4       16    sender, ASCII, NUL-padded
     20      4     seq (uint32)
     24      4     cycle (uint32)
@@ -66,7 +71,8 @@ Byte layout, version 4 (little-endian; :data:`HEADER` is the fixed part)::
     ...     8 k+8 c_u (k float64), then L (float64), when bit 4 is set (then k >= 1)
 
 Version 1 had no wrench (a 429-byte header), version 2 no arm damping (a 477-byte header),
-version 3 no base response; this decoder reads version 4 only and says so.
+version 3 no base response, version 4 no fault_stop (the same layout, bit 5 unknown); this
+decoder reads version 5 only and says so.
 
 Decoding checks everything (length, magic, version, flags, name, k, finiteness, the identity
 flag) and raises :class:`DatagramError` with a ``reason`` (for counting what was dropped).
@@ -85,7 +91,7 @@ from controllers.cooperation._core import IDENTITY6
 __all__ = ["HEADER", "MAX_SIZE", "VERSION", "Datagram", "DatagramError"]
 
 MAGIC = b"CM"
-VERSION = 4
+VERSION = 5
 NAME_BYTES = 16
 _IDS = struct.Struct("<2sBB16sII")  # magic, version, flags, sender, seq, cycle
 # send_time, log_correction, xdot (6), wrench_request (6), motion_space (36), wrench (6)
@@ -102,8 +108,9 @@ _FLAG_IDENTITY = 2
 _FLAG_WRENCH = 4
 _FLAG_DAMPING = 8
 _FLAG_RESPONSE = 16
+_FLAG_FAULT_STOP = 32
 _KNOWN_FLAGS = _FLAG_COOPERATING | _FLAG_IDENTITY | _FLAG_WRENCH | _FLAG_DAMPING | \
-    _FLAG_RESPONSE
+    _FLAG_RESPONSE | _FLAG_FAULT_STOP
 _U32 = 2**32
 
 
@@ -245,13 +252,14 @@ class Datagram:
 
     __slots__ = ("sender", "seq", "cycle", "send_time", "xdot", "motion_space",
                  "log_correction", "wrench_request", "cooperating", "arm_constraint", "wrench",
-                 "arm_damping", "base_response", "motion_space_is_identity",
+                 "arm_damping", "base_response", "fault_stop", "motion_space_is_identity",
                  "has_wrench_request", "_payload")
 
     def __init__(self, sender: str, seq: int, cycle: int, send_time: float, xdot, motion_space,
                  log_correction: float = 0.0, wrench_request=None, cooperating: bool = True,
                  arm_constraint: tuple | None = None, wrench=None,
-                 arm_damping: tuple | None = None, base_response: tuple | None = None) -> None:
+                 arm_damping: tuple | None = None, base_response: tuple | None = None,
+                 fault_stop: bool = False) -> None:
         put = object.__setattr__
         put(self, "sender", _check_name(sender))
         put(self, "seq", _check_u32("seq", seq))
@@ -286,6 +294,10 @@ class Datagram:
         put(self, "motion_space", IDENTITY6 if identity else payload[14:50].reshape(6, 6))
         put(self, "motion_space_is_identity", identity)
         put(self, "cooperating", bool(cooperating))
+        if fault_stop and cooperating:
+            raise ValueError("Datagram.fault_stop: only a sender that stopped cooperating "
+                             "(cooperating False) can have stopped on a fault")
+        put(self, "fault_stop", bool(fault_stop))
         put(self, "wrench", None if wrench is None else payload[50:56])
         put(self, "arm_constraint", None if not k else (
             payload[56:56 + 6 * k].reshape(k, 6), payload[56 + 6 * k:56 + 7 * k]))
@@ -306,7 +318,7 @@ class Datagram:
         return (Datagram, (self.sender, self.seq, self.cycle, self.send_time, self.xdot,
                            self.motion_space, self.log_correction, self.wrench_request,
                            self.cooperating, self.arm_constraint, self.wrench,
-                           self.arm_damping, self.base_response))
+                           self.arm_damping, self.base_response, self.fault_stop))
 
     @property
     def payload(self) -> np.ndarray:
@@ -315,12 +327,13 @@ class Datagram:
 
     # ------------------------------------------------------------------------- bytes
     def to_bytes(self) -> bytes:
-        """The version-4 byte layout (module docstring)."""
+        """The version-5 byte layout (module docstring)."""
         flags = (_FLAG_COOPERATING if self.cooperating else 0) | (
             _FLAG_IDENTITY if self.motion_space_is_identity else 0) | (
             _FLAG_WRENCH if self.wrench is not None else 0) | (
             _FLAG_DAMPING if self.arm_damping is not None else 0) | (
-            _FLAG_RESPONSE if self.base_response is not None else 0)
+            _FLAG_RESPONSE if self.base_response is not None else 0) | (
+            _FLAG_FAULT_STOP if self.fault_stop else 0)
         arm, damp = self.arm_constraint, self.arm_damping
         k = 0 if arm is None else arm[0].shape[0]
         m = 0 if damp is None else damp[0].shape[0]
@@ -346,6 +359,8 @@ class Datagram:
             raise DatagramError("version", f"version {version}, this decoder reads {VERSION}")
         if flags & ~_KNOWN_FLAGS:
             raise DatagramError("malformed", f"unknown flag bits {flags:#04x}")
+        if flags & _FLAG_FAULT_STOP and flags & _FLAG_COOPERATING:
+            raise DatagramError("malformed", "a fault stop from a sender that cooperates")
         k, m = buf[_K_AT], buf[_K_AT + 1]
         if k > MAX_ROWS:
             raise DatagramError("malformed", f"{k} arm-constraint rows, at most {MAX_ROWS}")
@@ -383,12 +398,14 @@ class Datagram:
             return cls(name.decode("ascii"), seq, cycle, f[0], f[2:8],
                        IDENTITY6 if identity else H, f[1], f[8:14] if f[8:14].any() else None,
                        bool(flags & _FLAG_COOPERATING), arm,
-                       f[50:56] if flags & _FLAG_WRENCH else None, damp, resp)
+                       f[50:56] if flags & _FLAG_WRENCH else None, damp, resp,
+                       bool(flags & _FLAG_FAULT_STOP))
         except ValueError as exc:  # e.g. NaN in a field
             raise DatagramError("malformed", str(exc)) from None
 
     def __repr__(self) -> str:
         return (f"Datagram(sender={self.sender!r}, seq={self.seq}, cycle={self.cycle}, "
                 f"send_time={self.send_time:.3f}, cooperating={self.cooperating}, "
+                f"fault_stop={self.fault_stop}, "
                 f"identity={self.motion_space_is_identity}, "
                 f"arm_rows={0 if self.arm_constraint is None else len(self.arm_constraint[1])})")
