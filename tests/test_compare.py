@@ -174,10 +174,12 @@ def test_real_path_residual_zero_equals_tpik_and_tuned_mu0_runs(tmp_path):
 def test_default_obstacle_band_passes_where_the_fixed_band_collides(tmp_path):
     """Held-out hard scene 91 with three robots (sluggish noisy bases, tau 0.15 s, a lossy
     delayed link): with the paper's fixed obstacle band (``stop_time`` 0) a base reaches the
-    cylinder (the one collision in these 50 scenes, by 0.4 mm; three before the base
+    cylinder (the one collision in these 50 scenes, by 0.5 mm; three before the base
     prediction, docs/results/obstacle_safety.md); the default band, which grows with the base's
-    approach speed, keeps 4.7 cm and reaches the goal. Asserted with margins on both sides of
-    the measured clearances, not on the contact itself."""
+    approach speed, keeps clear and reaches the goal. Since the wrist pitch's 0.4 rad
+    joint-limit band it keeps only 3.1 mm here (4.1 cm with the previous 0.25 rad band: the
+    scene is a near miss either way, docs/results/continuity.md), so the margins below are
+    tight but on both sides of the measured clearances, not on the contact itself."""
     from pathlib import Path
 
     fixed = f"tpik@{Path(__file__).parents[1] / 'docs/results/configs/stop_time_0.json'}"
@@ -186,8 +188,8 @@ def test_default_obstacle_band_passes_where_the_fixed_band_collides(tmp_path):
     eps = json.loads((tmp_path / "episodes.json").read_text())
     default, paper = eps["tpik"][0], eps[fixed][0]
     assert default["seed"] == paper["seed"] == 91
-    assert paper["min_clearance"] < 0.005  # measured -0.0004 m: contact
-    assert default["success"] and not default["collision"] and default["min_clearance"] > 0.03
+    assert paper["collision"] and paper["min_clearance"] < 0.001  # measured -0.0005 m
+    assert default["success"] and not default["collision"] and default["min_clearance"] > 0.002
 
 
 def test_outer_pass_rows_take_the_team_past_a_cylinder_in_the_arm_s_span(tmp_path):
