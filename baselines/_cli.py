@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 __all__ = ["EXTRAS", "ArgumentParser", "UserError", "check_outputs", "check_ranges",
-           "error_line", "output_path", "output_problem", "positive"]
+           "error_line", "json_object", "output_path", "output_problem", "positive"]
 
 #: import name of an optional dependency -> the extra of ``pyproject.toml`` that installs it
 EXTRAS = {"torch": "rl", "stable_baselines3": "rl", "tensorboard": "rl", "optuna": "tune",
@@ -52,6 +52,20 @@ class ArgumentParser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def json_object(text: str) -> dict:
+    """``type=`` of an option that takes a JSON object (``--env-kwargs``): anything else is a
+    usage error naming the option, not a traceback where the value is first used."""
+    import json
+
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"not valid JSON: {exc}") from exc
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"must be a JSON object, got {text!r}")
+    return value
 
 
 def error_line(prog: str, exc: BaseException) -> str | None:

@@ -57,6 +57,35 @@ def _run(capsys, argv):
     (["stress", "--config", "/no/such.json", "--quick"], "no such file"),
     (["tune", "--trials", "0"], "--trials must be >= 1"),
     (["launch", "--n-agents", "1"], "--n-agents must be >= 2"),
+    # --env-kwargs of compare: not an object, an unknown keyword (was: a traceback after the
+    # first policy's episodes), a keyword a flag sets (was: silently overridden by the flag)
+    (["compare", "--env-kwargs", "[1]", "--episodes", "1"], "must be a JSON object"),
+    (["compare", "--policies", "tpik,equal", "--episodes", "1", "--max-cycles", "2",
+      "--no-plots", "--env-kwargs", '{"bogus": 1}'], "unexpected keyword argument 'bogus'"),
+    (["compare", "--policies", "tpik,equal", "--episodes", "1", "--max-cycles", "2",
+      "--no-plots", "--env-kwargs", '{"n_agents": 3}'], "'n_agents' is set by --n-agents"),
+    # tune: every trial failing with a traceback, Optuna's or SQLAlchemy's tracebacks, "the
+    # study has no finished trial yet" for a timeout that starts none
+    (["tune", "--trials", "1", "--n-agents", "2", "9"], "--n-agents values must be in 2..8"),
+    (["tune", "--trials", "1", "--timeout", "0"], "--timeout must be > 0, got 0"),
+    (["tune", "--trials", "1", "--storage", "bogus://x"], "unknown database dialect"),
+    (["tune", "--trials", "1", "--storage", "nota:url"], "is not a database URL"),
+    (["tune", "--trials", "1", "--storage", "sqlite:///:memory:"], "in-memory database"),
+    # policies: a typo in a later policy was said after the first one's episodes had run
+    (["policies", "--policies", "tpik,nope", "--episodes", "1"], "unknown policy 'nope'"),
+    (["policies", "--policies", ",", "--episodes", "1"], "--policies: no policy in ','"),
+    (["policies", "--n-agents", "9"], "n_agents must be an int in 1..8, got 9"),
+    # train: the whole usage block for a bad --env-kwargs; values SB3 takes silently
+    (["train", "--env-kwargs", "[1]", "--dry-run"], "must be a JSON object"),
+    (["train", "--gamma", "2", "--dry-run"], "gamma: must be in (0, 1], got 2.0"),
+    (["train", "--tau", "0", "--dry-run"], "tau: must be in (0, 1], got 0.0"),
+    (["train", "--learning-rate", "-1", "--dry-run"], "learning_rate: must be finite and > 0"),
+    (["train", "--net-arch", "64", "0", "--dry-run"], "net_arch: layer sizes must be >= 1"),
+    # launch: said by the launcher in one line, not by the simulator process in two
+    (["launch", "--n-agents", "9"], "--n-agents must be <= 8, got 9"),
+    (["launch", "--timeout", "0"], "--timeout must be finite and > 0, got 0"),
+    (["launch", "--startup-timeout", "0"], "--startup-timeout must be finite and > 0"),
+    (["launch", "--kill", "youbot_z@1", "--max-cycles", "2"], "'youbot_z' is not one of"),
 ])
 def test_user_mistakes_get_one_line(capsys, tmp_path, monkeypatch, argv, words):
     monkeypatch.chdir(tmp_path)
@@ -81,6 +110,27 @@ def test_a_missing_extra_is_named(capsys, monkeypatch):
                                  "--max-cycles", "2"])
     assert code == 2 and len(err.strip().splitlines()) == 1
     assert "[rl]" in err or "no model at" in err
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--env", "CartPole-v1"], "has the action space Discrete(2)"),
+    (["--env-kwargs", '{"bogus": 1}'], "env_kwargs: CoopTransportEnv.__init__() got an "
+     "unexpected keyword argument 'bogus'"),
+    (["--eval-freq", "10", "--eval-env-kwargs", '{"bogus": 1}'], "eval_env_kwargs: "),
+    (["--device", "nope"], "device: "),
+])
+def test_train_refuses_what_sb3_or_a_worker_would_end_in_a_traceback(capsys, tmp_path,
+                                                                     monkeypatch, argv, words):
+    """Checked in the parent before the run folder exists (was: SB3's AssertionError, the env's
+    TypeError from gym.make, torch's RuntimeError; each a traceback)."""
+    pytest.importorskip("stable_baselines3")
+    monkeypatch.chdir(tmp_path)
+    code, out, err = _run(capsys, ["train", "--timesteps", "10", "--n-envs", "1",
+                                   "--eval-freq", "0", "--no-progress", *argv])
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith("coop-env train: error: ") and words in lines[0], lines[0]
+    assert list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.parametrize("argv, flag", [

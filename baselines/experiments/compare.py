@@ -47,6 +47,7 @@ from baselines._cli import (
     UserError,
     check_outputs,
     check_ranges,
+    json_object,
     one_line_errors,
     output_path,
 )
@@ -421,7 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_option(p, "controller parameters of every policy: a JSON file (controllers."
                          "cooperation.load_config) or a profile name (tuned, smooth, "
                          "shared_damping)")
-    p.add_argument("--env-kwargs", type=json.loads, default={},
+    p.add_argument("--env-kwargs", type=json_object, default={},
                    help="JSON dict of further CoopTransportEnv keyword arguments")
     p.add_argument("--n-resamples", type=int, default=10_000, help="bootstrap resamples")
     p.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True,
@@ -452,6 +453,11 @@ def _check_specs(specs: Sequence[str], n_agents: int) -> None:
         parse_policy(spec, agents)
 
 
+#: CoopTransportEnv keywords that compare's own flags set (refused in --env-kwargs)
+_FLAGGED_ENV_KWARGS = {"n_agents": "--n-agents", "randomize": "--randomize/--no-randomize",
+                       "max_cycles": "--max-cycles", "scenario": "--scenario"}
+
+
 @one_line_errors("coop-env compare")
 def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
          factory: Callable[..., Any] = _default_factory) -> int:
@@ -476,16 +482,28 @@ def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
     except (ValueError, UserError) as exc:
         print(f"coop-env compare: error: {exc}", file=sys.stderr)
         return 2
+    env_kw = dict(args.env_kwargs)
     try:
         if factory is _default_factory:  # an injected factory knows its own specs
             _check_specs(specs, args.n_agents)
+        # the flags set these: a second value in --env-kwargs would be overridden unsaid
+        flagged = sorted(set(env_kw) & set(_FLAGGED_ENV_KWARGS))
+        if flagged:
+            raise ValueError(f"--env-kwargs: {flagged[0]!r} is set by "
+                             f"{_FLAGGED_ENV_KWARGS[flagged[0]]}")
+        env_kw.update(n_agents=args.n_agents, randomize=args.randomize)
+        env_kw["max_cycles"] = (args.max_cycles if args.max_cycles is not None
+                                else res.DEFAULT_MAX_CYCLES[args.scenario])
+        if args.env_kwargs:  # an unknown or bad keyword: said now, not after the first policy
+            from coop_env.transport_env import CoopTransportEnv
+
+            try:
+                CoopTransportEnv(args.scenario, **env_kw).close()
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"--env-kwargs: {exc}") from None
     except ValueError as exc:
         print(f"coop-env compare: error: {exc}", file=sys.stderr)
         return 2
-    env_kw = dict(args.env_kwargs)
-    env_kw.update(n_agents=args.n_agents, randomize=args.randomize)
-    env_kw["max_cycles"] = (args.max_cycles if args.max_cycles is not None
-                            else res.DEFAULT_MAX_CYCLES[args.scenario])
     imperfections = res.DEFAULT_IMPERFECTIONS if args.imperfect else None
 
     def make_env():

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from baselines._cli import (
     ArgumentParser,
+    UserError,
     check_outputs,
     check_ranges,
     one_line_errors,
@@ -93,6 +94,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "n_agents": (2, None, False)})
     check_outputs(dirs={"--out": args.out})
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    if not policies:
+        raise UserError(f"--policies: no policy in {args.policies!r}")
+    from controllers.cooperation.policies import parse_policy
+    from coop_env.scene import agent_names
+
+    agents = agent_names(args.n_agents)  # ValueError past the largest team
+    for policy in policies:  # a typo in the last one is said before the first one runs
+        if not policy.startswith(("residual:", "mu-learned:")):
+            parse_policy(policy, agents)
     kw = {}
     if args.config is not None:
         kw["config"] = load_controller_config(args.config)

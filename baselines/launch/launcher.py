@@ -263,10 +263,19 @@ def _config_dict(args) -> dict:
 
 
 def _check_args(args) -> None:
+    from coop_env.scene import AGENT_LETTERS
+
     if args.n_agents < 2:
         raise UsageError("--n-agents must be >= 2")
+    if args.n_agents > len(AGENT_LETTERS):  # said here, not by the simulator process
+        raise UsageError(f"--n-agents must be <= {len(AGENT_LETTERS)}, got {args.n_agents}")
     if args.max_cycles is not None and args.max_cycles < 1:
         raise UsageError("--max-cycles must be >= 1")
+    for name in ("timeout", "startup_timeout"):
+        v = getattr(args, name)
+        # --startup-timeout 0 failed as "the simulator ended before 'listening'"
+        if v is not None and not (0.0 < v < float("inf")):
+            raise UsageError(f"--{name.replace('_', '-')} must be finite and > 0, got {v:g}")
     if args.policy.startswith("residual:"):
         raise UsageError("--policy residual:PATH is one model for the whole team (centralized); "
                          "per-agent learned policies plug in with issue 12")
@@ -814,8 +823,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, _term)
     try:
         code, out = launch.run()
-    except UsageError as exc:
-        print(f"{PROG}: {exc}", file=sys.stderr)
+    except UsageError as exc:  # found while starting (a fault's agent, a launch config)
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
         code = EXIT_USAGE
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; stopping every process", file=sys.stderr)
@@ -836,7 +845,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         out["launch"]["run_dir"] = None if temp and not args.keep_run_dir else str(run_dir)
         _write_outputs(args, out, run_dir)
         _print_summary(out)
-    print(_final_line(code, out), file=sys.stderr)
+    if code != EXIT_USAGE:  # a usage error is its one line above
+        print(_final_line(code, out), file=sys.stderr)
     if temp and not args.keep_run_dir and code in (EXIT_OK, EXIT_AGENT_LOST, EXIT_SIM_LOST,
                                                     EXIT_USAGE):
         shutil.rmtree(run_dir, ignore_errors=True)

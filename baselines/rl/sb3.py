@@ -235,6 +235,31 @@ def ensure_registered(env_id: str) -> None:
         raise ValueError(f"env: unknown Gymnasium id {env_id!r} ({exc})") from exc
 
 
+def check_env(env_id: str, env_kwargs: dict[str, Any] | None = None, *,
+              what: str = "env_kwargs") -> None:
+    """ValueError naming ``what`` when ``env_id`` cannot be built with ``env_kwargs`` (an
+    unknown or bad keyword), or naming ``env`` when its action space is not the Box that
+    SAC and PPO here need. One env is built here, in the parent: in a SubprocVecEnv worker the
+    same mistake ends as a traceback or a broken pipe, after torch has started."""
+    kwargs = dict(env_kwargs or {})
+    try:
+        if pettingzoo_parallel_id(env_id):
+            import pettingzoo
+
+            env = pettingzoo.make("parallel", env_id, **kwargs)
+            space = env.action_space(env.possible_agents[0])
+        else:
+            ensure_registered(env_id)
+            env = gym.make(_import_registering_module(env_id), **kwargs)
+            space = env.action_space
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{what}: {exc}") from None
+    env.close()
+    if not isinstance(space, gym.spaces.Box):
+        raise ValueError(f"env: {env_id!r} has the action space {space}; SAC and PPO here "
+                         "need a Box")
+
+
 def pettingzoo_parallel_id(env_id: str) -> bool:
     """True when ``env_id`` names a PettingZoo parallel env and no Gymnasium env (importing the
     id's namespace module first, which registers ``coop_env/...`` ids)."""

@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
 
-from baselines._cli import check_outputs
+from baselines._cli import ArgumentParser, check_outputs, json_object
 
 
 @dataclass
@@ -185,23 +185,15 @@ PRESETS: dict[str, dict[str, Any]] = {
 # argument parsing from the dataclass
 
 
-def _json_dict(text: str) -> dict:
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise argparse.ArgumentTypeError(f"not valid JSON: {exc}") from exc
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError("must be a JSON object")
-    return value
-
-
 ENGINES = ("sb3", "rllib")
 
 
 def dataclass_parser(cls: type, prog: str, description: str) -> argparse.ArgumentParser:
     """An argparse parser with one ``--kebab-case`` option per field of the dataclass ``cls``
     (help and choices from the field metadata; bool: ``--x/--no-x``; dict: JSON; list: ints)."""
-    parser = argparse.ArgumentParser(
+    # baselines._cli's parser: a bad value is one line naming the option, as in every other
+    # coop-env command, not the whole usage block
+    parser = ArgumentParser(
         prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
     hints = get_type_hints(cls)
@@ -217,7 +209,7 @@ def dataclass_parser(cls: type, prog: str, description: str) -> argparse.Argumen
         if tp is bool:
             kw["action"] = argparse.BooleanOptionalAction
         elif tp is dict:
-            kw["type"] = _json_dict
+            kw["type"] = json_object
         elif origin is list:
             kw.update(type=int, nargs="+")
         elif origin is not None and type(None) in get_args(tp):  # X | None
@@ -245,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _split_engine(argv: list[str]) -> tuple[str, list[str]]:
     """``--engine X`` / ``--engine=X`` out of ``argv`` (the engines parse different options)."""
-    pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    pre = ArgumentParser(prog="coop-env train", add_help=False, allow_abbrev=False)
     pre.add_argument("--engine", choices=ENGINES, default="sb3")
     known, _ = pre.parse_known_args(argv)
     rest, skip = [], False
@@ -264,7 +256,7 @@ def _split_engine(argv: list[str]) -> tuple[str, list[str]]:
 
 def parse_command(argv: list[str]) -> tuple[TrainArgs, str | None, bool]:
     """``(args, preset, dry_run)``: the preset's values, then the options of ``argv``."""
-    pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    pre = ArgumentParser(prog="coop-env train", add_help=False, allow_abbrev=False)
     pre.add_argument("--preset", choices=sorted(PRESETS), default=None)
     preset = pre.parse_known_args(argv)[0].preset
     parser = build_parser()
@@ -304,6 +296,15 @@ def validate(args: TrainArgs) -> None:
         raise ValueError(f"gradient_steps: must be >= 1 or -1, got {args.gradient_steps}")
     if not args.initial_std > 0:
         raise ValueError(f"initial_std: must be > 0, got {args.initial_std}")
+    # SB3 takes these as they come: a negative learning rate or gamma > 1 trains, silently,
+    # towards nothing useful; a zero-width layer fails deep inside torch
+    if not (math.isfinite(args.learning_rate) and args.learning_rate > 0):
+        raise ValueError(f"learning_rate: must be finite and > 0, got {args.learning_rate}")
+    for name in ("gamma", "tau"):
+        if not 0 < getattr(args, name) <= 1:
+            raise ValueError(f"{name}: must be in (0, 1], got {getattr(args, name)}")
+    if any(width < 1 for width in args.net_arch):
+        raise ValueError(f"net_arch: layer sizes must be >= 1, got {args.net_arch}")
     if args.algo == "ppo" and (args.burn_in or args.prefill_steps):
         raise ValueError("burn_in/prefill_steps: SAC only (PPO has no replay buffer)")
     if args.beta is not None and not math.isfinite(args.beta):
@@ -375,18 +376,24 @@ def train(args: TrainArgs, *, preset: str | None = None, dry_run: bool = False
     )
     from stable_baselines3.common.utils import set_random_seed
 
-    from baselines.rl.sb3 import ALGORITHMS, TimedVecEnv, TqdmCallback, make_vec_env
+    from baselines.rl.sb3 import ALGORITHMS, TimedVecEnv, TqdmCallback, check_env, make_vec_env
 
-    th.set_num_threads(args.torch_threads)
-    set_random_seed(args.seed)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-
+    try:
+        th.device(args.device)
+    except RuntimeError as exc:  # torch's message lists the device types
+        raise ValueError(f"device: {exc}") from None
     env_kwargs = dict(args.env_kwargs)
     if args.beta is not None:
         env_kwargs["beta"] = args.beta
     eval_kwargs = {**env_kwargs, **args.eval_env_kwargs}
     eval_seed = args.seed + 1_000_003 if args.eval_seed is None else args.eval_seed
+    check_env(args.env, env_kwargs)  # before the run folder: a typo leaves nothing behind
+    if args.eval_freq > 0 and eval_kwargs != env_kwargs:
+        check_env(args.env, eval_kwargs, what="eval_env_kwargs")
+    th.set_num_threads(args.torch_threads)
+    set_random_seed(args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
 
     venv = TimedVecEnv(make_vec_env(args.env, args.n_envs, seed=args.seed,
                                     env_kwargs=env_kwargs))

@@ -281,6 +281,27 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _storage_problem(url: str) -> str | None:
+    """Why SQLAlchemy (Optuna's RDB storage) cannot use ``url``, or None; its own errors
+    would otherwise end the command with a traceback from inside Optuna."""
+    import sqlalchemy
+    import sqlalchemy.exc
+
+    try:
+        parsed = sqlalchemy.engine.make_url(url)
+        parsed.get_dialect().import_dbapi()
+    except sqlalchemy.exc.NoSuchModuleError:  # (a subclass of ArgumentError)
+        return f"{url!r}: unknown database dialect (e.g. sqlite:///out/tune/study.db)"
+    except sqlalchemy.exc.ArgumentError:
+        return f"{url!r} is not a database URL (e.g. sqlite:///out/tune/study.db)"
+    except ImportError as exc:  # the dialect's driver is not installed
+        return f"{url!r}: the database driver is not installed ({exc})"
+    if parsed.get_backend_name() == "sqlite" and parsed.database in (None, "", ":memory:"):
+        # each connection (the study's creation, every worker) would see an empty database
+        return f"{url!r}: an in-memory database loses the study; use sqlite:///FILE"
+    return None
+
+
 @one_line_errors("coop-env tune")
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -290,8 +311,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         if v < 1:
             print(f"coop-env tune: error: {flag} must be >= 1, got {v}", file=sys.stderr)
             return 2
-    if any(n < 2 for n in args.n_agents):
-        print("coop-env tune: error: --n-agents values must be >= 2", file=sys.stderr)
+    from coop_env.scene import AGENT_LETTERS
+
+    if any(not 2 <= n <= len(AGENT_LETTERS) for n in args.n_agents):
+        # said here: past the upper bound every trial would fail, each with a traceback
+        print(f"coop-env tune: error: --n-agents values must be in 2..{len(AGENT_LETTERS)}, "
+              f"got {args.n_agents}", file=sys.stderr)
+        return 2
+    if args.timeout is not None and not args.timeout > 0:  # no trial would ever start
+        print(f"coop-env tune: error: --timeout must be > 0, got {args.timeout:g}",
+              file=sys.stderr)
         return 2
     check_outputs({"--out": args.out, "--storage": args.storage[len("sqlite:///"):]
                    if args.storage.startswith("sqlite:///") else None})
@@ -299,6 +328,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         import optuna  # noqa: F401
     except ImportError:
         print("coop-env tune: error: needs Optuna: pip install -e \".[tune]\"", file=sys.stderr)
+        return 2
+    storage_problem = _storage_problem(args.storage)
+    if storage_problem is not None:
+        print(f"coop-env tune: error: --storage: {storage_problem}", file=sys.stderr)
         return 2
     if args.storage.startswith("sqlite:///"):
         output_path(args.storage[len("sqlite:///"):], "coop-env tune")
