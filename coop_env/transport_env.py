@@ -101,7 +101,7 @@ class CoopTransportEnv(ParallelEnv):
       ``goal=(x, y, yaw)`` override the defaults.
     - Options that the chosen scene would not use are refused, not ignored: ``goal`` with
       ``teleop``, ``profile`` unless the reference is ``"profile"``, ``position_loop`` unless it
-      is ``"position_loop"``.
+      is ``"position_loop"``, ``obstacle_near`` with ``teleop`` or with ``obstacles``.
     - ``randomize=True`` draws from the reset seed: initial arm poses (joint1 +-0.05 rad,
       joints 2-4 +-0.08 rad around the default), and for ``obstacle`` the goal
       (x in [3.5, 4.5], y in [-0.5, 0.5], yaw in [-0.3, 0.3]) and the obstacle (radius
@@ -318,13 +318,14 @@ class CoopTransportEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self.n = len(self.possible_agents)
         self._agent_index = {a: i for i, a in enumerate(self.possible_agents)}
-        if obstacle_near is None:  # the outermost robot on the right of the way to the goal
+        near = obstacle_near
+        if near is None:  # the outermost robot on the right of the way to the goal
             ys = scn.default_layout(self.n)[0][:, 1]
-            obstacle_near = self.possible_agents[int(np.argmin(np.round(ys, 9)))]
-        if obstacle_near not in self._agent_index:
+            near = self.possible_agents[int(np.argmin(np.round(ys, 9)))]
+        if near not in self._agent_index:
             raise ValueError(f"obstacle_near must be one of {self.possible_agents}, "
-                             f"got {obstacle_near!r}")
-        self.obstacle_near = obstacle_near
+                             f"got {near!r}")
+        self.obstacle_near = near
         self.K = self.scene.max_obstacles
         self._obstacles_arg = scn.check_obstacles(obstacles, self.K)
         self._goal_arg = self._check_goal(goal)
@@ -335,6 +336,11 @@ class CoopTransportEnv(ParallelEnv):
         if scenario == "teleop" and goal is not None:
             raise ValueError("goal: the teleop scenario has no goal (its observation's goal is "
                              "the object's start pose); goal= is for the obstacle scenario")
+        if obstacle_near is not None and (scenario == "teleop" or obstacles is not None):
+            raise ValueError("obstacle_near: " + (
+                "the teleop scenario has no default cylinder to place (obstacle_near is for "
+                "the obstacle scenario)" if scenario == "teleop" else
+                "obstacles= replaces the default cylinder that obstacle_near places"))
         if profile is not None and reference != "profile":
             raise ValueError(f"profile: only the 'profile' reference plays it (the teleop "
                              f"default, or reference='profile'); this env's reference is "

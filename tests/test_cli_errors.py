@@ -57,6 +57,11 @@ def _run(capsys, argv):
     (["stress", "--config", "/no/such.json", "--quick"], "no such file"),
     (["tune", "--trials", "0"], "--trials must be >= 1"),
     (["launch", "--n-agents", "1"], "--n-agents must be >= 2"),
+    # conflicting or unused flags of evaluate: the one given last / the scene ignored them
+    (["evaluate", "--reference-accel", "1", "1", "--no-reference-accel"],
+     "argument --no-reference-accel: not allowed with argument --reference-accel"),
+    (["evaluate", "--scenario", "teleop", "--obstacle-near", "youbot_a", "--max-cycles", "2"],
+     "obstacle_near: the teleop scenario has no default cylinder"),
     # --env-kwargs of compare: not an object, an unknown keyword (was: a traceback after the
     # first policy's episodes), a keyword a flag sets (was: silently overridden by the flag)
     (["compare", "--env-kwargs", "[1]", "--episodes", "1"], "must be a JSON object"),

@@ -253,6 +253,14 @@ def test_options_that_the_scene_would_not_use_are_refused():
         coop_env.parallel_env("obstacle", profile=[(1.0, [0.1, 0, 0, 0, 0, 0])])
     with pytest.raises(ValueError, match="position_loop: only the 'position_loop' reference"):
         coop_env.parallel_env("teleop", position_loop={"gain": 1.0})
+    # obstacle_near places the obstacle scenario's default cylinder: nothing to place in teleop
+    # (coop-env evaluate --scenario teleop --obstacle-near ... ran as if not given) or when
+    # obstacles= replaces it
+    with pytest.raises(ValueError, match="obstacle_near: the teleop scenario has no default"):
+        coop_env.parallel_env("teleop", obstacle_near="youbot_a")
+    with pytest.raises(ValueError, match="obstacle_near: obstacles= replaces"):
+        coop_env.parallel_env("obstacle", obstacle_near="youbot_a", obstacles=[(1, 2, 0.1)])
+    assert coop_env.parallel_env("teleop").obstacle_near == "youbot_b"  # the default is fine
     # where the reference does use them, they are taken
     env = coop_env.parallel_env("obstacle", reference="profile",
                                 profile=[(1.0, [0.1, 0, 0, 0, 0, 0])])

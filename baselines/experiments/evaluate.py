@@ -184,12 +184,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default 0)")
     p.add_argument("--max-cycles", type=int, default=None,
                    help="episode length limit [control cycles] (default: the scenario's)")
-    p.add_argument("--reference-accel", type=float, nargs=2, default=None,
-                   metavar=("A_LIN", "A_ANG"),
-                   help="limit of the reference's acceleration [m/s^2, rad/s^2] (default: the "
-                        "env's, 0.5 1.0)")
-    p.add_argument("--no-reference-accel", action="store_true",
-                   help="the reference's raw steps (the first release's scenarios)")
+    # one or the other: with both, --no-reference-accel won without a word
+    accel = p.add_mutually_exclusive_group()
+    accel.add_argument("--reference-accel", type=float, nargs=2, default=None,
+                       metavar=("A_LIN", "A_ANG"),
+                       help="limit of the reference's acceleration [m/s^2, rad/s^2] (default: "
+                            "the env's, 0.5 1.0)")
+    accel.add_argument("--no-reference-accel", action="store_true",
+                       help="the reference's raw steps (the first release's scenarios)")
     p.add_argument("--ft-sensor", action="store_true",
                    help="wrist force/torque sensors in the observation (the env's ft_sensor)")
     p.add_argument("--ft-noise", type=float, nargs=2, default=None, metavar=("SF", "ST"),
