@@ -69,6 +69,8 @@ def _run(capsys, argv):
       "--no-plots", "--env-kwargs", '{"bogus": 1}'], "unexpected keyword argument 'bogus'"),
     (["compare", "--policies", "tpik,equal", "--episodes", "1", "--max-cycles", "2",
       "--no-plots", "--env-kwargs", '{"n_agents": 3}'], "'n_agents' is set by --n-agents"),
+    (["compare", "--hard", "--channel-loss", "0.5", "--episodes", "1"],
+     "--channel-loss: --hard draws every held-out seed's channel"),
     # tune: every trial failing with a traceback, Optuna's or SQLAlchemy's tracebacks, "the
     # study has no finished trial yet" for a timeout that starts none
     (["tune", "--trials", "1", "--n-agents", "2", "9"], "--n-agents values must be in 2..8"),

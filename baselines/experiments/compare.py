@@ -475,6 +475,9 @@ def main(argv: list[str] | None = None, *, runner: Runner = _default_runner,
             raise ValueError(f"names: need {len(specs)} distinct non-empty names (one per "
                              f"policy), got {names}")
         display = dict(zip(specs, names, strict=True))
+        if args.hard and args.channel_loss:  # each seed's draw would replace it, unsaid
+            raise ValueError("--channel-loss: --hard draws every held-out seed's channel "
+                             "(baselines.tune.scenes.HARD_CHANNEL); give one or the other")
         if args.tune_episodes < 1:
             raise ValueError(f"tune-episodes: must be >= 1, got {args.tune_episodes}")
         seeds = res.heldout_seeds(args.episodes, args.seed)
