@@ -101,7 +101,9 @@ class CoopTransportEnv(ParallelEnv):
       ``goal=(x, y, yaw)`` override the defaults.
     - Options that the chosen scene would not use are refused, not ignored: ``goal`` with
       ``teleop``, ``profile`` unless the reference is ``"profile"``, ``position_loop`` unless it
-      is ``"position_loop"``, ``obstacle_near`` with ``teleop`` or with ``obstacles``.
+      is ``"position_loop"``, ``obstacle_near`` with ``teleop`` or with ``obstacles``;
+      ``max_obstacles=0`` leaves the obstacle scenario's cylinder no observation row, so it
+      needs ``obstacles=[]``.
     - ``randomize=True`` draws from the reset seed: initial arm poses (joint1 +-0.05 rad,
       joints 2-4 +-0.08 rad around the default), and for ``obstacle`` the goal
       (x in [3.5, 4.5], y in [-0.5, 0.5], yaw in [-0.3, 0.3]) and the obstacle (radius
@@ -296,6 +298,8 @@ class CoopTransportEnv(ParallelEnv):
         self.control_hz, self.physics_hz = float(control_hz), float(physics_hz)
         self.n_substeps = substeps
         self.base_noise = float(base_noise)
+        if not isinstance(randomize, bool | np.bool_):  # bool("no") is True: a draw unasked
+            raise ValueError(f"randomize must be a bool, got {randomize!r}")
         self.randomize = bool(randomize)
         self.wrench_limit = np.asarray(wrench_limit, dtype=np.float64)
         self.goal_tolerance = np.asarray(goal_tolerance, dtype=np.float64)
@@ -328,6 +332,11 @@ class CoopTransportEnv(ParallelEnv):
         self.obstacle_near = near
         self.K = self.scene.max_obstacles
         self._obstacles_arg = scn.check_obstacles(obstacles, self.K)
+        if scenario == "obstacle" and obstacles is None and self.K == 0:
+            # the default cylinder has no observation row: it was dropped from the scene too,
+            # and the obstacle scenario ran without its obstacle
+            raise ValueError("max_obstacles=0: the obstacle scenario's cylinder needs one "
+                             "observation row; pass obstacles=[] for a scene without it")
         self._goal_arg = self._check_goal(goal)
 
         if reference == "auto":

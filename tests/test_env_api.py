@@ -226,6 +226,17 @@ def test_bad_constructor_arguments():
         coop_env.parallel_env("obstacle", physics_hz=450, control_hz=100)
     with pytest.raises(ValueError, match="max_obstacles"):
         coop_env.parallel_env("obstacle", obstacles=[(1, 1, 0.1)] * 5)
+    # the obstacle scenario without a row for its cylinder used to drop the cylinder unsaid
+    with pytest.raises(ValueError, match="max_obstacles=0: the obstacle scenario's cylinder"):
+        coop_env.parallel_env("obstacle", max_obstacles=0)
+    env = coop_env.parallel_env("obstacle", max_obstacles=0, obstacles=[])  # asked for: fine
+    env.reset(seed=0)
+    assert env.obstacles.shape == (0, 3)
+    # bool("no") is True: a string (a JSON "false" in --env-kwargs) drew randomized scenes
+    for bad in ("no", "false", 1, None):
+        with pytest.raises(ValueError, match="randomize must be a bool"):
+            coop_env.parallel_env("obstacle", randomize=bad)
+    assert coop_env.parallel_env("obstacle", randomize=np.bool_(True)).randomize is True
     with pytest.raises(ValueError, match="goal"):
         coop_env.parallel_env("obstacle", goal=(1.0, np.nan, 0.0))
     with pytest.raises(ValueError, match="keyboard"):
