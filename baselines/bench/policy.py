@@ -92,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     add_config_option(parser, CONFIG_HELP)
     args = parser.parse_args(argv)
     check_ranges(args, {"n_agents": (2, None, False), "cycles": (1, None, False),
-                        "warmup": (0, None, False), "repeats": (1, None, False)})
+                        "warmup": (0, None, False), "repeats": (1, None, False),
+                        "seed": (0, None, False)})  # a negative one: Gymnasium's traceback
     if args.n_agents < 2:
         parser.error("--n-agents must be >= 2")
     if args.cycles < 1 or args.repeats < 1 or args.warmup < 0:

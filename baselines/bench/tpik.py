@@ -136,7 +136,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup", type=int, default=200, help="untimed calls before timing")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random hierarchy")
     args = parser.parse_args(argv)
-    check_ranges(args, {"reps": (1, None, False), "warmup": (0, None, False)})
+    # a negative seed: numpy's "expected non-negative integer", which names no flag
+    check_ranges(args, {"reps": (1, None, False), "warmup": (0, None, False),
+                        "seed": (0, None, False)})
     if args.reps < 1 or args.warmup < 0:
         parser.error("--reps must be >= 1 and --warmup >= 0")
 

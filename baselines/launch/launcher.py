@@ -271,6 +271,8 @@ def _check_args(args) -> None:
         raise UsageError(f"--n-agents must be <= {len(AGENT_LETTERS)}, got {args.n_agents}")
     if args.max_cycles is not None and args.max_cycles < 1:
         raise UsageError("--max-cycles must be >= 1")
+    if args.seed < 0:  # the simulator process would end on Gymnasium's error
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
     for name in ("timeout", "startup_timeout"):
         v = getattr(args, name)
         # --startup-timeout 0 failed as "the simulator ended before 'listening'"

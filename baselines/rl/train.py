@@ -292,6 +292,11 @@ def validate(args: TrainArgs) -> None:
     for name in ("eval_freq", "checkpoint_freq", "burn_in", "prefill_steps", "learning_starts"):
         if getattr(args, name) < 0:
             raise ValueError(f"{name}: must be >= 0, got {getattr(args, name)}")
+    # SB3 seeds numpy's legacy generator: 0 .. 2**32 - 1 (its own message names no option)
+    for name in ("seed", "eval_seed"):
+        v = getattr(args, name)
+        if v is not None and not 0 <= v < 2**32:
+            raise ValueError(f"{name}: must be in 0 .. 2**32 - 1, got {v}")
     if args.gradient_steps < 1 and args.gradient_steps != -1:
         raise ValueError(f"gradient_steps: must be >= 1 or -1, got {args.gradient_steps}")
     if not args.initial_std > 0:

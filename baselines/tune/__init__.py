@@ -318,6 +318,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"coop-env tune: error: --n-agents values must be in 2..{len(AGENT_LETTERS)}, "
               f"got {args.n_agents}", file=sys.stderr)
         return 2
+    for flag, v in (("--seed", args.seed), ("--sampler-seed", args.sampler_seed)):
+        if v < 0:  # said by the flag's name, not by numpy's or the scene list's message
+            print(f"coop-env tune: error: {flag} must be >= 0, got {v}", file=sys.stderr)
+            return 2
     if args.timeout is not None and not args.timeout > 0:  # no trial would ever start
         print(f"coop-env tune: error: --timeout must be > 0, got {args.timeout:g}",
               file=sys.stderr)
