@@ -43,6 +43,16 @@ def test_round_trip_through_a_file(tmp_path):
     ({"squeeze": [1]}, "config: squeeze: must be a number"),
     ({"vehicle_period": "x"}, "config: vehicle_period: must be a number"),
     ({"vehicle_period": 1.5}, "vehicle_period: a positive integer"),
+    # a JSON true or "0.2" where a number goes, a "no" or 1 where a switch goes: float() and
+    # bool() took them (bool("no") is True: "shared_damping": "no" switched it on)
+    ({"mu0": True}, "config: mu0: must be a number, got True"),
+    ({"timeout": "0.2"}, "config: timeout: must be a number, got '0.2'"),
+    ({"vehicle_period": True}, "config: vehicle_period: must be a number, got True"),
+    ({"shared_damping": "no"}, "config: shared_damping: must be true or false, got 'no'"),
+    ({"arm_agreement": 1}, "config: arm_agreement: must be true or false, got 1"),
+    ({"base_prediction": "false"}, "base_prediction: must be true or false"),
+    ({"am": {"damping_level": "no"}}, "am: damping_level: must be true or false"),
+    ({"fault_detection": {"enabled": 0}}, "fault_detection.enabled: must be true or false"),
 ])
 def test_errors_name_the_key(data, match):
     with pytest.raises(ValueError, match=match):

@@ -20,7 +20,7 @@ from typing import Any
 
 from controllers.cooperation.force import ForceRegulation
 from controllers.cooperation.monitor import FaultDetection
-from controllers.tpik import SolverSettings, check_number
+from controllers.tpik import SolverSettings, check_bool, check_number
 
 __all__ = ["DEFAULT_CONFIG", "FUSIONS", "ControllerConfig", "load_config"]
 
@@ -124,13 +124,13 @@ class ControllerConfig:
                 raise ValueError(f"{key}: must be finite{' and >= 0' if key == 'hold_gain' else ''}"
                                  f", got {getattr(self, key)!r}")
             put(self, key, v)
-        put(self, "arm_agreement", bool(self.arm_agreement))
-        put(self, "shared_damping", bool(self.shared_damping))
+        put(self, "arm_agreement", check_bool("arm_agreement", self.arm_agreement))
+        put(self, "shared_damping", check_bool("shared_damping", self.shared_damping))
         lead = check_number("base_lead", self.base_lead)
         if not (math.isfinite(lead) and 0.0 <= lead <= 1.0):
             raise ValueError(f"base_lead: must lie in [0, 1], got {self.base_lead!r}")
         put(self, "base_lead", lead)
-        put(self, "base_prediction", bool(self.base_prediction))
+        put(self, "base_prediction", check_bool("base_prediction", self.base_prediction))
         try:
             lin, ang = (float(x) for x in self.fusion_step_limit)
         except (TypeError, ValueError):

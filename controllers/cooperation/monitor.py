@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from controllers.tpik.task import check_bool
+
 __all__ = ["FaultDetection", "FaultMonitor"]
 
 
@@ -67,7 +69,8 @@ class FaultDetection:
         if int(self.freeze_cycles) != self.freeze_cycles or self.freeze_cycles < 0:
             raise ValueError(f"fault_detection.freeze_cycles: an integer >= 0, got "
                              f"{self.freeze_cycles!r}")
-        object.__setattr__(self, "enabled", bool(self.enabled))
+        object.__setattr__(self, "enabled", check_bool("fault_detection.enabled",
+                                                       self.enabled))
         object.__setattr__(self, "freeze_cycles", int(self.freeze_cycles))
 
     def replace(self, **changes) -> FaultDetection:

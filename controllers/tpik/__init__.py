@@ -35,6 +35,7 @@ from controllers.tpik.solver import BACKENDS, LevelData, SolverSettings, TPIKSol
 from controllers.tpik.task import (
     Task,
     TaskRows,
+    check_bool,
     check_number,
     check_positive,
     check_release_rate,
@@ -55,6 +56,7 @@ __all__ = [
     "TaskRows",
     "VehicleArmCoordination",
     "action_transition",
+    "check_bool",
     "check_number",
     "check_positive",
     "check_release_rate",

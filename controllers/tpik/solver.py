@@ -28,6 +28,7 @@ import numpy as np
 
 from controllers.tpik._kernels.recursion import STATUS, tpik_kernel, workspace_size
 from controllers.tpik.reference import check_regularization, tpik_recursion
+from controllers.tpik.task import check_bool
 
 __all__ = ["BACKENDS", "LevelData", "SolverSettings", "TPIKSolver", "check_levels",
            "solve_tpik"]
@@ -49,6 +50,8 @@ class SolverSettings:
 
     def __post_init__(self) -> None:
         check_regularization(float(self.lam), float(self.theta), float(self.eta))
+        # bool("no") is True: a config file's "no" would keep the damping level
+        check_bool("damping_level", self.damping_level)
 
     def kwargs(self) -> dict:
         """Keyword arguments of :class:`TPIKSolver` and :func:`solve_tpik`."""

@@ -23,8 +23,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-__all__ = ["Task", "TaskRows", "check_positive", "check_release_rate", "saturate",
-           "saturate_compiled"]
+__all__ = ["Task", "TaskRows", "check_bool", "check_number", "check_positive",
+           "check_release_rate", "saturate", "saturate_compiled"]
 
 
 class TaskRows(NamedTuple):
@@ -64,10 +64,21 @@ def saturate(v: np.ndarray, bound: float) -> np.ndarray:
 def check_number(name: str, value) -> float:
     """``float(value)``; ValueError naming ``name`` when it is no number (None, "abc", a
     list). The one conversion every parameter check of the control layer starts with."""
+    # float(True) and float("0.2") would pass: a JSON config's true or "0.2" is a mistake
+    if isinstance(value, bool | np.bool_ | str | bytes):
+        raise ValueError(f"{name}: must be a number, got {value!r}")
     try:
         return float(value)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: must be a number, got {value!r}") from None
+
+
+def check_bool(name: str, value) -> bool:
+    """``value`` as a bool; ValueError naming ``name`` for anything but True/False (numpy's
+    too): ``bool("no")`` is True, so a config's ``"no"`` or ``1`` would switch a feature on."""
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"{name}: must be true or false, got {value!r}")
+    return bool(value)
 
 
 def check_positive(name: str, value: float, allow_inf: bool = False) -> float:
