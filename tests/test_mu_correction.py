@@ -177,6 +177,14 @@ def test_seeded_determinism_and_seed_splits():
     env = muc.MuCorrectionEnv("obstacle", max_cycles=10)
     with pytest.raises(ValueError, match="scenario_seed"):
         env.reset(options={"scenario_seed": 3})  # odd: not a training scene
+    # a bad seed is named (was numpy's "expected non-negative integer", or SeedSequence's
+    # TypeError for 3.0); numpy integers stay taken
+    for bad in (-1, 3.0, "3"):
+        with pytest.raises(ValueError, match=f"seed must be an int >= 0, got {bad!r}"):
+            env.reset(seed=bad)
+    a, _ = env.reset(seed=np.int64(4))
+    b, _ = env.reset(seed=4)
+    np.testing.assert_array_equal(a["youbot_a"], b["youbot_a"])
 
 
 @pytest.mark.parametrize("actions, match", [

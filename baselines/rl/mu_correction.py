@@ -536,6 +536,10 @@ class MuCorrectionEnv(ParallelEnv):
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
+            # numpy's own errors ("expected non-negative integer", SeedSequence's TypeError for
+            # 3.0) name no argument; the Gymnasium envs here refuse these through Gymnasium
+            if not isinstance(seed, int | np.integer) or seed < 0:
+                raise ValueError(f"seed must be an int >= 0, got {seed!r}")
             self._seed_rng = np.random.default_rng(seed)
             self.np_random = np.random.default_rng([seed, _WRAPPER_STREAM])
         s = res._scenario_seed(self._seed_rng, options, self.seed_split, strict=False)
