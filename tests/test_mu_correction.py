@@ -209,7 +209,10 @@ def test_bad_actions_raise_naming_the_agent(actions, match):
     ({"conditions": "easy"}, "conditions"), ({"channel_loss": 0.1}, "hard distribution"),
     ({"reward_weights": {"speed": 1.0}}, "reward_weights"),
     ({"config": "no-such-profile"}, "config: no such file 'no-such-profile'"),
-    ({"max_obstacles": 0}, "max_obstacles >= 1"),
+    # the scripted controllers' own need, on a scene without the cylinder; with it, the env
+    # refuses first (its cylinder would have no observation row)
+    ({"max_obstacles": 0, "obstacles": []}, "max_obstacles >= 1"),
+    ({"max_obstacles": 0}, "max_obstacles=0: the obstacle scenario's cylinder"),
 ])
 def test_bad_arguments_raise(kw, match):
     with pytest.raises(ValueError, match=match):

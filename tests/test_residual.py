@@ -196,7 +196,10 @@ def test_bad_actions_raise(bad, match):
 @pytest.mark.parametrize("kw, match", [
     ({"hold": 0}, "hold"), ({"beta": float("nan")}, "beta"), ({"seed_split": "test"}, "split"),
     ({"reward_weights": {"speed": 1.0}}, "reward_weights"),
-    ({"max_obstacles": 0}, "max_obstacles >= 1"),
+    # the scripted controllers' own need, on a scene without the cylinder; with it, the env
+    # refuses first (its cylinder would have no observation row)
+    ({"max_obstacles": 0, "obstacles": []}, "max_obstacles >= 1"),
+    ({"max_obstacles": 0}, "max_obstacles=0: the obstacle scenario's cylinder"),
 ])
 def test_bad_arguments_raise(kw, match):
     with pytest.raises(ValueError, match=match):
