@@ -14,6 +14,16 @@ from baselines.experiments.metrics import summarize
 from controllers.cooperation import ControllerConfig
 
 
+def test_the_trace_goes_to_the_path_given_even_without_npz(tmp_path):
+    # numpy's savez_compressed appends ".npz" to a name without it: --trace run/trace wrote
+    # run/trace.npz, and the file asked for did not exist
+    tr = tmp_path / "trace"
+    assert ev.main(["--max-cycles", "3", "--trace", str(tr), "--no-progress"]) == 0
+    assert [p.name for p in tmp_path.iterdir()] == ["trace"]
+    with np.load(tr) as data:
+        assert len(data.files) > 0
+
+
 def test_cli_writes_json_and_trace(tmp_path):
     js, tr = tmp_path / "out.json", tmp_path / "trace.npz"
     rc = ev.main(["--scenario", "obstacle", "--policy", "tpik", "--episodes", "2", "--seed", "5",

@@ -284,8 +284,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         output_path(args.json, "coop-env evaluate").write_text(json.dumps(result, indent=2))
     if args.trace and trace is not None:
-        output_path(args.trace, "coop-env evaluate")
-        np.savez_compressed(args.trace, **trace)
+        # through a file object: given a name, numpy appends ".npz" where it is missing, and
+        # --trace run/trace left no file of that name
+        with output_path(args.trace, "coop-env evaluate").open("wb") as f:
+            np.savez_compressed(f, **trace)
     if args.plots and trace is not None:
         try:
             from baselines.experiments.plots import plot_trace
