@@ -192,6 +192,8 @@ def test_seeded_determinism_and_seed_splits():
     ({"youbot_a": [0.0]}, "no action for agent 'youbot_b'"),
     ({"youbot_a": [0.0], "youbot_b": [0.0, 1.0]}, "youbot_b.*shape"),
     ({"youbot_a": "x", "youbot_b": [0.0]}, "youbot_a.*not numeric"),
+    # np.asarray(None, float) is NaN: was "contains NaN or inf" (an AEC step(None), e.g.)
+    ({"youbot_a": [0.0], "youbot_b": None}, "youbot_b': not numeric, got None"),
     ({"youbot_a": [0.0], "youbot_b": [0.0], "youbot_z": [0.0]}, "unknown agents"),
     ([0.0, 0.0], "dict"),
 ])

@@ -574,6 +574,8 @@ class MuCorrectionEnv(ParallelEnv):
             if agent not in actions:
                 raise ValueError(f"actions: no action for agent {agent!r}")
             try:
+                if actions[agent] is None:  # np.asarray(None, float) is NaN: said as such
+                    raise TypeError
                 v = np.asarray(actions[agent], dtype=np.float64).reshape(-1)
             except (TypeError, ValueError):
                 raise ValueError(f"action of agent {agent!r}: not numeric, got "
