@@ -103,6 +103,15 @@ def test_tiny_study_writes_a_loadable_config_and_resumes(tmp_path, capsys):
     assert main(argv[:2] + ["--trials", "1"] + argv[4:]) == 0
     study = optuna.load_study(study_name="kcl", storage=f"sqlite:///{db}")
     assert len(study.trials) == 3
+    # ... but not with another objective: other scenes or another episode length scored the
+    # added trials on other terms than the first ones (it ran, and ranked them together)
+    capsys.readouterr()
+    other = [a if a != "120" else "60" for a in argv]
+    assert main(other[:2] + ["--trials", "1"] + other[4:]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "was run with --max-cycles 120" in err[0], err
+    study = optuna.load_study(study_name="kcl", storage=f"sqlite:///{db}")
+    assert len(study.trials) == 3
 
 
 @pytest.mark.parametrize("argv, flag", [(["--trials", "0"], "--trials"),

@@ -49,7 +49,13 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, check_outputs, one_line_errors, output_path
+from baselines._cli import (
+    ArgumentParser,
+    UserError,
+    check_outputs,
+    one_line_errors,
+    output_path,
+)
 
 __all__ = ["build_parser", "evaluate_config", "main", "objective_value", "run_study"]
 
@@ -187,6 +193,17 @@ def _worker(args, n_trials: int, worker: int, start: int) -> None:
                    timeout=args.timeout)
 
 
+def _objective(args) -> dict:
+    """The options that define a study's objective J (JSON values, as Optuna stores them)."""
+    return {"scenes": int(args.scenes), "seed": int(args.seed),
+            "n_agents": [int(n) for n in args.n_agents], "max_cycles": int(args.max_cycles),
+            "space": str(args.space)}
+
+
+def _flag_value(value) -> str:
+    return " ".join(str(v) for v in value) if isinstance(value, list) else str(value)
+
+
 def run_study(args) -> object:
     """Create or resume the study, enqueue the defaults on a new one, run the workers."""
     import optuna
@@ -195,6 +212,18 @@ def run_study(args) -> object:
 
     study = _make_study(args, create=True)
     start = len(study.trials)
+    # a resumed study's trials were scored on its first run's scenes, episode length and
+    # space: other options would rank trials of two objectives against each other, unsaid
+    objective = _objective(args)
+    stored = study.user_attrs.get("objective")
+    if stored is None and not start:
+        study.set_user_attr("objective", objective)
+    elif stored is not None and stored != objective:
+        changed = [f"--{k.replace('_', '-')} {_flag_value(stored[k])}" for k in sorted(stored)
+                   if stored[k] != objective.get(k)]
+        raise UserError(f"study {args.study_name!r} in {args.storage} was run with "
+                        f"{', '.join(changed)}: its trials' J would not compare with this "
+                        "run's; give those options, or another --study-name")
     if not start:
         study.enqueue_trial({k: v for k, v in default_params(SPACES[args.space]).items()})
     jobs = max(1, int(args.jobs))
