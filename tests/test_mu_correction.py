@@ -177,6 +177,14 @@ def test_seeded_determinism_and_seed_splits():
     env = muc.MuCorrectionEnv("obstacle", max_cycles=10)
     with pytest.raises(ValueError, match="scenario_seed"):
         env.reset(options={"scenario_seed": 3})  # odd: not a training scene
+    # a bad seed is named (was numpy's "expected non-negative integer", or SeedSequence's
+    # TypeError for 3.0); numpy integers stay taken
+    for bad in (-1, 3.0, "3"):
+        with pytest.raises(ValueError, match=f"seed must be an int >= 0, got {bad!r}"):
+            env.reset(seed=bad)
+    a, _ = env.reset(seed=np.int64(4))
+    b, _ = env.reset(seed=4)
+    np.testing.assert_array_equal(a["youbot_a"], b["youbot_a"])
 
 
 @pytest.mark.parametrize("actions, match", [
@@ -184,6 +192,8 @@ def test_seeded_determinism_and_seed_splits():
     ({"youbot_a": [0.0]}, "no action for agent 'youbot_b'"),
     ({"youbot_a": [0.0], "youbot_b": [0.0, 1.0]}, "youbot_b.*shape"),
     ({"youbot_a": "x", "youbot_b": [0.0]}, "youbot_a.*not numeric"),
+    # np.asarray(None, float) is NaN: was "contains NaN or inf" (an AEC step(None), e.g.)
+    ({"youbot_a": [0.0], "youbot_b": None}, "youbot_b': not numeric, got None"),
     ({"youbot_a": [0.0], "youbot_b": [0.0], "youbot_z": [0.0]}, "unknown agents"),
     ([0.0, 0.0], "dict"),
 ])
@@ -201,7 +211,10 @@ def test_bad_actions_raise_naming_the_agent(actions, match):
     ({"conditions": "easy"}, "conditions"), ({"channel_loss": 0.1}, "hard distribution"),
     ({"reward_weights": {"speed": 1.0}}, "reward_weights"),
     ({"config": "no-such-profile"}, "config: no such file 'no-such-profile'"),
-    ({"max_obstacles": 0}, "max_obstacles >= 1"),
+    # the scripted controllers' own need, on a scene without the cylinder; with it, the env
+    # refuses first (its cylinder would have no observation row)
+    ({"max_obstacles": 0, "obstacles": []}, "max_obstacles >= 1"),
+    ({"max_obstacles": 0}, "max_obstacles=0: the obstacle scenario's cylinder"),
 ])
 def test_bad_arguments_raise(kw, match):
     with pytest.raises(ValueError, match=match):

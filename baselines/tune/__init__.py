@@ -49,7 +49,13 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, check_outputs, one_line_errors, output_path
+from baselines._cli import (
+    ArgumentParser,
+    UserError,
+    check_outputs,
+    one_line_errors,
+    output_path,
+)
 
 __all__ = ["build_parser", "evaluate_config", "main", "objective_value", "run_study"]
 
@@ -187,6 +193,17 @@ def _worker(args, n_trials: int, worker: int, start: int) -> None:
                    timeout=args.timeout)
 
 
+def _objective(args) -> dict:
+    """The options that define a study's objective J (JSON values, as Optuna stores them)."""
+    return {"scenes": int(args.scenes), "seed": int(args.seed),
+            "n_agents": [int(n) for n in args.n_agents], "max_cycles": int(args.max_cycles),
+            "space": str(args.space)}
+
+
+def _flag_value(value) -> str:
+    return " ".join(str(v) for v in value) if isinstance(value, list) else str(value)
+
+
 def run_study(args) -> object:
     """Create or resume the study, enqueue the defaults on a new one, run the workers."""
     import optuna
@@ -195,6 +212,18 @@ def run_study(args) -> object:
 
     study = _make_study(args, create=True)
     start = len(study.trials)
+    # a resumed study's trials were scored on its first run's scenes, episode length and
+    # space: other options would rank trials of two objectives against each other, unsaid
+    objective = _objective(args)
+    stored = study.user_attrs.get("objective")
+    if stored is None and not start:
+        study.set_user_attr("objective", objective)
+    elif stored is not None and stored != objective:
+        changed = [f"--{k.replace('_', '-')} {_flag_value(stored[k])}" for k in sorted(stored)
+                   if stored[k] != objective.get(k)]
+        raise UserError(f"study {args.study_name!r} in {args.storage} was run with "
+                        f"{', '.join(changed)}: its trials' J would not compare with this "
+                        "run's; give those options, or another --study-name")
     if not start:
         study.enqueue_trial({k: v for k, v in default_params(SPACES[args.space]).items()})
     jobs = max(1, int(args.jobs))
@@ -281,6 +310,27 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _storage_problem(url: str) -> str | None:
+    """Why SQLAlchemy (Optuna's RDB storage) cannot use ``url``, or None; its own errors
+    would otherwise end the command with a traceback from inside Optuna."""
+    import sqlalchemy
+    import sqlalchemy.exc
+
+    try:
+        parsed = sqlalchemy.engine.make_url(url)
+        parsed.get_dialect().import_dbapi()
+    except sqlalchemy.exc.NoSuchModuleError:  # (a subclass of ArgumentError)
+        return f"{url!r}: unknown database dialect (e.g. sqlite:///out/tune/study.db)"
+    except sqlalchemy.exc.ArgumentError:
+        return f"{url!r} is not a database URL (e.g. sqlite:///out/tune/study.db)"
+    except ImportError as exc:  # the dialect's driver is not installed
+        return f"{url!r}: the database driver is not installed ({exc})"
+    if parsed.get_backend_name() == "sqlite" and parsed.database in (None, "", ":memory:"):
+        # each connection (the study's creation, every worker) would see an empty database
+        return f"{url!r}: an in-memory database loses the study; use sqlite:///FILE"
+    return None
+
+
 @one_line_errors("coop-env tune")
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -290,8 +340,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         if v < 1:
             print(f"coop-env tune: error: {flag} must be >= 1, got {v}", file=sys.stderr)
             return 2
-    if any(n < 2 for n in args.n_agents):
-        print("coop-env tune: error: --n-agents values must be >= 2", file=sys.stderr)
+    from coop_env.scene import AGENT_LETTERS
+
+    if any(not 2 <= n <= len(AGENT_LETTERS) for n in args.n_agents):
+        # said here: past the upper bound every trial would fail, each with a traceback
+        print(f"coop-env tune: error: --n-agents values must be in 2..{len(AGENT_LETTERS)}, "
+              f"got {args.n_agents}", file=sys.stderr)
+        return 2
+    for flag, v in (("--seed", args.seed), ("--sampler-seed", args.sampler_seed)):
+        if v < 0:  # said by the flag's name, not by numpy's or the scene list's message
+            print(f"coop-env tune: error: {flag} must be >= 0, got {v}", file=sys.stderr)
+            return 2
+    if args.timeout is not None and not args.timeout > 0:  # no trial would ever start
+        print(f"coop-env tune: error: --timeout must be > 0, got {args.timeout:g}",
+              file=sys.stderr)
         return 2
     check_outputs({"--out": args.out, "--storage": args.storage[len("sqlite:///"):]
                    if args.storage.startswith("sqlite:///") else None})
@@ -299,6 +361,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         import optuna  # noqa: F401
     except ImportError:
         print("coop-env tune: error: needs Optuna: pip install -e \".[tune]\"", file=sys.stderr)
+        return 2
+    storage_problem = _storage_problem(args.storage)
+    if storage_problem is not None:
+        print(f"coop-env tune: error: --storage: {storage_problem}", file=sys.stderr)
         return 2
     if args.storage.startswith("sqlite:///"):
         output_path(args.storage[len("sqlite:///"):], "coop-env tune")
