@@ -324,10 +324,16 @@ class CooperativeAgent:
             u = self._last_command[_N_ARM:]
             L = self.base_model.update(view.base_vel, u)
             response = (arm[0] @ (J[:, _N_ARM:] @ u), L)
+        c = self.correction
+        if cfg.safety_weight > 0.0:
+            # the agent whose obstacle task is active weighs more in every agent's fusion
+            # (eq. 19's mu_i exp(c_i)); it travels in this datagram, so the agents that fuse
+            # this cycle use the same weights
+            c += cfg.safety_weight * float(self.tpik.activations()[1])
         self._seq += 1
         self._cycle += 1
         dg = Datagram(self.name, self._seq, self._cycle, float(now), rec.xdot_noncoop,
-                      _core.motion_space(J), self.correction, xw, not self.stopped, arm,
+                      _core.motion_space(J), c, xw, not self.stopped, arm,
                       view.wrist_wrench_world(), damping, response, self.fault_stop)
         self._own = (obs, rec, dg)
         self._remember(self.name, dg)

@@ -41,6 +41,13 @@ class ControllerConfig:
             matter (a few cm/s when a safety task takes over), so the agent in trouble
             dominates the fusion.
         timeout: silence [s] after which an agent stops cooperating (section 4): 20 cycles.
+        safety_weight: ``k`` >= 0: each agent adds ``k`` times its own obstacle-avoidance
+            activation to the log-correction of its weight that its datagram carries, so the
+            fusion weighs an agent whose obstacle task is active ``exp(k a)`` times more (eq.
+            19's ``mu_i exp(c_i)``). 0, the default, is the paper's weighting. With three
+            robots the agent at the obstacle otherwise keeps only part of the fused velocity,
+            and the others carry its base on toward the obstacle
+            (``docs/results/obstacle_safety.md``, "The safety weight").
         stop_ramp: the graceful stop [s]: an agent that stops on a time-out or on a peer's
             stop keeps tracking, through its coordinated TPIK (Ac: the safety tasks stay
             active), the cooperative velocity (and arm agreement twist) it tracked last,
@@ -100,6 +107,7 @@ class ControllerConfig:
     mu0: float = 0.01
     timeout: float = 0.2
     stop_ramp: float = 0.0
+    safety_weight: float = 0.0
     arm_agreement: bool = True
     shared_damping: bool = False
     base_lead: float = 0.0
@@ -131,6 +139,10 @@ class ControllerConfig:
         if not (math.isfinite(ramp) and ramp >= 0.0):
             raise ValueError(f"stop_ramp: must be finite and >= 0, got {self.stop_ramp!r}")
         put(self, "stop_ramp", ramp)
+        k = check_number("safety_weight", self.safety_weight)
+        if not (math.isfinite(k) and k >= 0.0):
+            raise ValueError(f"safety_weight: must be finite and >= 0, got {self.safety_weight!r}")
+        put(self, "safety_weight", k)
         for key in ("squeeze", "hold_gain"):
             v = check_number(key, getattr(self, key))
             if not math.isfinite(v) or (key == "hold_gain" and v < 0.0):
