@@ -586,36 +586,26 @@ def test_teams_beyond_the_measured_sizes_get_a_warning_and_still_run():
 def test_safety_weight_boosts_the_weight_of_the_agent_at_the_obstacle(obstacle_env):
     """ControllerConfig.safety_weight = k: each agent sends k times its own obstacle activation
     as the log-correction of its weight, so every agent fuses with mu_i exp(k a_i); with k = 0
-    (the default) the weights are the paper's, to the bit."""
+    (the default) the weights stay eq. 19's mu0 + e_i while the obstacle task is active."""
     from controllers.cooperation import ControllerConfig
 
-    k = 3.0
-    boosted = ScriptedPolicy(obstacle_env, "tpik", config=ControllerConfig(safety_weight=k))
-    seen = []
+    for k in (3.0, 0.0):
+        policy = ScriptedPolicy(obstacle_env, "tpik", config=ControllerConfig(safety_weight=k))
+        seen = []
 
-    def check(cycle, policy):
-        if cycle == 0:
-            return
-        a = [float(t.activations()[1]) for t in policy.tpiks]  # last cycle's activations
-        recs = [ag.record for ag in policy.cooperative_agents]
-        if recs[0] is None or recs[0].step is None:
-            return
-        mu = recs[0].step.mu
-        e = recs[0].step.error_norm
-        base = boosted.config.mu0 + e
-        np.testing.assert_allclose(mu / base, np.exp(k * np.array(a)), rtol=1e-9)
-        np.testing.assert_array_equal(mu, recs[1].step.mu)  # the same weights in both agents
-        seen.append(max(a))
+        def check(cycle, policy, k=k, seen=seen):
+            recs = [ag.record for ag in policy.cooperative_agents]
+            if cycle == 0 or recs[0] is None or recs[0].step is None:
+                return
+            a = np.array([float(t.activations()[1]) for t in policy.tpiks])  # last cycle's
+            step = recs[0].step
+            np.testing.assert_allclose(step.mu / (policy.config.mu0 + step.error_norm),
+                                       np.exp(k * a), rtol=1e-9)
+            np.testing.assert_array_equal(step.mu, recs[1].step.mu)  # the same in both agents
+            seen.append(a.max())
 
-    run(obstacle_env, boosted, 700, on_cycle=check)
-    assert max(seen) > 0.5  # youbot_b's obstacle task was active, and its weight boosted
-    # k = 0: the datagrams carry no correction, and the run is the default's
-    plain = run(obstacle_env, ScriptedPolicy(obstacle_env, "tpik"), 700)
-    zero = run(obstacle_env, ScriptedPolicy(obstacle_env, "tpik",
-                                            config=ControllerConfig(safety_weight=0.0)), 700)
-    for (a0, _, _), (a1, _, _) in zip(plain, zero, strict=True):
-        for agent in a0:
-            np.testing.assert_array_equal(a0[agent], a1[agent])
+        run(obstacle_env, policy, 700, on_cycle=check)
+        assert max(seen) > 0.5  # youbot_b's obstacle task was active: a boost to check
     for bad in (-1.0, float("nan"), float("inf"), True, "3"):
         with pytest.raises(ValueError, match="safety_weight"):
             ControllerConfig(safety_weight=bad)

@@ -86,15 +86,23 @@ SMALL: tuple[Param, ...] = (FULL[0], FULL[1], FULL[2])
 SPACES: dict[str, tuple[Param, ...]] = {"full": FULL, "small": SMALL}
 
 
+def _tasks(base: ControllerConfig) -> Mapping[str, Any]:
+    """A cooperating agent's tasks under ``base``: its parameters with the tasks' own defaults
+    (:data:`controllers.youbot.actions.COOPERATIVE_TASK_DEFAULTS` included)."""
+    from controllers.youbot.actions import make_cooperative_hierarchy
+
+    return make_cooperative_hierarchy(1, base.task_params).tasks
+
+
 def default_params(space: Sequence[Param], base: ControllerConfig = DEFAULT_CONFIG) -> dict:
     """The values ``base`` gives the parameters of ``space`` (the defaults' trial), as a
     cooperating agent's tasks have them
     (:data:`controllers.youbot.actions.COOPERATIVE_TASK_DEFAULTS` and the tasks' own defaults
     included)."""
-    from controllers.youbot.actions import level_regularization, make_cooperative_hierarchy
+    from controllers.youbot.actions import level_regularization
 
     d = base.to_dict()
-    tasks = make_cooperative_hierarchy(1, base.task_params).tasks
+    tasks = _tasks(base)
     regularization = level_regularization(base.level_regularization)
     out = {}
     for p in space:
@@ -135,10 +143,7 @@ def config_from_params(params: Mapping[str, Any], space: Sequence[Param],
         if p.joints is not None:  # set those entries of the vector the base config gives
             current = node.get(keys[-1])
             if current is None:  # the task's own default (a cooperating agent's)
-                if tasks is None:
-                    from controllers.youbot.actions import make_cooperative_hierarchy
-
-                    tasks = make_cooperative_hierarchy(1, base.task_params).tasks
+                tasks = _tasks(base) if tasks is None else tasks
                 current = getattr(tasks[keys[1]], keys[2])
             vector = np.broadcast_to(np.asarray(current, dtype=float), (N_ARM,)).tolist()
             for j in p.joints:

@@ -481,11 +481,7 @@ class CooperativeAgent:
         if self.stopped and self._ramp is not None:
             ydot = self._ramp_down(rec.view, now)
             if ydot is not None:
-                rec.command = ydot
-                self.record = rec
-                cmd = self.hold(ydot, rec.view.q)
-                self._last_command = cmd
-                return cmd
+                return self._command(rec, ydot)
         if self.stopped or missing:
             self.record = rec
             self._last_command = np.zeros(8)
@@ -547,9 +543,14 @@ class CooperativeAgent:
         ydot = self._solve_ac(view, ref, ref_arm)
         if self.config.stop_ramp > 0.0:  # what a graceful stop would ramp down
             self._ramp = (ref.copy(), None if ref_arm is None else ref_arm.copy())
+        return self._command(rec, ydot)
+
+    def _command(self, rec: AgentRecord, ydot: np.ndarray) -> np.ndarray:
+        """Record ``ydot`` (the Ac solution) and return it held against the joint limits, as
+        the command of this cycle."""
         rec.command = ydot
         self.record = rec
-        cmd = self.hold(ydot, view.q)
+        cmd = self.hold(ydot, rec.view.q)
         self._last_command = cmd
         return cmd
 

@@ -135,14 +135,11 @@ class ControllerConfig:
         if not timeout > 0.0:  # inf allowed (never time out); NaN rejected
             raise ValueError(f"timeout: must be > 0, got {self.timeout!r}")
         put(self, "timeout", timeout)
-        ramp = check_number("stop_ramp", self.stop_ramp)
-        if not (math.isfinite(ramp) and ramp >= 0.0):
-            raise ValueError(f"stop_ramp: must be finite and >= 0, got {self.stop_ramp!r}")
-        put(self, "stop_ramp", ramp)
-        k = check_number("safety_weight", self.safety_weight)
-        if not (math.isfinite(k) and k >= 0.0):
-            raise ValueError(f"safety_weight: must be finite and >= 0, got {self.safety_weight!r}")
-        put(self, "safety_weight", k)
+        for key in ("stop_ramp", "safety_weight"):  # 0: off (the paper's)
+            v = check_number(key, getattr(self, key))
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{key}: must be finite and >= 0, got {getattr(self, key)!r}")
+            put(self, key, v)
         for key in ("squeeze", "hold_gain"):
             v = check_number(key, getattr(self, key))
             if not math.isfinite(v) or (key == "hold_gain" and v < 0.0):
