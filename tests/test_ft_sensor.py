@@ -12,11 +12,13 @@ from controllers import ControllerConfig, ScriptedPolicy
 from controllers.cooperation.force import ForceRegulation, ForceRegulator, internal_forces
 
 
-def _episode(cycles, ft_sensor=None, gain=None, scenario="obstacle"):
+def _episode(cycles, ft_sensor=None, gain=None, scenario="obstacle", integral_gain=None):
     env = coop_env.parallel_env(scenario, max_cycles=cycles, ft_sensor=ft_sensor)
     obs, _ = env.reset(seed=0)
-    cfg = ControllerConfig() if gain is None else \
-        ControllerConfig(force_regulation=ForceRegulation(gain=gain))
+    reg = {} if gain is None else {"gain": gain}
+    if integral_gain is not None:
+        reg["integral_gain"] = integral_gain
+    cfg = ControllerConfig(force_regulation=ForceRegulation(**reg))
     pol = ScriptedPolicy(env, "tpik", config=cfg, seed=0)
     pol.reset(obs, seed=0)
     acts, forces = [], []
@@ -80,8 +82,16 @@ def test_the_regulation_lowers_the_internal_force_it_measures():
     assert rms[1] < 0.9 * rms[0]
 
 
+def test_the_integral_term_lowers_the_force_of_the_proportional_law():
+    # the paper's obstacle scene with exact sensors: the squeeze that lasts is integrated away
+    _, f_p, *_ = _episode(600, ft_sensor=True, integral_gain=0.0)
+    _, f_pi, *_ = _episode(600, ft_sensor=True)
+    rms = [float(np.sqrt(np.mean(f[100:] ** 2))) for f in (f_p, f_pi)]
+    assert rms[1] < 0.8 * rms[0]
+
+
 def test_regulator_law_deadband_cap_and_rate_limit():
-    s = ForceRegulation(gain=0.01, deadband=1.0, max_speed=0.03, rate=1.0)
+    s = ForceRegulation(gain=0.01, deadband=1.0, max_speed=0.03, rate=1.0, integral_gain=0.0)
     reg = ForceRegulator(s, 0.01)
     W = np.zeros((2, 6))
     W[0, 0], W[1, 0] = 3.0, -3.0  # 3 N of internal force along x on each
@@ -107,7 +117,8 @@ def test_the_gain_shrinks_with_the_fused_cycles_age():
     # scaled by 3 / (4 a + 3); age_scaling=False keeps the fixed gain at every age
     W = np.zeros((2, 6))
     W[0, 0], W[1, 0] = 3.0, -3.0
-    settings = ForceRegulation(gain=0.01, deadband=1.0, max_speed=1.0, rate=1e6)
+    settings = ForceRegulation(gain=0.01, deadband=1.0, max_speed=1.0, rate=1e6,
+                               integral_gain=0.0)
     for age in (0, 1, 6, 15):
         reg = ForceRegulator(settings, 0.01)
         v = reg.update(W, 0, age)[0]
@@ -120,3 +131,71 @@ def test_the_gain_shrinks_with_the_fused_cycles_age():
         ForceRegulation(age_scaling="no")
     cfg = ControllerConfig.from_dict({"force_regulation": {"age_scaling": False}})
     assert cfg.force_regulation.age_scaling is False and cfg.force_regulation.gain == 0.002
+
+
+def _closed_loop(settings, cycles=300, f0=6.0, stiffness=300.0):
+    """A two-agent loop as the welds close it on an ideal channel: the internal force along x
+    is the servos' answer to a constant disagreement (``f0`` N) plus ``stiffness`` N per m/s
+    of the agents' requests of the cycle before (eq. 20 projects the difference)."""
+    reg = [ForceRegulator(settings, 0.01) for _ in range(2)]
+    req = np.zeros((2, 6))
+    out = []
+    for k in range(cycles):
+        f = f0 + stiffness * 0.5 * (req[0, 0] - req[1, 0])
+        W = np.zeros((2, 6))
+        W[0, 0], W[1, 0] = f, -f
+        # each agent's squeeze direction, toward the object's centre between them
+        req = np.array([r.update(W, i, 0, k, np.array([-1.0 if i == 0 else 1.0, 0.0, 0.0]))
+                        for i, r in enumerate(reg)])
+        out.append(f)
+    return np.array(out)
+
+
+def test_the_integral_term_removes_a_lasting_internal_force():
+    # the proportional law leaves f0 / (1 + g k) of a lasting disagreement; the integral
+    # drives it to the deadband, with no overshoot past the opposite side
+    p_only = _closed_loop(ForceRegulation(integral_gain=0.0))
+    pi = _closed_loop(ForceRegulation())  # the default: gain 0.002, integral_gain 0.1
+    assert p_only[-1] == pytest.approx(1.0 + 5.0 / 1.6, rel=0.05)  # 1 N deadband, gk = 0.6
+    assert pi[-1] < 1.05 and pi[-1] > 0.95
+    assert np.all(pi > -1.0)
+
+
+def test_the_integral_grows_once_per_fused_cycle_and_stays_within_the_cap():
+    s = ForceRegulation(gain=1e-12, integral_gain=0.5, deadband=1.0, max_speed=0.03, rate=1e6,
+                        integral_directions="all")
+    reg = ForceRegulator(s, 0.01)
+    W = np.zeros((2, 6))
+    W[0, 0], W[1, 0] = 3.0, -3.0
+    step = 0.5 * 0.01 * 2.0  # gain * dt * the force beyond the deadband
+    assert reg.update(W, 0, 0, (7, 7))[0] == pytest.approx(-step, rel=1e-9)
+    # the same fused cycle again (nothing new arrived over a lossy link): held, not summed
+    assert reg.update(W, 0, 0, (7, 7))[0] == pytest.approx(-step, rel=1e-9)
+    assert reg.update(W, 0, 0, (8, 8))[0] == pytest.approx(-2 * step, rel=1e-9)
+    W[0, 0], W[1, 0] = 0.5, -0.5  # inside the deadband: the integral holds
+    assert reg.update(W, 0, 0, (9, 9))[0] == pytest.approx(-2 * step, rel=1e-9)
+    W[0, 0], W[1, 0] = 500.0, -500.0
+    for k in range(10, 200):
+        v = reg.update(W, 0, 0, (k, k))
+    assert np.linalg.norm(reg.integral) == pytest.approx(0.03, rel=1e-12)  # anti-windup
+    assert np.linalg.norm(v) == pytest.approx(0.03, rel=1e-12)
+    # a peer without a reading: the integral restarts, the request decays at the rate limit
+    slow = ForceRegulator(s.replace(rate=1.0), 0.01)
+    for k in range(100):
+        slow.update(W, 0, 0, k)
+    before = slow.request[0]
+    after = slow.update(None, 0, 0)[0]
+    assert after - before == pytest.approx(0.01, rel=1e-9) and not np.any(slow.integral)
+    assert not ForceRegulation(gain=0.0).enabled  # gain 0: off, the integral term too
+    # along an axis, the integral keeps only the force's component on it (the squeeze)
+    along = ForceRegulator(s.replace(integral_directions="squeeze"), 0.01)
+    W = np.zeros((2, 6))
+    W[0, :2], W[1, :2] = (3.0, 4.0), (-3.0, -4.0)  # 5 N, 4 N of it across the axis
+    along.update(W, 0, 0, 1, np.array([1.0, 0.0, 0.0]))
+    np.testing.assert_allclose(along.integral, [-0.5 * 0.01 * 0.8 * 3.0, 0.0, 0.0], rtol=1e-12)
+    along.update(W, 0, 0, 2, None)  # a grasp over the centre has no squeeze direction: held
+    np.testing.assert_allclose(along.integral, [-0.5 * 0.01 * 0.8 * 3.0, 0.0, 0.0], rtol=1e-12)
+    with pytest.raises(ValueError, match="integral_directions"):
+        ForceRegulation(integral_directions="radial")
+    with pytest.raises(ValueError, match="integral_gain"):
+        ForceRegulation(integral_gain=float("nan"))

@@ -285,6 +285,15 @@ class CooperativeAgent:
             raise ValueError(f"c: must be finite, got {c}")
         self.correction = c
 
+    @staticmethod
+    def _squeeze_axis(view) -> np.ndarray | None:
+        """The horizontal unit vector from this agent's grasp to the object's centre, or None
+        for a grasp over the centre."""
+        d = view.object_pos - view.grasp_point()
+        d[2] = 0.0
+        n = float(np.sqrt(d @ d))
+        return d / n if n > 1e-6 else None
+
     # ------------------------------------------------------------------------- phase 1
     def send(self, obs, now: float) -> Datagram:
         """Lines 1-5: the agent's own TPIK (Am), ``xdot_t,i = J_t,i ydot_i`` (eq. 16), ``H_i``
@@ -493,7 +502,8 @@ class CooperativeAgent:
             W = None if any(dg.wrench is None for dg in team) else \
                 np.array([dg.wrench for dg in team])
             # goes out in the next datagram; the gain knows how old the readings are
-            self.regulator.update(W, self.index, rec.fusion_age)
+            self.regulator.update(W, self.index, rec.fusion_age,
+                                  tuple(dg.cycle for dg in team), self._squeeze_axis(rec.view))
         X = np.empty((n, 6))
         c = np.empty(n)
         for i, dg in enumerate(team):
