@@ -261,3 +261,22 @@ def test_pool_episodes_names_a_missing_run_folder(tmp_path, capsys):
     assert f"{tmp_path / 'episodes.json'} does not exist" in capsys.readouterr().err
     assert pool.main([str(tmp_path / "o"), "tpik", f"a={missing}:tpik"]) == 2
     assert f"a: {missing / 'episodes.json'} does not exist" in capsys.readouterr().err
+
+
+def test_joint_stop_survey_finds_the_arm_driven_into_its_stop():
+    """scripts/joint_stop_survey.py (docs/results/joint_stops.md): three robots, seed 600,
+    youbot_c's wrist pitch reaches its upper mechanical stop at 2.59 s while the coordinated
+    TPIK, with the cooperative velocity above the joint limits, still commands it upward."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "joint_stop_survey", Path(__file__).parents[1] / "scripts" / "joint_stop_survey.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    r = mod.survey(600, 3, None, 0.003, max_cycles=270)
+    assert list(r["joint_stops"]) == ["youbot_c:4"]
+    hit = r["joint_stops"]["youbot_c:4"]
+    assert 2.5 < hit["t"] < 2.7 and hit["commanded_rate"] > 0.1  # upward, into the stop
+    with pytest.raises(SystemExit):
+        mod.main(["--n-agents", "5"])
