@@ -307,9 +307,13 @@ class CoopTransportEnv(ParallelEnv):
                 or np.any(self.goal_tolerance <= 0):
             raise ValueError(f"goal_tolerance must be (position_m, yaw_rad), both finite and > 0, "
                              f"got {goal_tolerance!r}")
-        self._f_limit, self._t_limit = (float(v) for v in np.ravel(wrench_limit)[:2])
-        if self.wrench_limit.shape != (2,) or np.any(self.wrench_limit <= 0):
-            raise ValueError(f"wrench_limit must be (force_N, torque_Nm) > 0, got {wrench_limit}")
+        # finite: NaN never compares as an overload and made every reward NaN (its force term
+        # divides by the limit); inf zeroed that term unsaid (pass a large limit instead)
+        if self.wrench_limit.shape != (2,) or not np.all(np.isfinite(self.wrench_limit)) \
+                or np.any(self.wrench_limit <= 0):
+            raise ValueError(f"wrench_limit must be (force_N, torque_Nm), both finite and > 0, "
+                             f"got {wrench_limit!r}")
+        self._f_limit, self._t_limit = (float(v) for v in self.wrench_limit)
 
         self.params = rb.RobotParams(arm_kv=arm_kv, base_time_constant=base_time_constant)
         self.scene = scn.build_transport_scene(n_agents, max_obstacles=max_obstacles,

@@ -254,6 +254,10 @@ def test_bad_constructor_arguments():
     for tol in [(-1, 0), (0.05, 0.0), (0.05, np.inf), (0.05,)]:
         with pytest.raises(ValueError, match="goal_tolerance"):
             coop_env.parallel_env("obstacle", goal_tolerance=tol)
+    # a NaN limit was taken: no force overload ever, and every reward NaN
+    for lim in [(np.nan, 30.0), (150.0, np.nan), (np.inf, 30.0), (-1, 30.0), (150.0,)]:
+        with pytest.raises(ValueError, match="wrench_limit must be .*finite and > 0"):
+            coop_env.parallel_env("obstacle", wrench_limit=lim)
 
 
 def test_options_that_the_scene_would_not_use_are_refused():
