@@ -399,8 +399,12 @@ class YouBotReachEnv(gymnasium.Env):
 
     def step(self, action):
         if not self._ever_reset:
-            raise ValueError("step() called before reset()")
-        a = np.asarray(action, dtype=np.float64) if not isinstance(action, np.ndarray) else action
+            raise ValueError("step() called before reset(): call reset() first")
+        try:
+            a = np.asarray(action, dtype=np.float64) if not isinstance(action, np.ndarray) \
+                else action
+        except (TypeError, ValueError):  # numpy's "could not convert string" named no action
+            raise ValueError(f"action must be numeric, got {action!r}") from None
         if a.shape != (8,):
             raise ValueError(f"action must have shape (8,), got {a.shape}")
         self._act[0] = a

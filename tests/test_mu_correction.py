@@ -247,6 +247,15 @@ def test_episode_end_and_step_after_end():
         env.step({a: [0.0] for a in env.possible_agents})
 
 
+def test_step_before_the_first_reset_says_so():
+    # it said "after the episode ended" of an env that had not begun one
+    env = muc.MuCorrectionEnv("obstacle", max_cycles=12)
+    with pytest.raises(ValueError, match=r"before reset\(\)"):
+        env.step({a: [0.0] for a in env.possible_agents})
+    env.reset(seed=0)
+    env.step({a: [0.0] for a in env.agents})  # usable once reset
+
+
 def test_mu_learned_zero_is_tpik_in_evaluate_and_in_a_hard_compare(tmp_path):
     from baselines.experiments import compare
     from baselines.experiments.evaluate import evaluate

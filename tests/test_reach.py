@@ -101,6 +101,10 @@ def test_bad_arguments_and_actions():
         e.step(np.zeros(7))
     with pytest.raises(ValueError, match="NaN"):
         e.step(np.full(8, np.nan))
+    # numpy's "could not convert string to float" named no action
+    with pytest.raises(ValueError, match="action must be numeric, got 'x'"):
+        e.step("x")
+    e.step(np.zeros(8))  # still usable
     pol = ReachTPIKPolicy(e.obs_index)
     with pytest.raises(ValueError, match="finite"):
         pol(np.full(27, np.nan))

@@ -193,6 +193,15 @@ def test_bad_actions_raise(bad, match):
         env.step(bad)
 
 
+def test_step_before_the_first_reset_says_so():
+    # it said "after the episode ended" of an env that had not begun one
+    env = res.MuResidualEnv("obstacle", max_cycles=20)
+    with pytest.raises(ValueError, match=r"before reset\(\)"):
+        env.step(np.zeros(2))
+    env.reset(seed=0)
+    env.step(np.zeros(2))  # usable once reset
+
+
 @pytest.mark.parametrize("kw, match", [
     ({"hold": 0}, "hold"), ({"beta": float("nan")}, "beta"), ({"seed_split": "test"}, "split"),
     ({"reward_weights": {"speed": 1.0}}, "reward_weights"),

@@ -589,6 +589,8 @@ class MuCorrectionEnv(ParallelEnv):
         return a
 
     def step(self, actions):
+        if self.scenario_seed is None:  # "after the episode ended" misled here: none began
+            raise ValueError("step() called before reset(): call reset() first")
         if not self.agents:
             raise ValueError("step() called after the episode ended: call reset()")
         a_prev = self.team.last_action

@@ -706,6 +706,8 @@ class MuResidualEnv(gym.Env):
         return self._features(), self._info(dict.fromkeys(_REWARD_TERMS, 0.0), 0.0, False, 0)
 
     def step(self, action):
+        if self.scenario_seed is None:  # "after the episode ended" misled here: none began
+            raise ValueError("step() called before reset(): call reset() first")
         if self._done:
             raise ValueError("step() called after the episode ended: call reset()")
         a = _check_action(action, self.n)
