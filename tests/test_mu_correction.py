@@ -156,6 +156,20 @@ def test_parallel_api_and_registry():
         par.action_space("youbot_z")
 
 
+def test_pettingzoos_module_checker_finds_the_constructors():
+    """``max_cycles_test(mod)`` calls ``mod.env`` and ``mod.parallel_env`` (the module had no
+    ``env``); it counts learner steps, and ``max_cycles`` control cycles, hence ``hold=1``."""
+    import functools
+    import types
+
+    from pettingzoo.test import max_cycles_test
+
+    assert muc.env is muc.aec_env
+    max_cycles_test(types.SimpleNamespace(
+        env=functools.partial(muc.env, hold=1, conditions="nominal"),
+        parallel_env=functools.partial(muc.parallel_env, hold=1, conditions="nominal")))
+
+
 def test_seeded_determinism_and_seed_splits():
     def rollout(split, seed):
         env = muc.MuCorrectionEnv("obstacle", seed_split=split, max_cycles=40)

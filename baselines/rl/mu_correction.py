@@ -116,6 +116,7 @@ __all__ = [
     "MuCorrectionPolicy",
     "agent_features",
     "aec_env",
+    "env",
     "make_mu_correction_policy",
     "parallel_env",
     "scene_conditions",
@@ -418,7 +419,9 @@ class MuCorrectionEnv(ParallelEnv):
         policy_kwargs: extra keyword arguments of ``ScriptedPolicy``.
         obs_dtype: ``"float32"`` (default) or ``"float64"``.
         **env_kwargs: passed to ``CoopTransportEnv`` (``max_cycles``, default
-            :data:`baselines.rl.residual.DEFAULT_MAX_CYCLES`).
+            :data:`baselines.rl.residual.DEFAULT_MAX_CYCLES`; control cycles, so an episode
+            is at most ``ceil(max_cycles / hold)`` learner steps: PettingZoo's
+            ``max_cycles_test``, which counts steps, holds for ``hold=1``).
     """
 
     metadata = {"name": "mu_correction_v0", "render_modes": ["rgb_array"], "render_fps": 20,
@@ -632,6 +635,11 @@ def aec_env(scenario: str = "obstacle", **kwargs):
     from pettingzoo.utils import parallel_to_aec
 
     return parallel_to_aec(parallel_env(scenario, **kwargs))
+
+
+#: PettingZoo's module-level name of the AEC constructor: its module checkers
+#: (``pettingzoo.test.max_cycles_test(mod)``) call ``mod.env`` and ``mod.parallel_env``.
+env = aec_env
 
 
 # ------------------------------------------------------------------------------------------------
