@@ -11,6 +11,7 @@ import textwrap
 import warnings
 
 import gymnasium
+import pettingzoo
 import pytest
 from conftest import needs_gl
 from gymnasium.utils.env_checker import check_env
@@ -136,6 +137,20 @@ def test_every_env_class_has_class_level_metadata():
 def test_pettingzoo_render_test_passes_headless(no_display, scenario):
     render_test(lambda render_mode=None: coop_env.env(scenario, render_mode=render_mode,
                                                       max_cycles=20, **SMALL))
+
+
+@needs_gl
+def test_pettingzoo_render_test_passes_headless_on_the_learning_env(no_display):
+    """The learning env refused ``render_mode="human"``, which ``render_test`` builds first;
+    it takes the transport env's modes now, ``human`` with the same headless error."""
+    def make(render_mode=None):
+        return pettingzoo.make("aec", "coop_env/MuCorrection-Obstacle-v0", max_cycles=20,
+                               conditions="nominal", render_mode=render_mode, **SMALL)
+
+    render_test(make)
+    assert "human" not in make(render_mode="human").metadata["render_modes"]  # not here
+    with pytest.raises(coop_env.NoDisplayError):
+        make(render_mode="human").reset(seed=0)
 
 
 @needs_gl

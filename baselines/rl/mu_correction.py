@@ -106,7 +106,7 @@ from pettingzoo import ParallelEnv
 from baselines.experiments.episode import load_named_config
 from baselines.rl import residual as res
 from coop_env._display import render_fps
-from coop_env.transport_env import END_REASONS
+from coop_env.transport_env import END_REASONS, CoopTransportEnv
 
 __all__ = [
     "CONDITIONS",
@@ -424,7 +424,10 @@ class MuCorrectionEnv(ParallelEnv):
             ``max_cycles_test``, which counts steps, holds for ``hold=1``).
     """
 
-    metadata = {"name": "mu_correction_v0", "render_modes": ["rgb_array"], "render_fps": 20,
+    # the transport env's modes, which it renders: PettingZoo's render_test builds the env with
+    # render_mode="human" first (it refused that), then plays the instance's modes
+    metadata = {"name": "mu_correction_v0",
+                "render_modes": list(CoopTransportEnv.metadata["render_modes"]), "render_fps": 20,
                 "is_parallelizable": True}
 
     def __init__(
@@ -447,7 +450,7 @@ class MuCorrectionEnv(ParallelEnv):
         obs_dtype: str = "float32",
         **env_kwargs: Any,
     ) -> None:
-        from coop_env.transport_env import CoopTransportEnv, check_obs_dtype
+        from coop_env.transport_env import check_obs_dtype
 
         res._check_split(seed_split)
         if conditions not in CONDITIONS:
@@ -459,7 +462,8 @@ class MuCorrectionEnv(ParallelEnv):
                              "use conditions='imperfect' or 'nominal' for a fixed channel")
         weights = res.check_reward_weights(reward_weights, DEFAULT_REWARD_WEIGHTS)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
+            raise ValueError(f"render_mode: expected None or one of "
+                             f"{self.metadata['render_modes']}, got {render_mode!r}")
         self.obs_dtype = check_obs_dtype(obs_dtype)
         self.scenario = scenario
         self.seed_split = seed_split
@@ -480,6 +484,7 @@ class MuCorrectionEnv(ParallelEnv):
         self.hold, self.beta = self.team.hold, self.team.beta
         # one frame per learner step of `hold` control cycles: videos play in simulated time
         self.metadata = {**type(self).metadata,
+                         "render_modes": list(self.par.metadata["render_modes"]),  # here
                          "render_fps": render_fps(self.par.control_hz, self.hold)}
         self.n = len(self.possible_agents)
         self._reward = res.TeamReward(scenario, weights, self.possible_agents)
