@@ -36,16 +36,17 @@ def parallel_env(scenario: str = "obstacle", **kwargs):
 
 def raw_env(scenario: str = "obstacle", **kwargs):
     """AEC form without PettingZoo's order-enforcing wrapper (for wrapper authors)."""
-    from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+    from coop_env.aec import to_aec
 
-    return parallel_to_aec_wrapper(parallel_env(scenario, **kwargs))
+    return to_aec(parallel_env(scenario, **kwargs), order_enforcing=False)
 
 
 def env(scenario: str = "obstacle", **kwargs):
-    """AEC form through ``pettingzoo.utils.parallel_to_aec`` (order enforcing)."""
-    from pettingzoo.utils import parallel_to_aec
+    """AEC form, as ``pettingzoo.utils.parallel_to_aec`` makes it (order enforcing), each
+    agent's action checked at its own step (:mod:`coop_env.aec`)."""
+    from coop_env.aec import to_aec
 
-    return parallel_to_aec(parallel_env(scenario, **kwargs))
+    return to_aec(parallel_env(scenario, **kwargs))
 
 
 def _register_pettingzoo(pid: str, parallel_entry: str, aec_entry: str, kwargs: dict) -> None:

@@ -145,9 +145,11 @@ class CoopTransportEnv(ParallelEnv):
     its direction kept; float32 and float64 arrays are both accepted
     (the simulation runs in float64 either way). NaN/inf, a wrong shape, a missing or unknown
     agent raise ``ValueError`` naming the agent; the environment state is left untouched and it
-    stays usable. The arm commands go to velocity servos (gain ``arm_kv``, force limited to the
-    joint efforts, gravity compensated arm); the base command is rotated into the world-frame
-    slide joints with the yaw at the start of the cycle and tracked by velocity servos with time
+    stays usable (``check_action(agent, action)`` raises the same for one action, which the AEC
+    form does at each agent's own step). The arm commands go to velocity servos (gain
+    ``arm_kv``, force limited to the joint efforts, gravity compensated arm); the base command
+    is rotated into the world-frame slide joints with the yaw at the start of the cycle and
+    tracked by velocity servos with time
     constant ``base_time_constant`` (longer than one physics step, ``1 / physics_hz``: at or
     below it the servo is no lag at all; refused); ``base_noise`` > 0 adds seeded Gaussian noise
     (std, in the base frame, m/s and rad/s) to the base command each control cycle (a sloppy
@@ -400,6 +402,7 @@ class CoopTransportEnv(ParallelEnv):
         # step-path buffers and index arrays
         h = self.scene
         self._act = np.zeros((self.n, 8))
+        self._act_check = np.zeros(8)  # check_action's scratch row (step's buffer untouched)
         self._ctrl_arm_idx = h.act_arm.ravel()
         self._ctrl_base_idx = h.act_base.ravel()
         self._qpos_arm = h.qpos_arm.ravel()
@@ -570,6 +573,42 @@ class CoopTransportEnv(ParallelEnv):
     # -----------------------------------------------------------------------------------------
     # step
     # -----------------------------------------------------------------------------------------
+    @staticmethod
+    def _read_action(agent: str, a, out: np.ndarray) -> None:
+        """Write one agent's action into ``out`` (8,), raising ValueError naming the agent."""
+        shape = getattr(a, "shape", None)
+        if shape != (8,):
+            try:
+                shape = np.shape(a)
+            except (TypeError, ValueError):
+                shape = None
+            if shape != (8,):
+                # None, a string, a number: say what it is; a sequence: its shape
+                got = f"shape {shape}" if shape not in (None, ()) else type(a).__name__
+                raise ValueError(f"action of agent {agent!r} must be a numeric array of "
+                                 f"shape (8,), got {got}")
+        kind = getattr(getattr(a, "dtype", None), "kind", None)
+        if kind is None:  # a list or tuple: the dtype numpy reads it as
+            kind = np.asarray(a).dtype.kind
+        if kind == "c":  # numpy would drop the imaginary part with a ComplexWarning
+            raise ValueError(f"action of agent {agent!r} must be real, got complex values")
+        try:
+            out[:] = a
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"action of agent {agent!r} is not numeric") from exc
+
+    def check_action(self, agent: str, action) -> None:
+        """Raise the ValueError that :meth:`step` would raise for ``agent``'s ``action``
+        (unknown agent, shape, type, NaN or inf); change nothing. The AEC form
+        (:mod:`coop_env.aec`) calls it at each agent's own step."""
+        i = self._agent_index.get(agent)
+        if i is None:
+            raise ValueError(f"actions for unknown agents {[agent]}")
+        row = self._act_check
+        self._read_action(agent, action, row)
+        if not np.isfinite(row).all():
+            self._raise_nonfinite(i)
+
     def _read_actions(self, actions) -> np.ndarray:
         """Stack the actions into the (N, 8) buffer, raising ValueError naming the agent."""
         if not isinstance(actions, dict):
@@ -580,26 +619,7 @@ class CoopTransportEnv(ParallelEnv):
                 a = actions[agent]
             except KeyError:
                 raise ValueError(f"missing action for agent {agent!r}") from None
-            shape = getattr(a, "shape", None)
-            if shape != (8,):
-                try:
-                    shape = np.shape(a)
-                except (TypeError, ValueError):
-                    shape = None
-                if shape != (8,):
-                    # None, a string, a number: say what it is; a sequence: its shape
-                    got = f"shape {shape}" if shape not in (None, ()) else type(a).__name__
-                    raise ValueError(f"action of agent {agent!r} must be a numeric array of "
-                                     f"shape (8,), got {got}")
-            kind = getattr(getattr(a, "dtype", None), "kind", None)
-            if kind is None:  # a list or tuple: the dtype numpy reads it as
-                kind = np.asarray(a).dtype.kind
-            if kind == "c":  # numpy would drop the imaginary part with a ComplexWarning
-                raise ValueError(f"action of agent {agent!r} must be real, got complex values")
-            try:
-                act[i] = a
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f"action of agent {agent!r} is not numeric") from exc
+            self._read_action(agent, a, act[i])
         if len(actions) != self.n:
             extra = sorted(set(actions) - set(self.possible_agents), key=str)
             raise ValueError(f"actions for unknown agents {extra}")

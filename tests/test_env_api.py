@@ -169,6 +169,43 @@ def test_bad_actions_raise_and_leave_env_usable(bad, match):
     assert all(np.all(np.isfinite(o)) for o in obs.values())
 
 
+@pytest.mark.parametrize("bad, match", [
+    (np.r_[np.nan, np.zeros(7)], "youbot_a.*NaN"), (np.zeros(7), "youbot_a.*shape"),
+    (None, "youbot_a.*got NoneType"), ("01234567", "youbot_a.*got str"),
+    (np.full(8, 0.1 + 1j), "youbot_a.*must be real"),
+])
+def test_a_bad_aec_action_is_refused_at_its_own_step_and_leaves_the_env_usable(bad, match):
+    """PettingZoo's parallel_to_aec stored the first agent's bad action and stepped the
+    parallel env only at the last agent's step: the error came there, naming the first agent,
+    and the stored action made every later step raise it again (only reset helped)."""
+    def play(env, refuse: bool) -> list[np.ndarray]:
+        env.reset(seed=0)
+        out = []
+        for k, agent in enumerate(env.agent_iter(6)):
+            if refuse and k == 2:  # youbot_a, at the second cycle
+                with pytest.raises(ValueError, match=match):
+                    env.step(bad)
+                assert env.agent_selection == agent  # its turn still
+            env.step(np.full(8, 0.1 * k))
+            out.append(env.observe("youbot_a").copy())
+        return out
+
+    for make in (coop_env.env, coop_env.raw_env):
+        np.testing.assert_array_equal(play(make("teleop", max_cycles=10), True),
+                                      play(make("teleop", max_cycles=10), False))
+    # the parallel env's check is step's: the same error, nothing changed
+    env = coop_env.parallel_env("teleop", max_cycles=10)
+    env.reset(seed=0)
+    before = env.state().copy()
+    with pytest.raises(ValueError, match=match):
+        env.check_action("youbot_a", bad)
+    with pytest.raises(ValueError, match=match):
+        env.step({"youbot_a": bad, "youbot_b": np.zeros(8)})
+    np.testing.assert_array_equal(env.state(), before)
+    with pytest.raises(ValueError, match="unknown agents"):
+        env.check_action("youbot_z", np.zeros(8))
+
+
 @pytest.mark.parametrize("kind", ["parallel", "central", "reach"])
 def test_a_refused_nonfinite_action_leaves_the_noise_generator_as_it_was(kind):
     """With base_noise > 0 the noise used to be drawn before the NaN/inf check, so an episode

@@ -261,6 +261,21 @@ def test_episode_end_and_step_after_end():
         env.step({a: [0.0] for a in env.possible_agents})
 
 
+def test_a_bad_aec_action_is_refused_at_its_own_step():
+    """It was refused only at the last agent's step, and stayed stored (coop_env.aec)."""
+    aec = pettingzoo.make("aec", "coop_env/MuCorrection-Obstacle-v0", max_cycles=20,
+                          conditions="nominal")
+    aec.reset(seed=0)
+    for bad, match in ((np.array([np.nan]), "youbot_a': contains NaN"),
+                       (None, "youbot_a': not numeric"), (np.zeros(2), "youbot_a': expected")):
+        with pytest.raises(ValueError, match=match):
+            aec.step(bad)
+        assert aec.agent_selection == "youbot_a"
+    aec.step(np.zeros(1, np.float32))
+    aec.step(np.zeros(1, np.float32))  # the cycle steps the parallel env
+    assert aec.agent_selection == "youbot_a" and aec.infos["youbot_a"]["cycles"] == 5
+
+
 def test_step_before_the_first_reset_says_so():
     # it said "after the episode ended" of an env that had not begun one
     env = muc.MuCorrectionEnv("obstacle", max_cycles=12)

@@ -581,20 +581,31 @@ class MuCorrectionEnv(ParallelEnv):
         for i, agent in enumerate(self.possible_agents):
             if agent not in actions:
                 raise ValueError(f"actions: no action for agent {agent!r}")
-            try:
-                if actions[agent] is None:  # np.asarray(None, float) is NaN: said as such
-                    raise TypeError
-                v = np.asarray(actions[agent], dtype=np.float64).reshape(-1)
-            except (TypeError, ValueError):
-                raise ValueError(f"action of agent {agent!r}: not numeric, got "
-                                 f"{actions[agent]!r}") from None
-            if v.shape != (1,):
-                raise ValueError(f"action of agent {agent!r}: expected shape (1,), got "
-                                 f"{np.shape(actions[agent])}")
-            if not np.isfinite(v[0]):
-                raise ValueError(f"action of agent {agent!r}: contains NaN or inf")
-            a[i] = v[0]
+            a[i] = self._read_action(agent, actions[agent])
         return a
+
+    @staticmethod
+    def _read_action(agent: str, action) -> float:
+        """One agent's action as a finite float, raising ValueError naming the agent."""
+        try:
+            if action is None:  # np.asarray(None, float) is NaN: said as such
+                raise TypeError
+            v = np.asarray(action, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise ValueError(f"action of agent {agent!r}: not numeric, got {action!r}") from None
+        if v.shape != (1,):
+            raise ValueError(f"action of agent {agent!r}: expected shape (1,), got "
+                             f"{np.shape(action)}")
+        if not np.isfinite(v[0]):
+            raise ValueError(f"action of agent {agent!r}: contains NaN or inf")
+        return float(v[0])
+
+    def check_action(self, agent: str, action) -> None:
+        """Raise the ValueError that :meth:`step` would raise for ``agent``'s ``action``;
+        change nothing. The AEC form (:mod:`coop_env.aec`) calls it at each agent's step."""
+        if agent not in self.observation_spaces:
+            raise ValueError(f"actions for unknown agents {[agent]}")
+        self._read_action(agent, action)
 
     def step(self, actions):
         if self.scenario_seed is None:  # "after the episode ended" misled here: none began
@@ -636,10 +647,11 @@ def parallel_env(scenario: str = "obstacle", **kwargs) -> MuCorrectionEnv:
 
 
 def aec_env(scenario: str = "obstacle", **kwargs):
-    """Its AEC form (``pettingzoo.utils.parallel_to_aec``)."""
-    from pettingzoo.utils import parallel_to_aec
+    """Its AEC form (``pettingzoo.utils.parallel_to_aec``'s, each agent's action checked at
+    its own step: :mod:`coop_env.aec`)."""
+    from coop_env.aec import to_aec
 
-    return parallel_to_aec(parallel_env(scenario, **kwargs))
+    return to_aec(parallel_env(scenario, **kwargs))
 
 
 #: PettingZoo's module-level name of the AEC constructor: its module checkers
