@@ -35,7 +35,7 @@ from __future__ import annotations
 import gymnasium
 import numpy as np
 
-from coop_env.transport_env import REWARD_TERMS, CoopTransportEnv, check_obs_dtype
+from coop_env.transport_env import REWARD_TERMS, CoopTransportEnv, check_obs_dtype, real_array
 
 TEAM_INFO_KEYS = ("time", "end_reason", "object_twist", "goal_error",
                   *(f"reward_{t}" for t in REWARD_TERMS))
@@ -103,9 +103,9 @@ class CentralTransportEnv(gymnasium.Env):
 
     def step(self, action):
         try:
-            a = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"joint action must be numeric, got {action!r}") from None
+            a = real_array(action)  # complex values and strings refused, as per agent
+        except TypeError:
+            raise ValueError(f"joint action must be real numbers, got {action!r}") from None
         if a.shape != self.action_space.shape:
             raise ValueError(f"joint action must have shape {self.action_space.shape}, "
                              f"got {a.shape}")

@@ -21,7 +21,7 @@ from coop_env import _kernels as kn
 from coop_env import robot as rb
 from coop_env import scene as scn
 from coop_env.layout import reach_layout
-from coop_env.transport_env import check_obs_dtype
+from coop_env.transport_env import check_obs_dtype, real_array
 
 AGENT = "youbot"
 PREFIX = AGENT + "/"
@@ -401,10 +401,9 @@ class YouBotReachEnv(gymnasium.Env):
         if not self._ever_reset:
             raise ValueError("step() called before reset(): call reset() first")
         try:
-            a = np.asarray(action, dtype=np.float64) if not isinstance(action, np.ndarray) \
-                else action
-        except (TypeError, ValueError):  # numpy's "could not convert string" named no action
-            raise ValueError(f"action must be numeric, got {action!r}") from None
+            a = real_array(action)  # numpy's "could not convert string" named no action
+        except TypeError:
+            raise ValueError(f"action must be real numbers, got {action!r}") from None
         if a.shape != (8,):
             raise ValueError(f"action must have shape (8,), got {a.shape}")
         self._act[0] = a

@@ -42,6 +42,26 @@ def check_obs_dtype(obs_dtype) -> np.dtype:
     return dt
 
 
+def real_array(action) -> np.ndarray:
+    """``action`` as a float64 array; TypeError (the callers name the action) for what is not
+    real numbers: None (numpy reads it as NaN), strings (numpy parses ``"1"`` as 1.0) and
+    complex values (numpy drops the imaginary part with only a ComplexWarning)."""
+    if action is None:
+        raise TypeError("None")
+    kind = getattr(getattr(action, "dtype", None), "kind", None)
+    if kind is None:  # a list or tuple: the dtype numpy reads it as
+        try:
+            kind = np.asarray(action).dtype.kind
+        except (TypeError, ValueError) as exc:  # ragged
+            raise TypeError(str(exc)) from None
+    if kind in "USVc":
+        raise TypeError("strings" if kind != "c" else "complex values")
+    try:
+        return np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(str(exc)) from None
+
+
 #: The default acceleration limit of the desired object twist [m/s^2, rad/s^2].
 DEFAULT_REFERENCE_ACCEL = (0.5, 1.0)
 
@@ -592,6 +612,8 @@ class CoopTransportEnv(ParallelEnv):
             kind = np.asarray(a).dtype.kind
         if kind == "c":  # numpy would drop the imaginary part with a ComplexWarning
             raise ValueError(f"action of agent {agent!r} must be real, got complex values")
+        if kind in "USV":  # numpy would parse "1" as 1.0
+            raise ValueError(f"action of agent {agent!r} is not numeric, got strings")
         try:
             out[:] = a
         except (TypeError, ValueError) as exc:

@@ -156,6 +156,9 @@ def _zero(env):
     ({"youbot_a": "01234567", "youbot_b": np.zeros(8)}, "youbot_a.*got str"),
     ({"youbot_a": np.zeros(8), "youbot_b": np.full(8, 0.1 + 1j)}, "youbot_b.*must be real"),
     ({"youbot_a": [0.0] * 7 + [1j], "youbot_b": np.zeros(8)}, "youbot_a.*must be real"),
+    # numpy parsed these as numbers
+    ({"youbot_a": np.zeros(8), "youbot_b": np.array(["1"] * 8)}, "youbot_b.*not numeric"),
+    ({"youbot_a": ["0"] * 8, "youbot_b": np.zeros(8)}, "youbot_a.*not numeric"),
 ])
 def test_bad_actions_raise_and_leave_env_usable(bad, match):
     env = coop_env.parallel_env("teleop", max_cycles=10)
@@ -232,6 +235,22 @@ def test_a_refused_nonfinite_action_leaves_the_noise_generator_as_it_was(kind):
         return np.array(out)
 
     np.testing.assert_array_equal(run(True), run(False))
+
+
+@pytest.mark.parametrize("env_id", ["coop_env/CoopTransportCentral-Obstacle-v0",
+                                    "coop_env/YouBotReach-v0", "coop_env/MuResidual-Obstacle-v0"])
+def test_the_gymnasium_envs_refuse_complex_and_string_actions(env_id):
+    """numpy cast them unsaid: complex values lost their imaginary part (only a ComplexWarning),
+    strings were parsed ("1" -> 1.0); the parallel env refused both already."""
+    env = gymnasium.make(env_id, max_cycles=20).unwrapped
+    env.reset(seed=0)
+    n = env.action_space.shape[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a ComplexWarning is no refusal
+        for bad in (np.full(n, 0.1 + 1j), np.array(["0"] * n), ["0"] * n, None):
+            with pytest.raises(ValueError, match="real numbers|not numeric"):
+                env.step(bad)
+    env.step(np.zeros(n, env.action_space.dtype))  # still usable
 
 
 def test_step_before_the_first_reset_is_refused():

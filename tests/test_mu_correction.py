@@ -210,11 +210,15 @@ def test_seeded_determinism_and_seed_splits():
     ({"youbot_a": [0.0], "youbot_b": None}, "youbot_b': not numeric, got None"),
     ({"youbot_a": [0.0], "youbot_b": [0.0], "youbot_z": [0.0]}, "unknown agents"),
     ([0.0, 0.0], "dict"),
+    # numpy cast these unsaid: the imaginary part dropped (a ComplexWarning), "1" read as 1.0
+    ({"youbot_a": np.array([0.5 + 1j]), "youbot_b": [0.0]}, "youbot_a': not numeric"),
+    ({"youbot_a": [0.0], "youbot_b": np.array(["1"])}, "youbot_b': not numeric"),
 ])
 def test_bad_actions_raise_naming_the_agent(actions, match):
     env = muc.MuCorrectionEnv("obstacle", max_cycles=20)
     env.reset(seed=0)
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(ValueError, match=match), warnings.catch_warnings():
+        warnings.simplefilter("error")  # a ComplexWarning is no refusal
         env.step(actions)
     env.step({"youbot_a": [5.0], "youbot_b": [-5.0]})  # still usable; out of range: clipped
     assert env.team.last_action.tolist() == [1.0, -1.0]

@@ -102,7 +102,7 @@ def test_bad_arguments_and_actions():
     with pytest.raises(ValueError, match="NaN"):
         e.step(np.full(8, np.nan))
     # numpy's "could not convert string to float" named no action
-    with pytest.raises(ValueError, match="action must be numeric, got 'x'"):
+    with pytest.raises(ValueError, match="action must be real numbers, got 'x'"):
         e.step("x")
     e.step(np.zeros(8))  # still usable
     pol = ReachTPIKPolicy(e.obs_index)

@@ -106,7 +106,7 @@ from pettingzoo import ParallelEnv
 from baselines.experiments.episode import load_named_config
 from baselines.rl import residual as res
 from coop_env._display import render_fps
-from coop_env.transport_env import END_REASONS, CoopTransportEnv
+from coop_env.transport_env import END_REASONS, CoopTransportEnv, real_array
 
 __all__ = [
     "CONDITIONS",
@@ -245,8 +245,8 @@ def agent_features(agent, obs: np.ndarray, ix: Mapping[str, slice], last_action:
 def _check_actions(a, n: int) -> np.ndarray:
     """``a`` (n,) of every agent, finite, clipped to [-1, 1]."""
     try:
-        arr = np.asarray(a, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
+        arr = real_array(a).reshape(-1)  # complex values and strings refused
+    except TypeError:
         raise ValueError(f"action: not numeric, got {a!r}") from None
     if arr.shape != (n,):
         raise ValueError(f"action: expected {n} values (one per agent), got {arr.shape}")
@@ -587,11 +587,9 @@ class MuCorrectionEnv(ParallelEnv):
     @staticmethod
     def _read_action(agent: str, action) -> float:
         """One agent's action as a finite float, raising ValueError naming the agent."""
-        try:
-            if action is None:  # np.asarray(None, float) is NaN: said as such
-                raise TypeError
-            v = np.asarray(action, dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError):
+        try:  # None (numpy: NaN), complex values and strings refused
+            v = real_array(action).reshape(-1)
+        except TypeError:
             raise ValueError(f"action of agent {agent!r}: not numeric, got {action!r}") from None
         if v.shape != (1,):
             raise ValueError(f"action of agent {agent!r}: expected shape (1,), got "

@@ -97,7 +97,7 @@ import numpy as np
 from gymnasium import spaces
 
 from coop_env._display import render_fps
-from coop_env.transport_env import END_REASONS
+from coop_env.transport_env import END_REASONS, real_array
 
 if TYPE_CHECKING:
     import argparse
@@ -458,8 +458,8 @@ def observation_features(
 
 def _check_action(a, n: int) -> np.ndarray:
     try:
-        arr = np.asarray(a, dtype=np.float64)
-    except (TypeError, ValueError):
+        arr = real_array(a)  # complex values and strings refused: numpy would cast them
+    except TypeError:
         raise ValueError(f"action: not numeric, got {a!r}") from None
     if arr.shape != (n,):
         raise ValueError(f"action: expected shape ({n},), got {arr.shape}")
