@@ -150,6 +150,33 @@ def test_record_video_writes_one_short_episode(tmp_path, monkeypatch):
     assert max(float(f.std()) for f in frames) > 5.0  # a rendered scene, not a blank
 
 
+@needs_gl
+def test_sb3_renders_and_records_the_pettingzoo_vec_env(tmp_path):
+    """``coop-env train``'s vector env of a PettingZoo id said ``render_mode`` "rgb_array", but
+    ``render()`` raised a bare NotImplementedError (no ``get_images``), and so did SB3's
+    ``VecVideoRecorder``."""
+    import_or_skip("supersuit", "integration")
+    from stable_baselines3.common.vec_env import VecVideoRecorder
+
+    from baselines.rl.sb3 import make_vec_env
+
+    venv = make_vec_env("coop_env/CoopTransport-Obstacle-v0", 2, seed=0,
+                        env_kwargs={"max_cycles": 10, "obs_dtype": "float32",
+                                    "render_mode": "rgb_array", "width": 64, "height": 48})
+    venv.reset()
+    images = venv.get_images()
+    assert len(images) == venv.num_envs == 4 and all(f.shape == (48, 64, 3) for f in images)
+    assert venv.render().shape == (96, 64, 3)  # one tile per copy, not one per agent
+    import_or_skip("moviepy", "video")
+    rec = VecVideoRecorder(venv, str(tmp_path), record_video_trigger=lambda k: k == 0,
+                           video_length=5)
+    rec.reset()
+    for _ in range(6):
+        rec.step(np.zeros((venv.num_envs, 8), np.float32))
+    rec.close()
+    assert [f.name for f in tmp_path.glob("*.mp4")] == ["rl-video-step-0-to-step-5.mp4"]
+
+
 def test_render_fps_is_the_rate_of_the_steps():
     """``metadata["render_fps"]``, which RecordVideo writes the video at, is one frame per step
     of each instance: the control rate, over ``hold`` for the learning envs. It used to be the

@@ -50,6 +50,7 @@ from stable_baselines3.common.vec_env import (
     VecEnvWrapper,
     VecMonitor,
 )
+from stable_baselines3.common.vec_env.base_vec_env import tile_images
 
 # ------------------------------------------------------------------------------------------------
 # initialisation
@@ -327,6 +328,26 @@ class SuperSuitVecEnv(VecEnv):
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
         return [False] * len(self._indices(indices))
+
+    def _copy_frames(self) -> list[np.ndarray | None]:
+        """One frame per copy of the env (SuperSuit's ``concat_vec_envs_v1`` with
+        ``num_cpus=0`` keeps them in ``vec_envs``, each one vector env of its agents' slots)."""
+        return [env.render() for env in self.venv.vec_envs]
+
+    def get_images(self) -> list[np.ndarray | None]:
+        """One frame per slot (SB3's contract; it raised a bare NotImplementedError, so
+        ``render()`` and ``VecVideoRecorder`` failed): the agents of one copy share its frame."""
+        images: list[np.ndarray | None] = []
+        for env, frame in zip(self.venv.vec_envs, self._copy_frames(), strict=True):
+            images.extend([frame] * env.num_envs)
+        return images
+
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        """SB3's ``render``, but an ``rgb_array`` tiles one frame per copy of the env: per
+        slot, every agent of a copy would repeat the same scene."""
+        if (mode or self.render_mode) == "rgb_array" and self.render_mode == "rgb_array":
+            return tile_images(self._copy_frames())
+        return super().render(mode)
 
     def _indices(self, indices) -> list[int]:
         if indices is None:
