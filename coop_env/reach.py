@@ -161,7 +161,8 @@ class YouBotReachEnv(gymnasium.Env):
                 raise ValueError(f"{name} must be > 0, got {value!r}")
         if not np.isfinite(success_hold) or success_hold < 0:
             raise ValueError(f"success_hold must be >= 0, got {success_hold!r}")
-        if not isinstance(max_obstacles, int | np.integer) or max_obstacles < 1:
+        if not isinstance(max_obstacles, int | np.integer) or isinstance(max_obstacles, bool) \
+                or max_obstacles < 1:  # bool is an int: True was one slot, unsaid
             raise ValueError(f"max_obstacles must be a positive int, got {max_obstacles!r}")
         lo, hi = (float(v) for v in target_distance)
         if not (np.isfinite(lo) and np.isfinite(hi) and 0.5 <= lo <= hi):
@@ -181,6 +182,9 @@ class YouBotReachEnv(gymnasium.Env):
         self.position_tolerance = float(position_tolerance)
         self.attitude_tolerance = float(attitude_tolerance)
         self.hold_cycles = int(round(success_hold * self.control_hz))
+        if not isinstance(terminate_on_success, bool | np.bool_):  # bool("no") is True
+            raise ValueError(f"terminate_on_success must be a bool, got "
+                             f"{terminate_on_success!r}")
         self.terminate_on_success = bool(terminate_on_success)
         self.K = int(max_obstacles)
         self._obstacles_arg = scn.check_obstacles(obstacles, self.K)

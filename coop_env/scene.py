@@ -201,7 +201,9 @@ def build_transport_scene(n_agents: int = 2, *, max_obstacles: int = 4,
     """Compile the cooperative transport scene: N robots, one object, K obstacle slots, goal."""
     params = params or rb.RobotParams()
     agents = agent_names(n_agents)
-    if not isinstance(max_obstacles, int | np.integer) or max_obstacles < 0:
+    # bool is an int: True built one slot unsaid (as n_agents=True built one robot)
+    if not isinstance(max_obstacles, int | np.integer) or isinstance(max_obstacles, bool) \
+            or max_obstacles < 0:
         raise ValueError(f"max_obstacles must be a non-negative int, got {max_obstacles!r}")
     spec = mujoco.MjSpec()
     spec.modelname = f"coop_transport_{n_agents}"

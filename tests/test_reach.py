@@ -95,6 +95,12 @@ def test_bad_arguments_and_actions():
         YouBotReachEnv(render_mode="human")
     with pytest.raises(ValueError, match="target"):
         YouBotReachEnv(target=([0, 0], [1, 0, 0, 0]))
+    # bool("no") is True, and True is the int 1: both were taken unsaid
+    for bad in ("no", 0, None):
+        with pytest.raises(ValueError, match="terminate_on_success must be a bool"):
+            YouBotReachEnv(terminate_on_success=bad)
+    with pytest.raises(ValueError, match="max_obstacles must be a positive int, got True"):
+        YouBotReachEnv(max_obstacles=True)
     e = YouBotReachEnv()
     e.reset(seed=0)
     with pytest.raises(ValueError, match="shape"):
