@@ -120,7 +120,9 @@ def check_timing(max_cycles, control_hz: float, physics_hz: float, base_noise: f
 
     ``physics_hz`` must be an integer multiple of ``control_hz`` so that one ``step`` holds the
     commands for a whole number of physics steps."""
-    if not isinstance(max_cycles, int | np.integer) or max_cycles < 1:
+    # bool is an int: True was a one-cycle episode, unsaid
+    if not isinstance(max_cycles, int | np.integer) or isinstance(max_cycles, bool) \
+            or max_cycles < 1:
         raise ValueError(f"max_cycles must be a positive int, got {max_cycles!r}")
     for name, value in (("control_hz", control_hz), ("physics_hz", physics_hz)):
         if not np.isfinite(value) or value <= 0:

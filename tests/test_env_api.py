@@ -303,6 +303,8 @@ def test_bad_constructor_arguments():
         coop_env.parallel_env("teleop", n_agents=True)  # bool is an int: it built one robot
     with pytest.raises(ValueError, match="max_obstacles must be a non-negative int, got True"):
         coop_env.parallel_env("teleop", max_obstacles=True)  # and one obstacle slot
+    with pytest.raises(ValueError, match="max_cycles must be a positive int, got True"):
+        coop_env.parallel_env("teleop", max_cycles=True)  # and a one-cycle episode
     with pytest.raises(ValueError, match=r"obstacles must be rows .*shape \(k, 3\).*\(1, 2\)"):
         coop_env.parallel_env("obstacle", obstacles=[(1, 2)])
     with pytest.raises(ValueError, match="obstacles must be rows"):
