@@ -280,6 +280,23 @@ def test_a_bad_aec_action_is_refused_at_its_own_step():
     assert aec.agent_selection == "youbot_a" and aec.infos["youbot_a"]["cycles"] == 5
 
 
+def test_a_fixed_robot_is_the_nominal_one_and_refused_where_the_episodes_draw_it():
+    """``base_time_constant`` / ``base_noise`` given to the env were replaced, unsaid, by every
+    scene's conditions (``"nominal"``: 0.05 s and no noise)."""
+    for conditions in ("hard", "imperfect"):
+        with pytest.raises(ValueError, match=f"base_noise: conditions='{conditions}' draws "
+                                             f"them.*conditions='nominal' plays"):
+            muc.MuCorrectionEnv("obstacle", max_cycles=10, conditions=conditions,
+                                base_noise=0.01)
+    env = muc.MuCorrectionEnv("obstacle", max_cycles=10, conditions="nominal",
+                              base_time_constant=0.2, base_noise=0.01)
+    _, infos = env.reset(seed=0)
+    assert infos["youbot_a"]["base_time_constant"] == 0.2
+    assert infos["youbot_b"]["base_noise"] == 0.01 and env.par.base_noise == 0.01
+    ref = CoopTransportEnv("obstacle", base_time_constant=0.2)  # the servo gains of 0.2 s
+    np.testing.assert_array_equal(env.par.model.actuator_gainprm, ref.model.actuator_gainprm)
+
+
 def test_step_before_the_first_reset_says_so():
     # it said "after the episode ended" of an env that had not begun one
     env = muc.MuCorrectionEnv("obstacle", max_cycles=12)

@@ -193,6 +193,22 @@ def test_bad_actions_raise(bad, match):
         env.step(bad)
 
 
+def test_a_fixed_robot_is_the_nominal_one_and_refused_where_the_episodes_draw_it():
+    """``base_time_constant`` / ``base_noise`` given to the env were replaced, unsaid, by every
+    episode's conditions: the drawn imperfections, or the nominal 0.05 s and no noise."""
+    with pytest.raises(ValueError, match="base_time_constant: imperfections draws them per "
+                                         "episode.*imperfections=None plays a fixed robot"):
+        res.MuResidualEnv("obstacle", max_cycles=10, base_time_constant=0.2)
+    env = res.MuResidualEnv("obstacle", max_cycles=10, imperfections=None,
+                            base_time_constant=0.2, base_noise=0.01)
+    _, info = env.reset(seed=0)
+    assert env.conditions == {"base_time_constant": 0.2, "base_noise": 0.01}
+    assert info["base_time_constant"] == 0.2 and info["base_noise"] == 0.01
+    assert env.par.base_noise == 0.01
+    ref = CoopTransportEnv("obstacle", base_time_constant=0.2)  # the servo gains of 0.2 s
+    np.testing.assert_array_equal(env.par.model.actuator_gainprm, ref.model.actuator_gainprm)
+
+
 def test_step_before_the_first_reset_says_so():
     # it said "after the episode ended" of an env that had not begun one
     env = res.MuResidualEnv("obstacle", max_cycles=20)

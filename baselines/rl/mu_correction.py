@@ -70,7 +70,9 @@ the rule, bit for bit (a zero log-correction takes the uncorrected path of the f
 - **Episodes** (``conditions=``): ``"hard"`` (default), the scene distribution of ``coop-env
   tune`` (:func:`baselines.tune.scenes.hard_conditions`: randomized obstacle layout, sluggish
   noisy base, lossy delayed channel, all drawn from the scenario seed); ``"imperfect"``: the
-  residual env's (sloppy base, the channel given by ``channel_*``); ``"nominal"``. Scenario seeds
+  residual env's (sloppy base, the channel given by ``channel_*``); ``"nominal"`` (the
+  nominal base: 0.05 s and no noise, or the ``base_time_constant`` and ``base_noise`` given to
+  the env, which the other two refuse: their draws would replace them). Scenario seeds
   and their splits are the residual env's: ``seed_split="train"`` draws even seeds, ``"eval"``
   odd seeds above the held-out block, the held-out test seeds
   (:func:`baselines.rl.residual.heldout_seeds`, ``coop-env compare``) are never drawn;
@@ -460,6 +462,8 @@ class MuCorrectionEnv(ParallelEnv):
         if conditions == "hard" and any(channel.values()):
             raise ValueError("channel_*: the hard distribution draws the channel per scene; "
                              "use conditions='imperfect' or 'nominal' for a fixed channel")
+        self._robot = res.fixed_robot(env_kwargs, None if conditions == "nominal" else
+                                      f"conditions={conditions!r}", "conditions='nominal'")
         weights = res.check_reward_weights(reward_weights, DEFAULT_REWARD_WEIGHTS)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: expected None or one of "
@@ -552,7 +556,8 @@ class MuCorrectionEnv(ParallelEnv):
             self.np_random = np.random.default_rng([seed, _WRAPPER_STREAM])
         s = res._scenario_seed(self._seed_rng, options, self.seed_split, strict=False)
         self.scenario_seed = s
-        self.conditions = scene_conditions(s, self.conditions_name, self.channel)
+        self.conditions = {**scene_conditions(s, self.conditions_name, self.channel),
+                           **self._robot}  # the nominal robot given (refused otherwise)
         self._condition_info = {k: float(self.conditions[k]) for k in sorted(self.conditions)}
         res.apply_conditions(self.par, self.conditions)
         set_channel(self.team, self.conditions)

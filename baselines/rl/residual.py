@@ -79,7 +79,9 @@ Robot imperfections (``imperfections=``)
 A sloppy base, drawn per episode from the scenario seed (a generator separate from the scene's):
 the base servo time constant uniform in ``base_time_constant`` (default 0.05-0.25 s; the rule's
 nominal robot has 0.05 s) and the base command noise std uniform in ``base_noise`` (default
-0-0.03 m/s and rad/s). ``imperfections=None`` turns them off (nominal robot). A lossy channel is
+0-0.03 m/s and rad/s). ``imperfections=None`` turns them off (nominal robot: 0.05 s and no
+noise, or the ``base_time_constant`` and ``base_noise`` given to the env; with imperfections
+these two are refused, since every episode's draw would replace them). A lossy channel is
 the scripted policy's (``channel_loss``, ``channel_delay``, ``channel_jitter``: fixed per env).
 """
 
@@ -117,6 +119,7 @@ __all__ = [
     "draw_scenario_seed",
     "episode_conditions",
     "feature_names",
+    "fixed_robot",
     "heldout_seeds",
     "make_residual_policy",
     "observation_features",
@@ -272,6 +275,23 @@ def episode_conditions(scenario_seed: int, imperfections=DEFAULT_IMPERFECTIONS) 
         return dict(NOMINAL_CONDITIONS)
     rng = np.random.default_rng([int(scenario_seed), 0x1A4F])
     return {k: float(rng.uniform(*ranges[k])) for k in sorted(ranges)}
+
+
+ROBOT_KEYS = tuple(NOMINAL_CONDITIONS)
+"""The ``CoopTransportEnv`` arguments that the learning envs set per episode (conditions)."""
+
+
+def fixed_robot(env_kwargs: Mapping[str, Any], drawn: str | None,
+                nominal: str) -> dict[str, float]:
+    """The ``base_time_constant`` / ``base_noise`` of ``env_kwargs``, the nominal robot of a
+    learning env's episodes. ``drawn``: the option that draws them per episode instead (then
+    they are refused: every reset set the drawn values over them, unsaid), None when none
+    does; ``nominal``: the option value that asks for the fixed robot (for the message)."""
+    given = {k: float(env_kwargs[k]) for k in ROBOT_KEYS if k in env_kwargs}
+    if given and drawn is not None:
+        raise ValueError(f"{', '.join(sorted(given))}: {drawn} draws them per episode, over "
+                         f"the values given; {nominal} plays a fixed robot with them")
+    return given
 
 
 def apply_conditions(par_env, conditions: Mapping[str, float]) -> None:
@@ -644,6 +664,8 @@ class MuResidualEnv(gym.Env):
         self.beta = float(beta)
         self.seed_split = seed_split
         self.imperfections = _check_imperfections(imperfections)
+        self._robot = fixed_robot(env_kwargs, None if self.imperfections is None else
+                                  "imperfections", "imperfections=None")
         self.reward_weights = weights
         env_kwargs.setdefault("max_cycles", DEFAULT_MAX_CYCLES.get(scenario, 3000))
         self.par = CoopTransportEnv(scenario, n_agents=n_agents, randomize=randomize,
@@ -669,7 +691,7 @@ class MuResidualEnv(gym.Env):
         self._acted = False
         self._done = True
         self.scenario_seed: int | None = None
-        self.conditions: dict[str, float] = dict(NOMINAL_CONDITIONS)
+        self.conditions: dict[str, float] = {**NOMINAL_CONDITIONS, **self._robot}
 
     # ---------------------------------------------------------------------------------------
 
@@ -693,7 +715,7 @@ class MuResidualEnv(gym.Env):
             self._seed_rng = np.random.default_rng(seed)
         s = _scenario_seed(self._seed_rng, options, self.seed_split, strict=True)
         self.scenario_seed = s
-        self.conditions = episode_conditions(s, self.imperfections)
+        self.conditions = {**episode_conditions(s, self.imperfections), **self._robot}
         apply_conditions(self.par, self.conditions)
         obs, _ = self.par.reset(seed=s)
         self.policy.reset(obs, seed=s)
