@@ -297,6 +297,18 @@ def test_a_fixed_robot_is_the_nominal_one_and_refused_where_the_episodes_draw_it
     np.testing.assert_array_equal(env.par.model.actuator_gainprm, ref.model.actuator_gainprm)
 
 
+def test_policy_kwargs_that_the_envs_own_arguments_set_are_refused():
+    """The env's channel (the scene's, under "hard") and config replaced these, unsaid; a mu0
+    there was a TypeError ("multiple values for keyword argument 'mu0'")."""
+    for pk in ({"channel_delay": 0.1}, {"mu0": 0.05}):
+        with pytest.raises(ValueError, match=f"policy_kwargs: {next(iter(pk))}: set by"):
+            muc.MuCorrectionEnv("obstacle", max_cycles=10, conditions="nominal",
+                                policy_kwargs=pk)
+    with pytest.raises(ValueError, match="policy_kwargs: config: set by"):
+        muc.MuCorrectionEnv("obstacle", max_cycles=10, config="tuned",
+                            policy_kwargs={"config": "smooth"})
+
+
 def test_step_before_the_first_reset_says_so():
     # it said "after the episode ended" of an env that had not begun one
     env = muc.MuCorrectionEnv("obstacle", max_cycles=12)

@@ -209,6 +209,16 @@ def test_a_fixed_robot_is_the_nominal_one_and_refused_where_the_episodes_draw_it
     np.testing.assert_array_equal(env.par.model.actuator_gainprm, ref.model.actuator_gainprm)
 
 
+def test_policy_kwargs_that_the_envs_own_arguments_set_are_refused():
+    """The env's channel_* (and mu0, when given) replaced these, unsaid."""
+    with pytest.raises(ValueError, match="policy_kwargs: channel_loss: set by the env's own"):
+        res.MuResidualEnv("obstacle", max_cycles=10, policy_kwargs={"channel_loss": 0.5})
+    with pytest.raises(ValueError, match="policy_kwargs: mu0: set by the env's own"):
+        res.MuResidualEnv("obstacle", max_cycles=10, mu0=0.02, policy_kwargs={"mu0": 0.05})
+    env = res.MuResidualEnv("obstacle", max_cycles=10, policy_kwargs={"mu0": 0.05})
+    assert env.policy.mu0 == 0.05  # no env argument: taken
+
+
 def test_step_before_the_first_reset_says_so():
     # it said "after the episode ended" of an env that had not begun one
     env = res.MuResidualEnv("obstacle", max_cycles=20)

@@ -480,7 +480,10 @@ class MuCorrectionEnv(ParallelEnv):
         self.render_mode = render_mode
         self.possible_agents = list(self.par.possible_agents)
         self.agents: list[str] = []
-        pk = dict(policy_kwargs or {})
+        # the channel is the env's (per scene under "hard"), mu0 and config its own arguments'
+        # (a mu0 here was a TypeError: "multiple values for keyword argument 'mu0'")
+        pk = res.check_policy_kwargs(policy_kwargs, channel_loss=True, channel_delay=True,
+                                     channel_jitter=True, mu0=True, config=config is not None)
         if config is not None:
             pk["config"] = load_named_config(config)
         pk.update(self.channel)

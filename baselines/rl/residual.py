@@ -114,6 +114,7 @@ __all__ = [
     "ResidualPolicy",
     "TeamReward",
     "apply_conditions",
+    "check_policy_kwargs",
     "check_reward_weights",
     "check_scenario_seed",
     "draw_scenario_seed",
@@ -292,6 +293,20 @@ def fixed_robot(env_kwargs: Mapping[str, Any], drawn: str | None,
         raise ValueError(f"{', '.join(sorted(given))}: {drawn} draws them per episode, over "
                          f"the values given; {nominal} plays a fixed robot with them")
     return given
+
+
+def check_policy_kwargs(policy_kwargs: Mapping[str, Any] | None,
+                        **set_by_env: bool) -> dict[str, Any]:
+    """A learning env's ``policy_kwargs`` (its ``ScriptedPolicy``'s), refusing the keys that
+    the env's own arguments of the same name set (``set_by_env``: key -> whether the env sets
+    it): the env overwrote them, unsaid."""
+    pk = dict(policy_kwargs or {})
+    clash = sorted(k for k, by_env in set_by_env.items() if by_env and k in pk)
+    if clash:
+        raise ValueError(f"policy_kwargs: {', '.join(clash)}: set by the env's own argument of "
+                         f"the same name, which would replace the value given here; pass it "
+                         f"there")
+    return pk
 
 
 def apply_conditions(par_env, conditions: Mapping[str, float]) -> None:
@@ -676,7 +691,8 @@ class MuResidualEnv(gym.Env):
                          "render_fps": render_fps(self.par.control_hz, self.hold)}
         self.agents = list(self.par.possible_agents)
         self.n = len(self.agents)
-        pk = dict(policy_kwargs or {})
+        pk = check_policy_kwargs(policy_kwargs, channel_loss=True, channel_delay=True,
+                                 channel_jitter=True, mu0=mu0 is not None)
         pk.update(channel_loss=channel_loss, channel_delay=channel_delay,
                   channel_jitter=channel_jitter)
         self.policy = _make_scripted(self.par, mu0, pk)
