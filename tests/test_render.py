@@ -39,6 +39,18 @@ def test_depth_array_and_custom_size():
     env.close()
 
 
+def test_the_learning_env_renders_with_rllibs_argument_too():
+    """RLlib's ``ParallelPettingZooEnv.render`` calls ``par_env.render(render_mode)``: the
+    learning env's ``render()`` took no argument (TypeError); the transport env's takes any."""
+    import pettingzoo
+
+    env = pettingzoo.make("parallel", "coop_env/MuCorrection-Obstacle-v0", max_cycles=20,
+                          conditions="nominal", render_mode="rgb_array", width=64, height=48)
+    env.reset(seed=0)
+    np.testing.assert_array_equal(env.render("rgb_array"), env.render())
+    env.close()
+
+
 def test_render_without_mode_returns_none():
     env = coop_env.parallel_env("teleop")
     env.reset(seed=0)

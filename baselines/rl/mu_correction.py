@@ -640,7 +640,9 @@ class MuCorrectionEnv(ParallelEnv):
             self.agents = []
         return observations, rewards, terms_d, truncs_d, out_infos
 
-    def render(self):
+    def render(self, *args: Any, **kwargs: Any):
+        """The transport env's frame; arguments are ignored (RLlib's ParallelPettingZooEnv
+        calls ``render(render_mode)``, a TypeError here before)."""
         return self.par.render()
 
     def close(self) -> None:
