@@ -224,8 +224,22 @@ def test_bad_actions_raise_naming_the_agent(actions, match):
     assert env.team.last_action.tolist() == [1.0, -1.0]
 
 
+def test_every_action_of_the_space_steps_at_the_largest_beta():
+    """A beta the env took made valid actions overflow exp(beta a) (centred: up to 2 beta)
+    mid-step: "exp(c) overflows or underflows the weights mu" with beta = 1000."""
+    env = muc.MuCorrectionEnv("obstacle", max_cycles=30, beta=res.MAX_BETA,
+                              conditions="nominal", n_agents=3)
+    env.reset(seed=0)
+    for a in ([1.0, -1.0, -1.0], [-1.0, 1.0, 1.0], [-1.0, -1.0, -1.0]):
+        obs, rew, *_ = env.step(dict(zip(env.possible_agents, np.array(a)[:, None], strict=True)))
+        assert all(np.isfinite(o).all() for o in obs.values()) and np.isfinite(rew["youbot_a"])
+    with pytest.raises(ValueError, match=r"beta: must be a number in \[0, 100\]"):
+        muc.MuCorrectionPolicy(None, env.par, beta=1000.0)
+
+
 @pytest.mark.parametrize("kw, match", [
     ({"hold": 0}, "hold"), ({"beta": float("nan")}, "beta"), ({"seed_split": "test"}, "split"),
+    ({"beta": 1e3}, "beta"),
     ({"conditions": "easy"}, "conditions"), ({"channel_loss": 0.1}, "hard distribution"),
     ({"reward_weights": {"speed": 1.0}}, "reward_weights"),
     ({"config": "no-such-profile"}, "config: no such file 'no-such-profile'"),

@@ -228,8 +228,21 @@ def test_step_before_the_first_reset_says_so():
     env.step(np.zeros(2))  # usable once reset
 
 
+def test_every_action_of_the_space_steps_at_the_largest_beta():
+    """A beta the env took made valid actions overflow (or underflow) exp(beta a) mid-step:
+    "exp(c) overflows or underflows the weights mu" at a = -1 with beta = 1000."""
+    env = res.MuResidualEnv("obstacle", max_cycles=30, beta=res.MAX_BETA, imperfections=None)
+    env.reset(seed=0)
+    for a in ([-1.0, -1.0], [1.0, -1.0], [1.0, 1.0]):
+        obs, reward, *_ = env.step(np.array(a))
+        assert np.isfinite(obs).all() and np.isfinite(reward)
+    with pytest.raises(ValueError, match=r"beta: must be a number in \[0, 100\], got 1000"):
+        res.MuResidualEnv("obstacle", beta=1000)
+
+
 @pytest.mark.parametrize("kw, match", [
     ({"hold": 0}, "hold"), ({"beta": float("nan")}, "beta"), ({"seed_split": "test"}, "split"),
+    ({"beta": 1e3}, "beta"), ({"beta": True}, "beta"),
     ({"reward_weights": {"speed": 1.0}}, "reward_weights"),
     # the scripted controllers' own need, on a scene without the cylinder; with it, the env
     # refuses first (its cylinder would have no observation row)

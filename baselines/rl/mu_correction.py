@@ -288,8 +288,7 @@ class MuCorrectionPolicy(res._CorrectedPolicy):
                  deterministic: bool = True, **policy_kwargs: Any) -> None:
         if not isinstance(hold, int | np.integer) or isinstance(hold, bool) or hold < 1:
             raise ValueError(f"hold: must be a positive int, got {hold!r}")
-        if not (isinstance(beta, int | float) and math.isfinite(beta) and beta >= 0):
-            raise ValueError(f"beta: must be finite and >= 0, got {beta!r}")
+        res.check_beta(beta)
         self.inner = res._make_scripted(env, mu0, policy_kwargs)
         if not hasattr(self.inner, "cooperative_agents"):
             raise ValueError("the learned correction needs the cooperative policy")

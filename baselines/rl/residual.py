@@ -114,6 +114,8 @@ __all__ = [
     "ResidualPolicy",
     "TeamReward",
     "apply_conditions",
+    "MAX_BETA",
+    "check_beta",
     "check_policy_kwargs",
     "check_reward_weights",
     "check_scenario_seed",
@@ -139,6 +141,20 @@ DEFAULT_IMPERFECTIONS: dict[str, tuple[float, float]] = {
     "base_time_constant": (0.05, 0.25),
     "base_noise": (0.0, 0.03),
 }
+#: Largest correction gain: every action in the space [-1, 1] keeps the weights ``mu exp(beta a)``
+#: finite and > 0 in float64 (beyond about 350 a valid action overflowed them, up to 2 beta once
+#: centred, and the step raised mid-way: "exp(c) overflows or underflows the weights mu").
+MAX_BETA = 100.0
+
+
+def check_beta(beta) -> float:
+    """``beta`` as a float in [0, :data:`MAX_BETA`]; ValueError otherwise."""
+    if isinstance(beta, bool) or not isinstance(beta, int | float | np.integer | np.floating) \
+            or not (math.isfinite(beta) and 0 <= beta <= MAX_BETA):
+        raise ValueError(f"beta: must be a number in [0, {MAX_BETA:g}], got {beta!r}")
+    return float(beta)
+
+
 #: Nominal values used when ``imperfections=None`` (those of ``CoopTransportEnv``'s defaults).
 NOMINAL_CONDITIONS: dict[str, float] = {"base_time_constant": 0.05, "base_noise": 0.0}
 
@@ -668,8 +684,7 @@ class MuResidualEnv(gym.Env):
         _check_split(seed_split)
         if not isinstance(hold, int | np.integer) or hold < 1:
             raise ValueError(f"hold: must be a positive int, got {hold!r}")
-        if not math.isfinite(beta) or beta < 0:
-            raise ValueError(f"beta: must be finite and >= 0, got {beta!r}")
+        check_beta(beta)
         weights = check_reward_weights(reward_weights, DEFAULT_REWARD_WEIGHTS)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
@@ -801,8 +816,7 @@ class ResidualPolicy(_CorrectedPolicy):
                  deterministic: bool = True, **policy_kwargs: Any) -> None:
         if not isinstance(hold, int | np.integer) or hold < 1:
             raise ValueError(f"hold: must be a positive int, got {hold!r}")
-        if not math.isfinite(beta) or beta < 0:
-            raise ValueError(f"beta: must be finite and >= 0, got {beta!r}")
+        check_beta(beta)
         self.env = env
         self.model = model
         self.hold, self.beta = int(hold), float(beta)

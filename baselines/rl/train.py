@@ -312,8 +312,10 @@ def validate(args: TrainArgs) -> None:
         raise ValueError(f"net_arch: layer sizes must be >= 1, got {args.net_arch}")
     if args.algo == "ppo" and (args.burn_in or args.prefill_steps):
         raise ValueError("burn_in/prefill_steps: SAC only (PPO has no replay buffer)")
-    if args.beta is not None and not math.isfinite(args.beta):
-        raise ValueError(f"beta: must be finite, got {args.beta}")
+    if args.beta is not None:
+        from baselines.rl.residual import check_beta
+
+        check_beta(args.beta)
     if args.resume is not None and not Path(args.resume).exists():
         raise ValueError(f"resume: no checkpoint at {args.resume}")
     check_outputs(dirs={"out": args.out}, error=ValueError)
