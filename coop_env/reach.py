@@ -40,6 +40,9 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+#: The drawn targets' base distance range [m] (``target_distance=None``).
+DEFAULT_TARGET_DISTANCE = (1.6, 2.4)
+
 class YouBotReachEnv(gymnasium.Env):
     """One KUKA YouBot reaches a target gripper pose with base and arm, past an obstacle.
 
@@ -58,7 +61,8 @@ class YouBotReachEnv(gymnasium.Env):
       accepted only when the tool is 0.15-0.60 m above the floor, at least 0.30 m ahead of
       the arm's first joint (not folded over the base) and the manipulability is at least
       :data:`TARGET_MIN_MANIPULABILITY`;
-    - base at distance ``target_distance`` (uniform, default [1.6, 2.4] m) in a direction
+    - base at distance ``target_distance`` (uniform, default [1.6, 2.4] m; refused with a
+      fixed ``target``, which draws nothing) in a direction
       within +-0.6 rad of +x, yaw within +-0.6 rad of that direction.
 
     One obstacle (vertical cylinder, radius uniform in [0.10, 0.18] m) stands beside the
@@ -139,7 +143,7 @@ class YouBotReachEnv(gymnasium.Env):
         max_obstacles: int = 1,
         obstacles=None,
         target=None,
-        target_distance: tuple[float, float] = (1.6, 2.4),
+        target_distance: tuple[float, float] | None = None,
         position_tolerance: float = 0.01,
         attitude_tolerance: float = 0.05,
         success_hold: float = 0.5,
@@ -164,7 +168,12 @@ class YouBotReachEnv(gymnasium.Env):
         if not isinstance(max_obstacles, int | np.integer) or isinstance(max_obstacles, bool) \
                 or max_obstacles < 1:  # bool is an int: True was one slot, unsaid
             raise ValueError(f"max_obstacles must be a positive int, got {max_obstacles!r}")
-        lo, hi = (float(v) for v in target_distance)
+        if target is not None and target_distance is not None:
+            # it was taken and never used: a fixed target has no drawn distance
+            raise ValueError("target_distance: only drawn targets use it; this env's target= "
+                             "is fixed")
+        lo, hi = (float(v) for v in (DEFAULT_TARGET_DISTANCE if target_distance is None
+                                     else target_distance))
         if not (np.isfinite(lo) and np.isfinite(hi) and 0.5 <= lo <= hi):
             raise ValueError(f"target_distance must be (low, high) with 0.5 <= low <= high, "
                              f"got {target_distance!r}")
