@@ -172,8 +172,11 @@ class YouBotReachEnv(gymnasium.Env):
             # it was taken and never used: a fixed target has no drawn distance
             raise ValueError("target_distance: only drawn targets use it; this env's target= "
                              "is fixed")
-        lo, hi = (float(v) for v in (DEFAULT_TARGET_DISTANCE if target_distance is None
-                                     else target_distance))
+        try:  # a number, or three values, was numpy's or the unpacking's error
+            lo, hi = (float(v) for v in (DEFAULT_TARGET_DISTANCE if target_distance is None
+                                         else target_distance))
+        except (TypeError, ValueError):
+            lo = hi = float("nan")
         if not (np.isfinite(lo) and np.isfinite(hi) and 0.5 <= lo <= hi):
             raise ValueError(f"target_distance must be (low, high) with 0.5 <= low <= high, "
                              f"got {target_distance!r}")

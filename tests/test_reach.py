@@ -101,6 +101,9 @@ def test_bad_arguments_and_actions():
             YouBotReachEnv(terminate_on_success=bad)
     with pytest.raises(ValueError, match="max_obstacles must be a positive int, got True"):
         YouBotReachEnv(max_obstacles=True)
+    for bad in (2.0, (1.0, 2.0, 3.0), ("a", "b")):
+        with pytest.raises(ValueError, match="target_distance must be"):
+            YouBotReachEnv(target_distance=bad)
     with pytest.raises(ValueError, match="target_distance: only drawn targets use it"):
         YouBotReachEnv(target=([1.8, 0.0, 0.3], [1, 0, 0, 0]), target_distance=(2.0, 2.5))
     e = YouBotReachEnv()
