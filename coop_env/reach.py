@@ -161,9 +161,9 @@ class YouBotReachEnv(gymnasium.Env):
         self._dt = 1.0 / float(control_hz)  # one control cycle, for the driver's stops
         for name, value in (("position_tolerance", position_tolerance),
                             ("attitude_tolerance", attitude_tolerance)):
-            if not np.isfinite(value) or value <= 0:
+            if not scn.is_number(value) or not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be > 0, got {value!r}")
-        if not np.isfinite(success_hold) or success_hold < 0:
+        if not scn.is_number(success_hold) or not np.isfinite(success_hold) or success_hold < 0:
             raise ValueError(f"success_hold must be >= 0, got {success_hold!r}")
         if not isinstance(max_obstacles, int | np.integer) or isinstance(max_obstacles, bool) \
                 or max_obstacles < 1:  # bool is an int: True was one slot, unsaid

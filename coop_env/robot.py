@@ -109,7 +109,10 @@ class RobotParams:
     def __post_init__(self) -> None:
         for name in ("arm_kv", "base_time_constant", "finger_kp"):
             value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
+            # a string or None: numpy's isfinite raised a TypeError naming nothing
+            if isinstance(value, bool | np.bool_) or \
+                    not isinstance(value, int | float | np.integer | np.floating) or \
+                    not np.isfinite(value) or value <= 0:
                 raise ValueError(f"RobotParams.{name} must be a positive finite number, "
                                  f"got {value!r}")
 

@@ -115,6 +115,13 @@ def add_robots(spec: mujoco.MjSpec, agents: list[str], params: rb.RobotParams) -
         spec.attach(rb.build_youbot_spec(params), prefix=name + "/", frame=frame)
 
 
+def is_number(value) -> bool:
+    """A real number (bool excluded): numpy's ``isfinite`` raised a TypeError naming no argument
+    for a string or None (a JSON ``"100"`` in ``--env-kwargs``)."""
+    return isinstance(value, int | float | np.integer | np.floating) and \
+        not isinstance(value, bool | np.bool_)
+
+
 def check_timing(max_cycles, control_hz: float, physics_hz: float, base_noise: float) -> int:
     """Validate the arguments every env shares; returns the physics substeps per control cycle.
 
@@ -125,13 +132,13 @@ def check_timing(max_cycles, control_hz: float, physics_hz: float, base_noise: f
             or max_cycles < 1:
         raise ValueError(f"max_cycles must be a positive int, got {max_cycles!r}")
     for name, value in (("control_hz", control_hz), ("physics_hz", physics_hz)):
-        if not np.isfinite(value) or value <= 0:
+        if not is_number(value) or not np.isfinite(value) or value <= 0:
             raise ValueError(f"{name} must be > 0, got {value!r}")
     substeps = physics_hz / control_hz
     if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
         raise ValueError(f"physics_hz ({physics_hz}) must be an integer multiple of "
                          f"control_hz ({control_hz})")
-    if not np.isfinite(base_noise) or base_noise < 0:
+    if not is_number(base_noise) or not np.isfinite(base_noise) or base_noise < 0:
         raise ValueError(f"base_noise must be >= 0, got {base_noise!r}")
     return int(round(substeps))
 

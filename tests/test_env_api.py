@@ -305,6 +305,11 @@ def test_bad_constructor_arguments():
         coop_env.parallel_env("teleop", max_obstacles=True)  # and one obstacle slot
     with pytest.raises(ValueError, match="max_cycles must be a positive int, got True"):
         coop_env.parallel_env("teleop", max_cycles=True)  # and a one-cycle episode
+    # a string or None (a JSON "100" in --env-kwargs) was numpy's TypeError naming nothing
+    for kw in ({"control_hz": "100"}, {"physics_hz": None}, {"base_noise": "0"},
+               {"arm_kv": "x"}):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            coop_env.parallel_env("teleop", **kw)
     with pytest.raises(ValueError, match=r"obstacles must be rows .*shape \(k, 3\).*\(1, 2\)"):
         coop_env.parallel_env("obstacle", obstacles=[(1, 2)])
     with pytest.raises(ValueError, match="obstacles must be rows"):

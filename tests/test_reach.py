@@ -101,6 +101,10 @@ def test_bad_arguments_and_actions():
             YouBotReachEnv(terminate_on_success=bad)
     with pytest.raises(ValueError, match="max_obstacles must be a positive int, got True"):
         YouBotReachEnv(max_obstacles=True)
+    # numpy's isfinite raised a TypeError naming nothing for these
+    for kw in ({"control_hz": "100"}, {"position_tolerance": "x"}, {"success_hold": None}):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            YouBotReachEnv(**kw)
     for bad in (2.0, (1.0, 2.0, 3.0), ("a", "b")):
         with pytest.raises(ValueError, match="target_distance must be"):
             YouBotReachEnv(target_distance=bad)
