@@ -240,6 +240,12 @@ def test_every_action_of_the_space_steps_at_the_largest_beta():
 @pytest.mark.parametrize("kw, match", [
     ({"hold": 0}, "hold"), ({"beta": float("nan")}, "beta"), ({"seed_split": "test"}, "split"),
     ({"beta": 1e3}, "beta"),
+    # strings were parsed, a number or None a bare AttributeError / TypeError
+    ({"mu0": "0.01"}, "mu0: must be a number"),
+    ({"conditions": "nominal", "channel_loss": "0.1"}, "channel_loss: must be a number"),
+    ({"conditions": "nominal", "channel_delay": None}, "channel_delay: must be a number"),
+    ({"reward_weights": 5}, "reward_weights: expected a dict"),
+    ({"policy_kwargs": 5}, "policy_kwargs: expected a dict"),
     ({"conditions": "easy"}, "conditions"), ({"channel_loss": 0.1}, "hard distribution"),
     ({"reward_weights": {"speed": 1.0}}, "reward_weights"),
     ({"config": "no-such-profile"}, "config: no such file 'no-such-profile'"),

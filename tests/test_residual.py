@@ -243,6 +243,11 @@ def test_every_action_of_the_space_steps_at_the_largest_beta():
 @pytest.mark.parametrize("kw, match", [
     ({"hold": 0}, "hold"), ({"beta": float("nan")}, "beta"), ({"seed_split": "test"}, "split"),
     ({"beta": 1e3}, "beta"), ({"beta": True}, "beta"),
+    # strings were parsed, a number or None a bare AttributeError / TypeError
+    ({"mu0": "0.01"}, "mu0: must be a number"), ({"channel_delay": None}, "channel_delay"),
+    ({"reward_weights": {"progress": "1"}}, r"reward_weights\['progress'\]: must be a number"),
+    ({"reward_weights": 5}, "reward_weights: expected a dict"),
+    ({"policy_kwargs": 5}, "policy_kwargs: expected a dict"),
     ({"reward_weights": {"speed": 1.0}}, "reward_weights"),
     # the scripted controllers' own need, on a scene without the cylinder; with it, the env
     # refuses first (its cylinder would have no observation row)

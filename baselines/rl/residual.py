@@ -316,6 +316,9 @@ def check_policy_kwargs(policy_kwargs: Mapping[str, Any] | None,
     """A learning env's ``policy_kwargs`` (its ``ScriptedPolicy``'s), refusing the keys that
     the env's own arguments of the same name set (``set_by_env``: key -> whether the env sets
     it): the env overwrote them, unsaid."""
+    if policy_kwargs is not None and not isinstance(policy_kwargs, Mapping):
+        raise ValueError(f"policy_kwargs: expected a dict of ScriptedPolicy keyword arguments, "
+                         f"got {policy_kwargs!r}")
     pk = dict(policy_kwargs or {})
     clash = sorted(k for k, by_env in set_by_env.items() if by_env and k in pk)
     if clash:
@@ -351,13 +354,19 @@ def apply_conditions(par_env, conditions: Mapping[str, float]) -> None:
 def check_reward_weights(reward_weights: Mapping[str, float] | None,
                          defaults: Mapping[str, float]) -> dict[str, float]:
     """``defaults`` with the overrides of ``reward_weights`` (known terms, finite values)."""
+    from controllers.tpik.task import check_number
+
+    if reward_weights is not None and not isinstance(reward_weights, Mapping):
+        raise ValueError(f"reward_weights: expected a dict term -> weight, got "
+                         f"{reward_weights!r}")
     weights = dict(defaults)
     for k, v in (reward_weights or {}).items():
         if k not in weights:
             raise ValueError(f"reward_weights: unknown term {k!r}; known {sorted(weights)}")
-        if not math.isfinite(float(v)):
+        w = check_number(f"reward_weights[{k!r}]", v)  # "1" refused, as in the configs
+        if not math.isfinite(w):
             raise ValueError(f"reward_weights[{k!r}]: must be finite, got {v!r}")
-        weights[k] = float(v)
+        weights[k] = w
     return weights
 
 
@@ -524,7 +533,7 @@ def _make_scripted(par, mu0: float | None, policy_kwargs: Mapping[str, Any]):
 
     kw = dict(policy_kwargs)
     if mu0 is not None:
-        kw["mu0"] = float(mu0)
+        kw["mu0"] = mu0  # as given: the controller config's check refuses "0.01" (float() took it)
     return ScriptedPolicy(par, "tpik", **kw)
 
 
