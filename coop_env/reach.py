@@ -21,7 +21,7 @@ from coop_env import _kernels as kn
 from coop_env import robot as rb
 from coop_env import scene as scn
 from coop_env.layout import reach_layout
-from coop_env.transport_env import check_obs_dtype
+from coop_env.transport_env import check_obs_dtype, real_array
 
 AGENT = "youbot"
 PREFIX = AGENT + "/"
@@ -39,6 +39,9 @@ END_REASONS = ("running", "success", "collision", "max_cycles")
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
+
+#: The drawn targets' base distance range [m] (``target_distance=None``).
+DEFAULT_TARGET_DISTANCE = (1.6, 2.4)
 
 class YouBotReachEnv(gymnasium.Env):
     """One KUKA YouBot reaches a target gripper pose with base and arm, past an obstacle.
@@ -58,7 +61,8 @@ class YouBotReachEnv(gymnasium.Env):
       accepted only when the tool is 0.15-0.60 m above the floor, at least 0.30 m ahead of
       the arm's first joint (not folded over the base) and the manipulability is at least
       :data:`TARGET_MIN_MANIPULABILITY`;
-    - base at distance ``target_distance`` (uniform, default [1.6, 2.4] m) in a direction
+    - base at distance ``target_distance`` (uniform, default [1.6, 2.4] m; refused with a
+      fixed ``target``, which draws nothing) in a direction
       within +-0.6 rad of +x, yaw within +-0.6 rad of that direction.
 
     One obstacle (vertical cylinder, radius uniform in [0.10, 0.18] m) stands beside the
@@ -139,7 +143,7 @@ class YouBotReachEnv(gymnasium.Env):
         max_obstacles: int = 1,
         obstacles=None,
         target=None,
-        target_distance: tuple[float, float] = (1.6, 2.4),
+        target_distance: tuple[float, float] | None = None,
         position_tolerance: float = 0.01,
         attitude_tolerance: float = 0.05,
         success_hold: float = 0.5,
@@ -157,13 +161,22 @@ class YouBotReachEnv(gymnasium.Env):
         self._dt = 1.0 / float(control_hz)  # one control cycle, for the driver's stops
         for name, value in (("position_tolerance", position_tolerance),
                             ("attitude_tolerance", attitude_tolerance)):
-            if not np.isfinite(value) or value <= 0:
+            if not scn.is_number(value) or not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be > 0, got {value!r}")
-        if not np.isfinite(success_hold) or success_hold < 0:
+        if not scn.is_number(success_hold) or not np.isfinite(success_hold) or success_hold < 0:
             raise ValueError(f"success_hold must be >= 0, got {success_hold!r}")
-        if not isinstance(max_obstacles, int | np.integer) or max_obstacles < 1:
+        if not isinstance(max_obstacles, int | np.integer) or isinstance(max_obstacles, bool) \
+                or max_obstacles < 1:  # bool is an int: True was one slot, unsaid
             raise ValueError(f"max_obstacles must be a positive int, got {max_obstacles!r}")
-        lo, hi = (float(v) for v in target_distance)
+        if target is not None and target_distance is not None:
+            # it was taken and never used: a fixed target has no drawn distance
+            raise ValueError("target_distance: only drawn targets use it; this env's target= "
+                             "is fixed")
+        try:  # a number, or three values, was numpy's or the unpacking's error
+            lo, hi = (float(v) for v in (DEFAULT_TARGET_DISTANCE if target_distance is None
+                                         else target_distance))
+        except (TypeError, ValueError):
+            lo = hi = float("nan")
         if not (np.isfinite(lo) and np.isfinite(hi) and 0.5 <= lo <= hi):
             raise ValueError(f"target_distance must be (low, high) with 0.5 <= low <= high, "
                              f"got {target_distance!r}")
@@ -181,6 +194,9 @@ class YouBotReachEnv(gymnasium.Env):
         self.position_tolerance = float(position_tolerance)
         self.attitude_tolerance = float(attitude_tolerance)
         self.hold_cycles = int(round(success_hold * self.control_hz))
+        if not isinstance(terminate_on_success, bool | np.bool_):  # bool("no") is True
+            raise ValueError(f"terminate_on_success must be a bool, got "
+                             f"{terminate_on_success!r}")
         self.terminate_on_success = bool(terminate_on_success)
         self.K = int(max_obstacles)
         self._obstacles_arg = scn.check_obstacles(obstacles, self.K)
@@ -399,8 +415,11 @@ class YouBotReachEnv(gymnasium.Env):
 
     def step(self, action):
         if not self._ever_reset:
-            raise ValueError("step() called before reset()")
-        a = np.asarray(action, dtype=np.float64) if not isinstance(action, np.ndarray) else action
+            raise ValueError("step() called before reset(): call reset() first")
+        try:
+            a = real_array(action)  # numpy's "could not convert string" named no action
+        except TypeError:
+            raise ValueError(f"action must be real numbers, got {action!r}") from None
         if a.shape != (8,):
             raise ValueError(f"action must have shape (8,), got {a.shape}")
         self._act[0] = a

@@ -156,6 +156,9 @@ def _zero(env):
     ({"youbot_a": "01234567", "youbot_b": np.zeros(8)}, "youbot_a.*got str"),
     ({"youbot_a": np.zeros(8), "youbot_b": np.full(8, 0.1 + 1j)}, "youbot_b.*must be real"),
     ({"youbot_a": [0.0] * 7 + [1j], "youbot_b": np.zeros(8)}, "youbot_a.*must be real"),
+    # numpy parsed these as numbers
+    ({"youbot_a": np.zeros(8), "youbot_b": np.array(["1"] * 8)}, "youbot_b.*not numeric"),
+    ({"youbot_a": ["0"] * 8, "youbot_b": np.zeros(8)}, "youbot_a.*not numeric"),
 ])
 def test_bad_actions_raise_and_leave_env_usable(bad, match):
     env = coop_env.parallel_env("teleop", max_cycles=10)
@@ -167,6 +170,43 @@ def test_bad_actions_raise_and_leave_env_usable(bad, match):
     np.testing.assert_array_equal(env.unwrapped.state(), before)
     obs, *_ = env.step(_zero(env))
     assert all(np.all(np.isfinite(o)) for o in obs.values())
+
+
+@pytest.mark.parametrize("bad, match", [
+    (np.r_[np.nan, np.zeros(7)], "youbot_a.*NaN"), (np.zeros(7), "youbot_a.*shape"),
+    (None, "youbot_a.*got NoneType"), ("01234567", "youbot_a.*got str"),
+    (np.full(8, 0.1 + 1j), "youbot_a.*must be real"),
+])
+def test_a_bad_aec_action_is_refused_at_its_own_step_and_leaves_the_env_usable(bad, match):
+    """PettingZoo's parallel_to_aec stored the first agent's bad action and stepped the
+    parallel env only at the last agent's step: the error came there, naming the first agent,
+    and the stored action made every later step raise it again (only reset helped)."""
+    def play(env, refuse: bool) -> list[np.ndarray]:
+        env.reset(seed=0)
+        out = []
+        for k, agent in enumerate(env.agent_iter(6)):
+            if refuse and k == 2:  # youbot_a, at the second cycle
+                with pytest.raises(ValueError, match=match):
+                    env.step(bad)
+                assert env.agent_selection == agent  # its turn still
+            env.step(np.full(8, 0.1 * k))
+            out.append(env.observe("youbot_a").copy())
+        return out
+
+    for make in (coop_env.env, coop_env.raw_env):
+        np.testing.assert_array_equal(play(make("teleop", max_cycles=10), True),
+                                      play(make("teleop", max_cycles=10), False))
+    # the parallel env's check is step's: the same error, nothing changed
+    env = coop_env.parallel_env("teleop", max_cycles=10)
+    env.reset(seed=0)
+    before = env.state().copy()
+    with pytest.raises(ValueError, match=match):
+        env.check_action("youbot_a", bad)
+    with pytest.raises(ValueError, match=match):
+        env.step({"youbot_a": bad, "youbot_b": np.zeros(8)})
+    np.testing.assert_array_equal(env.state(), before)
+    with pytest.raises(ValueError, match="unknown agents"):
+        env.check_action("youbot_z", np.zeros(8))
 
 
 @pytest.mark.parametrize("kind", ["parallel", "central", "reach"])
@@ -195,6 +235,22 @@ def test_a_refused_nonfinite_action_leaves_the_noise_generator_as_it_was(kind):
         return np.array(out)
 
     np.testing.assert_array_equal(run(True), run(False))
+
+
+@pytest.mark.parametrize("env_id", ["coop_env/CoopTransportCentral-Obstacle-v0",
+                                    "coop_env/YouBotReach-v0", "coop_env/MuResidual-Obstacle-v0"])
+def test_the_gymnasium_envs_refuse_complex_and_string_actions(env_id):
+    """numpy cast them unsaid: complex values lost their imaginary part (only a ComplexWarning),
+    strings were parsed ("1" -> 1.0); the parallel env refused both already."""
+    env = gymnasium.make(env_id, max_cycles=20).unwrapped
+    env.reset(seed=0)
+    n = env.action_space.shape[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a ComplexWarning is no refusal
+        for bad in (np.full(n, 0.1 + 1j), np.array(["0"] * n), ["0"] * n, None):
+            with pytest.raises(ValueError, match="real numbers|not numeric"):
+                env.step(bad)
+    env.step(np.zeros(n, env.action_space.dtype))  # still usable
 
 
 def test_step_before_the_first_reset_is_refused():
@@ -245,6 +301,15 @@ def test_bad_constructor_arguments():
         coop_env.parallel_env("teleop", n_agents=0)
     with pytest.raises(ValueError, match="n_agents must be an int.*got True"):
         coop_env.parallel_env("teleop", n_agents=True)  # bool is an int: it built one robot
+    with pytest.raises(ValueError, match="max_obstacles must be a non-negative int, got True"):
+        coop_env.parallel_env("teleop", max_obstacles=True)  # and one obstacle slot
+    with pytest.raises(ValueError, match="max_cycles must be a positive int, got True"):
+        coop_env.parallel_env("teleop", max_cycles=True)  # and a one-cycle episode
+    # a string or None (a JSON "100" in --env-kwargs) was numpy's TypeError naming nothing
+    for kw in ({"control_hz": "100"}, {"physics_hz": None}, {"base_noise": "0"},
+               {"arm_kv": "x"}):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            coop_env.parallel_env("teleop", **kw)
     with pytest.raises(ValueError, match=r"obstacles must be rows .*shape \(k, 3\).*\(1, 2\)"):
         coop_env.parallel_env("obstacle", obstacles=[(1, 2)])
     with pytest.raises(ValueError, match="obstacles must be rows"):
@@ -254,6 +319,10 @@ def test_bad_constructor_arguments():
     for tol in [(-1, 0), (0.05, 0.0), (0.05, np.inf), (0.05,)]:
         with pytest.raises(ValueError, match="goal_tolerance"):
             coop_env.parallel_env("obstacle", goal_tolerance=tol)
+    # a NaN limit was taken: no force overload ever, and every reward NaN
+    for lim in [(np.nan, 30.0), (150.0, np.nan), (np.inf, 30.0), (-1, 30.0), (150.0,)]:
+        with pytest.raises(ValueError, match="wrench_limit must be .*finite and > 0"):
+            coop_env.parallel_env("obstacle", wrench_limit=lim)
 
 
 def test_options_that_the_scene_would_not_use_are_refused():

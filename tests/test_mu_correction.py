@@ -156,6 +156,20 @@ def test_parallel_api_and_registry():
         par.action_space("youbot_z")
 
 
+def test_pettingzoos_module_checker_finds_the_constructors():
+    """``max_cycles_test(mod)`` calls ``mod.env`` and ``mod.parallel_env`` (the module had no
+    ``env``); it counts learner steps, and ``max_cycles`` control cycles, hence ``hold=1``."""
+    import functools
+    import types
+
+    from pettingzoo.test import max_cycles_test
+
+    assert muc.env is muc.aec_env
+    max_cycles_test(types.SimpleNamespace(
+        env=functools.partial(muc.env, hold=1, conditions="nominal"),
+        parallel_env=functools.partial(muc.parallel_env, hold=1, conditions="nominal")))
+
+
 def test_seeded_determinism_and_seed_splits():
     def rollout(split, seed):
         env = muc.MuCorrectionEnv("obstacle", seed_split=split, max_cycles=40)
@@ -196,18 +210,42 @@ def test_seeded_determinism_and_seed_splits():
     ({"youbot_a": [0.0], "youbot_b": None}, "youbot_b': not numeric, got None"),
     ({"youbot_a": [0.0], "youbot_b": [0.0], "youbot_z": [0.0]}, "unknown agents"),
     ([0.0, 0.0], "dict"),
+    # numpy cast these unsaid: the imaginary part dropped (a ComplexWarning), "1" read as 1.0
+    ({"youbot_a": np.array([0.5 + 1j]), "youbot_b": [0.0]}, "youbot_a': not numeric"),
+    ({"youbot_a": [0.0], "youbot_b": np.array(["1"])}, "youbot_b': not numeric"),
 ])
 def test_bad_actions_raise_naming_the_agent(actions, match):
     env = muc.MuCorrectionEnv("obstacle", max_cycles=20)
     env.reset(seed=0)
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(ValueError, match=match), warnings.catch_warnings():
+        warnings.simplefilter("error")  # a ComplexWarning is no refusal
         env.step(actions)
     env.step({"youbot_a": [5.0], "youbot_b": [-5.0]})  # still usable; out of range: clipped
     assert env.team.last_action.tolist() == [1.0, -1.0]
 
 
+def test_every_action_of_the_space_steps_at_the_largest_beta():
+    """A beta the env took made valid actions overflow exp(beta a) (centred: up to 2 beta)
+    mid-step: "exp(c) overflows or underflows the weights mu" with beta = 1000."""
+    env = muc.MuCorrectionEnv("obstacle", max_cycles=30, beta=res.MAX_BETA,
+                              conditions="nominal", n_agents=3)
+    env.reset(seed=0)
+    for a in ([1.0, -1.0, -1.0], [-1.0, 1.0, 1.0], [-1.0, -1.0, -1.0]):
+        obs, rew, *_ = env.step(dict(zip(env.possible_agents, np.array(a)[:, None], strict=True)))
+        assert all(np.isfinite(o).all() for o in obs.values()) and np.isfinite(rew["youbot_a"])
+    with pytest.raises(ValueError, match=r"beta: must be a number in \[0, 100\]"):
+        muc.MuCorrectionPolicy(None, env.par, beta=1000.0)
+
+
 @pytest.mark.parametrize("kw, match", [
     ({"hold": 0}, "hold"), ({"beta": float("nan")}, "beta"), ({"seed_split": "test"}, "split"),
+    ({"beta": 1e3}, "beta"),
+    # strings were parsed, a number or None a bare AttributeError / TypeError
+    ({"mu0": "0.01"}, "mu0: must be a number"),
+    ({"conditions": "nominal", "channel_loss": "0.1"}, "channel_loss: must be a number"),
+    ({"conditions": "nominal", "channel_delay": None}, "channel_delay: must be a number"),
+    ({"reward_weights": 5}, "reward_weights: expected a dict"),
+    ({"policy_kwargs": 5}, "policy_kwargs: expected a dict"),
     ({"conditions": "easy"}, "conditions"), ({"channel_loss": 0.1}, "hard distribution"),
     ({"reward_weights": {"speed": 1.0}}, "reward_weights"),
     ({"config": "no-such-profile"}, "config: no such file 'no-such-profile'"),
@@ -245,6 +283,59 @@ def test_episode_end_and_step_after_end():
                                                 if k.startswith("reward_")))
     with pytest.raises(ValueError, match="after the episode ended"):
         env.step({a: [0.0] for a in env.possible_agents})
+
+
+def test_a_bad_aec_action_is_refused_at_its_own_step():
+    """It was refused only at the last agent's step, and stayed stored (coop_env.aec)."""
+    aec = pettingzoo.make("aec", "coop_env/MuCorrection-Obstacle-v0", max_cycles=20,
+                          conditions="nominal")
+    aec.reset(seed=0)
+    for bad, match in ((np.array([np.nan]), "youbot_a': contains NaN"),
+                       (None, "youbot_a': not numeric"), (np.zeros(2), "youbot_a': expected")):
+        with pytest.raises(ValueError, match=match):
+            aec.step(bad)
+        assert aec.agent_selection == "youbot_a"
+    aec.step(np.zeros(1, np.float32))
+    aec.step(np.zeros(1, np.float32))  # the cycle steps the parallel env
+    assert aec.agent_selection == "youbot_a" and aec.infos["youbot_a"]["cycles"] == 5
+
+
+def test_a_fixed_robot_is_the_nominal_one_and_refused_where_the_episodes_draw_it():
+    """``base_time_constant`` / ``base_noise`` given to the env were replaced, unsaid, by every
+    scene's conditions (``"nominal"``: 0.05 s and no noise)."""
+    for conditions in ("hard", "imperfect"):
+        with pytest.raises(ValueError, match=f"base_noise: conditions='{conditions}' draws "
+                                             f"them.*conditions='nominal' plays"):
+            muc.MuCorrectionEnv("obstacle", max_cycles=10, conditions=conditions,
+                                base_noise=0.01)
+    env = muc.MuCorrectionEnv("obstacle", max_cycles=10, conditions="nominal",
+                              base_time_constant=0.2, base_noise=0.01)
+    _, infos = env.reset(seed=0)
+    assert infos["youbot_a"]["base_time_constant"] == 0.2
+    assert infos["youbot_b"]["base_noise"] == 0.01 and env.par.base_noise == 0.01
+    ref = CoopTransportEnv("obstacle", base_time_constant=0.2)  # the servo gains of 0.2 s
+    np.testing.assert_array_equal(env.par.model.actuator_gainprm, ref.model.actuator_gainprm)
+
+
+def test_policy_kwargs_that_the_envs_own_arguments_set_are_refused():
+    """The env's channel (the scene's, under "hard") and config replaced these, unsaid; a mu0
+    there was a TypeError ("multiple values for keyword argument 'mu0'")."""
+    for pk in ({"channel_delay": 0.1}, {"mu0": 0.05}):
+        with pytest.raises(ValueError, match=f"policy_kwargs: {next(iter(pk))}: set by"):
+            muc.MuCorrectionEnv("obstacle", max_cycles=10, conditions="nominal",
+                                policy_kwargs=pk)
+    with pytest.raises(ValueError, match="policy_kwargs: config: set by"):
+        muc.MuCorrectionEnv("obstacle", max_cycles=10, config="tuned",
+                            policy_kwargs={"config": "smooth"})
+
+
+def test_step_before_the_first_reset_says_so():
+    # it said "after the episode ended" of an env that had not begun one
+    env = muc.MuCorrectionEnv("obstacle", max_cycles=12)
+    with pytest.raises(ValueError, match=r"before reset\(\)"):
+        env.step({a: [0.0] for a in env.possible_agents})
+    env.reset(seed=0)
+    env.step({a: [0.0] for a in env.agents})  # usable once reset
 
 
 def test_mu_learned_zero_is_tpik_in_evaluate_and_in_a_hard_compare(tmp_path):

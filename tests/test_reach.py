@@ -95,12 +95,31 @@ def test_bad_arguments_and_actions():
         YouBotReachEnv(render_mode="human")
     with pytest.raises(ValueError, match="target"):
         YouBotReachEnv(target=([0, 0], [1, 0, 0, 0]))
+    # bool("no") is True, and True is the int 1: both were taken unsaid
+    for bad in ("no", 0, None):
+        with pytest.raises(ValueError, match="terminate_on_success must be a bool"):
+            YouBotReachEnv(terminate_on_success=bad)
+    with pytest.raises(ValueError, match="max_obstacles must be a positive int, got True"):
+        YouBotReachEnv(max_obstacles=True)
+    # numpy's isfinite raised a TypeError naming nothing for these
+    for kw in ({"control_hz": "100"}, {"position_tolerance": "x"}, {"success_hold": None}):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            YouBotReachEnv(**kw)
+    for bad in (2.0, (1.0, 2.0, 3.0), ("a", "b")):
+        with pytest.raises(ValueError, match="target_distance must be"):
+            YouBotReachEnv(target_distance=bad)
+    with pytest.raises(ValueError, match="target_distance: only drawn targets use it"):
+        YouBotReachEnv(target=([1.8, 0.0, 0.3], [1, 0, 0, 0]), target_distance=(2.0, 2.5))
     e = YouBotReachEnv()
     e.reset(seed=0)
     with pytest.raises(ValueError, match="shape"):
         e.step(np.zeros(7))
     with pytest.raises(ValueError, match="NaN"):
         e.step(np.full(8, np.nan))
+    # numpy's "could not convert string to float" named no action
+    with pytest.raises(ValueError, match="action must be real numbers, got 'x'"):
+        e.step("x")
+    e.step(np.zeros(8))  # still usable
     pol = ReachTPIKPolicy(e.obs_index)
     with pytest.raises(ValueError, match="finite"):
         pol(np.full(27, np.nan))

@@ -193,8 +193,61 @@ def test_bad_actions_raise(bad, match):
         env.step(bad)
 
 
+def test_a_fixed_robot_is_the_nominal_one_and_refused_where_the_episodes_draw_it():
+    """``base_time_constant`` / ``base_noise`` given to the env were replaced, unsaid, by every
+    episode's conditions: the drawn imperfections, or the nominal 0.05 s and no noise."""
+    with pytest.raises(ValueError, match="base_time_constant: imperfections draws them per "
+                                         "episode.*imperfections=None plays a fixed robot"):
+        res.MuResidualEnv("obstacle", max_cycles=10, base_time_constant=0.2)
+    env = res.MuResidualEnv("obstacle", max_cycles=10, imperfections=None,
+                            base_time_constant=0.2, base_noise=0.01)
+    _, info = env.reset(seed=0)
+    assert env.conditions == {"base_time_constant": 0.2, "base_noise": 0.01}
+    assert info["base_time_constant"] == 0.2 and info["base_noise"] == 0.01
+    assert env.par.base_noise == 0.01
+    ref = CoopTransportEnv("obstacle", base_time_constant=0.2)  # the servo gains of 0.2 s
+    np.testing.assert_array_equal(env.par.model.actuator_gainprm, ref.model.actuator_gainprm)
+
+
+def test_policy_kwargs_that_the_envs_own_arguments_set_are_refused():
+    """The env's channel_* (and mu0, when given) replaced these, unsaid."""
+    with pytest.raises(ValueError, match="policy_kwargs: channel_loss: set by the env's own"):
+        res.MuResidualEnv("obstacle", max_cycles=10, policy_kwargs={"channel_loss": 0.5})
+    with pytest.raises(ValueError, match="policy_kwargs: mu0: set by the env's own"):
+        res.MuResidualEnv("obstacle", max_cycles=10, mu0=0.02, policy_kwargs={"mu0": 0.05})
+    env = res.MuResidualEnv("obstacle", max_cycles=10, policy_kwargs={"mu0": 0.05})
+    assert env.policy.mu0 == 0.05  # no env argument: taken
+
+
+def test_step_before_the_first_reset_says_so():
+    # it said "after the episode ended" of an env that had not begun one
+    env = res.MuResidualEnv("obstacle", max_cycles=20)
+    with pytest.raises(ValueError, match=r"before reset\(\)"):
+        env.step(np.zeros(2))
+    env.reset(seed=0)
+    env.step(np.zeros(2))  # usable once reset
+
+
+def test_every_action_of_the_space_steps_at_the_largest_beta():
+    """A beta the env took made valid actions overflow (or underflow) exp(beta a) mid-step:
+    "exp(c) overflows or underflows the weights mu" at a = -1 with beta = 1000."""
+    env = res.MuResidualEnv("obstacle", max_cycles=30, beta=res.MAX_BETA, imperfections=None)
+    env.reset(seed=0)
+    for a in ([-1.0, -1.0], [1.0, -1.0], [1.0, 1.0]):
+        obs, reward, *_ = env.step(np.array(a))
+        assert np.isfinite(obs).all() and np.isfinite(reward)
+    with pytest.raises(ValueError, match=r"beta: must be a number in \[0, 100\], got 1000"):
+        res.MuResidualEnv("obstacle", beta=1000)
+
+
 @pytest.mark.parametrize("kw, match", [
     ({"hold": 0}, "hold"), ({"beta": float("nan")}, "beta"), ({"seed_split": "test"}, "split"),
+    ({"beta": 1e3}, "beta"), ({"beta": True}, "beta"),
+    # strings were parsed, a number or None a bare AttributeError / TypeError
+    ({"mu0": "0.01"}, "mu0: must be a number"), ({"channel_delay": None}, "channel_delay"),
+    ({"reward_weights": {"progress": "1"}}, r"reward_weights\['progress'\]: must be a number"),
+    ({"reward_weights": 5}, "reward_weights: expected a dict"),
+    ({"policy_kwargs": 5}, "policy_kwargs: expected a dict"),
     ({"reward_weights": {"speed": 1.0}}, "reward_weights"),
     # the scripted controllers' own need, on a scene without the cylinder; with it, the env
     # refuses first (its cylinder would have no observation row)

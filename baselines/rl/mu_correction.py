@@ -70,7 +70,9 @@ the rule, bit for bit (a zero log-correction takes the uncorrected path of the f
 - **Episodes** (``conditions=``): ``"hard"`` (default), the scene distribution of ``coop-env
   tune`` (:func:`baselines.tune.scenes.hard_conditions`: randomized obstacle layout, sluggish
   noisy base, lossy delayed channel, all drawn from the scenario seed); ``"imperfect"``: the
-  residual env's (sloppy base, the channel given by ``channel_*``); ``"nominal"``. Scenario seeds
+  residual env's (sloppy base, the channel given by ``channel_*``); ``"nominal"`` (the
+  nominal base: 0.05 s and no noise, or the ``base_time_constant`` and ``base_noise`` given to
+  the env, which the other two refuse: their draws would replace them). Scenario seeds
   and their splits are the residual env's: ``seed_split="train"`` draws even seeds, ``"eval"``
   odd seeds above the held-out block, the held-out test seeds
   (:func:`baselines.rl.residual.heldout_seeds`, ``coop-env compare``) are never drawn;
@@ -106,7 +108,7 @@ from pettingzoo import ParallelEnv
 from baselines.experiments.episode import load_named_config
 from baselines.rl import residual as res
 from coop_env._display import render_fps
-from coop_env.transport_env import END_REASONS
+from coop_env.transport_env import END_REASONS, CoopTransportEnv, real_array
 
 __all__ = [
     "CONDITIONS",
@@ -116,6 +118,7 @@ __all__ = [
     "MuCorrectionPolicy",
     "agent_features",
     "aec_env",
+    "env",
     "make_mu_correction_policy",
     "parallel_env",
     "scene_conditions",
@@ -244,8 +247,8 @@ def agent_features(agent, obs: np.ndarray, ix: Mapping[str, slice], last_action:
 def _check_actions(a, n: int) -> np.ndarray:
     """``a`` (n,) of every agent, finite, clipped to [-1, 1]."""
     try:
-        arr = np.asarray(a, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
+        arr = real_array(a).reshape(-1)  # complex values and strings refused
+    except TypeError:
         raise ValueError(f"action: not numeric, got {a!r}") from None
     if arr.shape != (n,):
         raise ValueError(f"action: expected {n} values (one per agent), got {arr.shape}")
@@ -285,8 +288,7 @@ class MuCorrectionPolicy(res._CorrectedPolicy):
                  deterministic: bool = True, **policy_kwargs: Any) -> None:
         if not isinstance(hold, int | np.integer) or isinstance(hold, bool) or hold < 1:
             raise ValueError(f"hold: must be a positive int, got {hold!r}")
-        if not (isinstance(beta, int | float) and math.isfinite(beta) and beta >= 0):
-            raise ValueError(f"beta: must be finite and >= 0, got {beta!r}")
+        res.check_beta(beta)
         self.inner = res._make_scripted(env, mu0, policy_kwargs)
         if not hasattr(self.inner, "cooperative_agents"):
             raise ValueError("the learned correction needs the cooperative policy")
@@ -418,10 +420,15 @@ class MuCorrectionEnv(ParallelEnv):
         policy_kwargs: extra keyword arguments of ``ScriptedPolicy``.
         obs_dtype: ``"float32"`` (default) or ``"float64"``.
         **env_kwargs: passed to ``CoopTransportEnv`` (``max_cycles``, default
-            :data:`baselines.rl.residual.DEFAULT_MAX_CYCLES`).
+            :data:`baselines.rl.residual.DEFAULT_MAX_CYCLES`; control cycles, so an episode
+            is at most ``ceil(max_cycles / hold)`` learner steps: PettingZoo's
+            ``max_cycles_test``, which counts steps, holds for ``hold=1``).
     """
 
-    metadata = {"name": "mu_correction_v0", "render_modes": ["rgb_array"], "render_fps": 20,
+    # the transport env's modes, which it renders: PettingZoo's render_test builds the env with
+    # render_mode="human" first (it refused that), then plays the instance's modes
+    metadata = {"name": "mu_correction_v0",
+                "render_modes": list(CoopTransportEnv.metadata["render_modes"]), "render_fps": 20,
                 "is_parallelizable": True}
 
     def __init__(
@@ -444,7 +451,7 @@ class MuCorrectionEnv(ParallelEnv):
         obs_dtype: str = "float32",
         **env_kwargs: Any,
     ) -> None:
-        from coop_env.transport_env import CoopTransportEnv, check_obs_dtype
+        from coop_env.transport_env import check_obs_dtype
 
         res._check_split(seed_split)
         if conditions not in CONDITIONS:
@@ -454,14 +461,20 @@ class MuCorrectionEnv(ParallelEnv):
         if conditions == "hard" and any(channel.values()):
             raise ValueError("channel_*: the hard distribution draws the channel per scene; "
                              "use conditions='imperfect' or 'nominal' for a fixed channel")
+        self._robot = res.fixed_robot(env_kwargs, None if conditions == "nominal" else
+                                      f"conditions={conditions!r}", "conditions='nominal'")
         weights = res.check_reward_weights(reward_weights, DEFAULT_REWARD_WEIGHTS)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
+            raise ValueError(f"render_mode: expected None or one of "
+                             f"{self.metadata['render_modes']}, got {render_mode!r}")
         self.obs_dtype = check_obs_dtype(obs_dtype)
         self.scenario = scenario
         self.seed_split = seed_split
         self.conditions_name = conditions
-        self.channel = {k: float(v) for k, v in channel.items()}
+        from controllers.tpik.task import check_number
+
+        # a string was parsed, None a bare TypeError: the control layer's number check
+        self.channel = {k: check_number(k, v) for k, v in channel.items()}
         self.reward_weights = weights
         env_kwargs.setdefault("max_cycles", res.DEFAULT_MAX_CYCLES.get(scenario, 3000))
         self.par = CoopTransportEnv(scenario, n_agents=n_agents, randomize=randomize,
@@ -469,7 +482,10 @@ class MuCorrectionEnv(ParallelEnv):
         self.render_mode = render_mode
         self.possible_agents = list(self.par.possible_agents)
         self.agents: list[str] = []
-        pk = dict(policy_kwargs or {})
+        # the channel is the env's (per scene under "hard"), mu0 and config its own arguments'
+        # (a mu0 here was a TypeError: "multiple values for keyword argument 'mu0'")
+        pk = res.check_policy_kwargs(policy_kwargs, channel_loss=True, channel_delay=True,
+                                     channel_jitter=True, mu0=True, config=config is not None)
         if config is not None:
             pk["config"] = load_named_config(config)
         pk.update(self.channel)
@@ -477,6 +493,7 @@ class MuCorrectionEnv(ParallelEnv):
         self.hold, self.beta = self.team.hold, self.team.beta
         # one frame per learner step of `hold` control cycles: videos play in simulated time
         self.metadata = {**type(self).metadata,
+                         "render_modes": list(self.par.metadata["render_modes"]),  # here
                          "render_fps": render_fps(self.par.control_hz, self.hold)}
         self.n = len(self.possible_agents)
         self._reward = res.TeamReward(scenario, weights, self.possible_agents)
@@ -544,7 +561,8 @@ class MuCorrectionEnv(ParallelEnv):
             self.np_random = np.random.default_rng([seed, _WRAPPER_STREAM])
         s = res._scenario_seed(self._seed_rng, options, self.seed_split, strict=False)
         self.scenario_seed = s
-        self.conditions = scene_conditions(s, self.conditions_name, self.channel)
+        self.conditions = {**scene_conditions(s, self.conditions_name, self.channel),
+                           **self._robot}  # the nominal robot given (refused otherwise)
         self._condition_info = {k: float(self.conditions[k]) for k in sorted(self.conditions)}
         res.apply_conditions(self.par, self.conditions)
         set_channel(self.team, self.conditions)
@@ -573,22 +591,33 @@ class MuCorrectionEnv(ParallelEnv):
         for i, agent in enumerate(self.possible_agents):
             if agent not in actions:
                 raise ValueError(f"actions: no action for agent {agent!r}")
-            try:
-                if actions[agent] is None:  # np.asarray(None, float) is NaN: said as such
-                    raise TypeError
-                v = np.asarray(actions[agent], dtype=np.float64).reshape(-1)
-            except (TypeError, ValueError):
-                raise ValueError(f"action of agent {agent!r}: not numeric, got "
-                                 f"{actions[agent]!r}") from None
-            if v.shape != (1,):
-                raise ValueError(f"action of agent {agent!r}: expected shape (1,), got "
-                                 f"{np.shape(actions[agent])}")
-            if not np.isfinite(v[0]):
-                raise ValueError(f"action of agent {agent!r}: contains NaN or inf")
-            a[i] = v[0]
+            a[i] = self._read_action(agent, actions[agent])
         return a
 
+    @staticmethod
+    def _read_action(agent: str, action) -> float:
+        """One agent's action as a finite float, raising ValueError naming the agent."""
+        try:  # None (numpy: NaN), complex values and strings refused
+            v = real_array(action).reshape(-1)
+        except TypeError:
+            raise ValueError(f"action of agent {agent!r}: not numeric, got {action!r}") from None
+        if v.shape != (1,):
+            raise ValueError(f"action of agent {agent!r}: expected shape (1,), got "
+                             f"{np.shape(action)}")
+        if not np.isfinite(v[0]):
+            raise ValueError(f"action of agent {agent!r}: contains NaN or inf")
+        return float(v[0])
+
+    def check_action(self, agent: str, action) -> None:
+        """Raise the ValueError that :meth:`step` would raise for ``agent``'s ``action``;
+        change nothing. The AEC form (:mod:`coop_env.aec`) calls it at each agent's step."""
+        if agent not in self.observation_spaces:
+            raise ValueError(f"actions for unknown agents {[agent]}")
+        self._read_action(agent, action)
+
     def step(self, actions):
+        if self.scenario_seed is None:  # "after the episode ended" misled here: none began
+            raise ValueError("step() called before reset(): call reset() first")
         if not self.agents:
             raise ValueError("step() called after the episode ended: call reset()")
         a_prev = self.team.last_action
@@ -613,7 +642,9 @@ class MuCorrectionEnv(ParallelEnv):
             self.agents = []
         return observations, rewards, terms_d, truncs_d, out_infos
 
-    def render(self):
+    def render(self, *args: Any, **kwargs: Any):
+        """The transport env's frame; arguments are ignored (RLlib's ParallelPettingZooEnv
+        calls ``render(render_mode)``, a TypeError here before)."""
         return self.par.render()
 
     def close(self) -> None:
@@ -626,10 +657,16 @@ def parallel_env(scenario: str = "obstacle", **kwargs) -> MuCorrectionEnv:
 
 
 def aec_env(scenario: str = "obstacle", **kwargs):
-    """Its AEC form (``pettingzoo.utils.parallel_to_aec``)."""
-    from pettingzoo.utils import parallel_to_aec
+    """Its AEC form (``pettingzoo.utils.parallel_to_aec``'s, each agent's action checked at
+    its own step: :mod:`coop_env.aec`)."""
+    from coop_env.aec import to_aec
 
-    return parallel_to_aec(parallel_env(scenario, **kwargs))
+    return to_aec(parallel_env(scenario, **kwargs))
+
+
+#: PettingZoo's module-level name of the AEC constructor: its module checkers
+#: (``pettingzoo.test.max_cycles_test(mod)``) call ``mod.env`` and ``mod.parallel_env``.
+env = aec_env
 
 
 # ------------------------------------------------------------------------------------------------

@@ -79,7 +79,9 @@ Robot imperfections (``imperfections=``)
 A sloppy base, drawn per episode from the scenario seed (a generator separate from the scene's):
 the base servo time constant uniform in ``base_time_constant`` (default 0.05-0.25 s; the rule's
 nominal robot has 0.05 s) and the base command noise std uniform in ``base_noise`` (default
-0-0.03 m/s and rad/s). ``imperfections=None`` turns them off (nominal robot). A lossy channel is
+0-0.03 m/s and rad/s). ``imperfections=None`` turns them off (nominal robot: 0.05 s and no
+noise, or the ``base_time_constant`` and ``base_noise`` given to the env; with imperfections
+these two are refused, since every episode's draw would replace them). A lossy channel is
 the scripted policy's (``channel_loss``, ``channel_delay``, ``channel_jitter``: fixed per env).
 """
 
@@ -97,7 +99,7 @@ import numpy as np
 from gymnasium import spaces
 
 from coop_env._display import render_fps
-from coop_env.transport_env import END_REASONS
+from coop_env.transport_env import END_REASONS, real_array
 
 if TYPE_CHECKING:
     import argparse
@@ -112,11 +114,15 @@ __all__ = [
     "ResidualPolicy",
     "TeamReward",
     "apply_conditions",
+    "MAX_BETA",
+    "check_beta",
+    "check_policy_kwargs",
     "check_reward_weights",
     "check_scenario_seed",
     "draw_scenario_seed",
     "episode_conditions",
     "feature_names",
+    "fixed_robot",
     "heldout_seeds",
     "make_residual_policy",
     "observation_features",
@@ -135,6 +141,20 @@ DEFAULT_IMPERFECTIONS: dict[str, tuple[float, float]] = {
     "base_time_constant": (0.05, 0.25),
     "base_noise": (0.0, 0.03),
 }
+#: Largest correction gain: every action in the space [-1, 1] keeps the weights ``mu exp(beta a)``
+#: finite and > 0 in float64 (beyond about 350 a valid action overflowed them, up to 2 beta once
+#: centred, and the step raised mid-way: "exp(c) overflows or underflows the weights mu").
+MAX_BETA = 100.0
+
+
+def check_beta(beta) -> float:
+    """``beta`` as a float in [0, :data:`MAX_BETA`]; ValueError otherwise."""
+    if isinstance(beta, bool) or not isinstance(beta, int | float | np.integer | np.floating) \
+            or not (math.isfinite(beta) and 0 <= beta <= MAX_BETA):
+        raise ValueError(f"beta: must be a number in [0, {MAX_BETA:g}], got {beta!r}")
+    return float(beta)
+
+
 #: Nominal values used when ``imperfections=None`` (those of ``CoopTransportEnv``'s defaults).
 NOMINAL_CONDITIONS: dict[str, float] = {"base_time_constant": 0.05, "base_noise": 0.0}
 
@@ -274,6 +294,40 @@ def episode_conditions(scenario_seed: int, imperfections=DEFAULT_IMPERFECTIONS) 
     return {k: float(rng.uniform(*ranges[k])) for k in sorted(ranges)}
 
 
+ROBOT_KEYS = tuple(NOMINAL_CONDITIONS)
+"""The ``CoopTransportEnv`` arguments that the learning envs set per episode (conditions)."""
+
+
+def fixed_robot(env_kwargs: Mapping[str, Any], drawn: str | None,
+                nominal: str) -> dict[str, float]:
+    """The ``base_time_constant`` / ``base_noise`` of ``env_kwargs``, the nominal robot of a
+    learning env's episodes. ``drawn``: the option that draws them per episode instead (then
+    they are refused: every reset set the drawn values over them, unsaid), None when none
+    does; ``nominal``: the option value that asks for the fixed robot (for the message)."""
+    given = {k: float(env_kwargs[k]) for k in ROBOT_KEYS if k in env_kwargs}
+    if given and drawn is not None:
+        raise ValueError(f"{', '.join(sorted(given))}: {drawn} draws them per episode, over "
+                         f"the values given; {nominal} plays a fixed robot with them")
+    return given
+
+
+def check_policy_kwargs(policy_kwargs: Mapping[str, Any] | None,
+                        **set_by_env: bool) -> dict[str, Any]:
+    """A learning env's ``policy_kwargs`` (its ``ScriptedPolicy``'s), refusing the keys that
+    the env's own arguments of the same name set (``set_by_env``: key -> whether the env sets
+    it): the env overwrote them, unsaid."""
+    if policy_kwargs is not None and not isinstance(policy_kwargs, Mapping):
+        raise ValueError(f"policy_kwargs: expected a dict of ScriptedPolicy keyword arguments, "
+                         f"got {policy_kwargs!r}")
+    pk = dict(policy_kwargs or {})
+    clash = sorted(k for k, by_env in set_by_env.items() if by_env and k in pk)
+    if clash:
+        raise ValueError(f"policy_kwargs: {', '.join(clash)}: set by the env's own argument of "
+                         f"the same name, which would replace the value given here; pass it "
+                         f"there")
+    return pk
+
+
 def apply_conditions(par_env, conditions: Mapping[str, float]) -> None:
     """Set a ``CoopTransportEnv``'s base servo time constant and base noise (before reset)."""
     from coop_env import robot as rb
@@ -300,13 +354,19 @@ def apply_conditions(par_env, conditions: Mapping[str, float]) -> None:
 def check_reward_weights(reward_weights: Mapping[str, float] | None,
                          defaults: Mapping[str, float]) -> dict[str, float]:
     """``defaults`` with the overrides of ``reward_weights`` (known terms, finite values)."""
+    from controllers.tpik.task import check_number
+
+    if reward_weights is not None and not isinstance(reward_weights, Mapping):
+        raise ValueError(f"reward_weights: expected a dict term -> weight, got "
+                         f"{reward_weights!r}")
     weights = dict(defaults)
     for k, v in (reward_weights or {}).items():
         if k not in weights:
             raise ValueError(f"reward_weights: unknown term {k!r}; known {sorted(weights)}")
-        if not math.isfinite(float(v)):
+        w = check_number(f"reward_weights[{k!r}]", v)  # "1" refused, as in the configs
+        if not math.isfinite(w):
             raise ValueError(f"reward_weights[{k!r}]: must be finite, got {v!r}")
-        weights[k] = float(v)
+        weights[k] = w
     return weights
 
 
@@ -458,8 +518,8 @@ def observation_features(
 
 def _check_action(a, n: int) -> np.ndarray:
     try:
-        arr = np.asarray(a, dtype=np.float64)
-    except (TypeError, ValueError):
+        arr = real_array(a)  # complex values and strings refused: numpy would cast them
+    except TypeError:
         raise ValueError(f"action: not numeric, got {a!r}") from None
     if arr.shape != (n,):
         raise ValueError(f"action: expected shape ({n},), got {arr.shape}")
@@ -473,7 +533,7 @@ def _make_scripted(par, mu0: float | None, policy_kwargs: Mapping[str, Any]):
 
     kw = dict(policy_kwargs)
     if mu0 is not None:
-        kw["mu0"] = float(mu0)
+        kw["mu0"] = mu0  # as given: the controller config's check refuses "0.01" (float() took it)
     return ScriptedPolicy(par, "tpik", **kw)
 
 
@@ -633,8 +693,7 @@ class MuResidualEnv(gym.Env):
         _check_split(seed_split)
         if not isinstance(hold, int | np.integer) or hold < 1:
             raise ValueError(f"hold: must be a positive int, got {hold!r}")
-        if not math.isfinite(beta) or beta < 0:
-            raise ValueError(f"beta: must be finite and >= 0, got {beta!r}")
+        check_beta(beta)
         weights = check_reward_weights(reward_weights, DEFAULT_REWARD_WEIGHTS)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
@@ -644,6 +703,8 @@ class MuResidualEnv(gym.Env):
         self.beta = float(beta)
         self.seed_split = seed_split
         self.imperfections = _check_imperfections(imperfections)
+        self._robot = fixed_robot(env_kwargs, None if self.imperfections is None else
+                                  "imperfections", "imperfections=None")
         self.reward_weights = weights
         env_kwargs.setdefault("max_cycles", DEFAULT_MAX_CYCLES.get(scenario, 3000))
         self.par = CoopTransportEnv(scenario, n_agents=n_agents, randomize=randomize,
@@ -654,7 +715,8 @@ class MuResidualEnv(gym.Env):
                          "render_fps": render_fps(self.par.control_hz, self.hold)}
         self.agents = list(self.par.possible_agents)
         self.n = len(self.agents)
-        pk = dict(policy_kwargs or {})
+        pk = check_policy_kwargs(policy_kwargs, channel_loss=True, channel_delay=True,
+                                 channel_jitter=True, mu0=mu0 is not None)
         pk.update(channel_loss=channel_loss, channel_delay=channel_delay,
                   channel_jitter=channel_jitter)
         self.policy = _make_scripted(self.par, mu0, pk)
@@ -669,7 +731,7 @@ class MuResidualEnv(gym.Env):
         self._acted = False
         self._done = True
         self.scenario_seed: int | None = None
-        self.conditions: dict[str, float] = dict(NOMINAL_CONDITIONS)
+        self.conditions: dict[str, float] = {**NOMINAL_CONDITIONS, **self._robot}
 
     # ---------------------------------------------------------------------------------------
 
@@ -693,7 +755,7 @@ class MuResidualEnv(gym.Env):
             self._seed_rng = np.random.default_rng(seed)
         s = _scenario_seed(self._seed_rng, options, self.seed_split, strict=True)
         self.scenario_seed = s
-        self.conditions = episode_conditions(s, self.imperfections)
+        self.conditions = {**episode_conditions(s, self.imperfections), **self._robot}
         apply_conditions(self.par, self.conditions)
         obs, _ = self.par.reset(seed=s)
         self.policy.reset(obs, seed=s)
@@ -706,6 +768,8 @@ class MuResidualEnv(gym.Env):
         return self._features(), self._info(dict.fromkeys(_REWARD_TERMS, 0.0), 0.0, False, 0)
 
     def step(self, action):
+        if self.scenario_seed is None:  # "after the episode ended" misled here: none began
+            raise ValueError("step() called before reset(): call reset() first")
         if self._done:
             raise ValueError("step() called after the episode ended: call reset()")
         a = _check_action(action, self.n)
@@ -761,8 +825,7 @@ class ResidualPolicy(_CorrectedPolicy):
                  deterministic: bool = True, **policy_kwargs: Any) -> None:
         if not isinstance(hold, int | np.integer) or hold < 1:
             raise ValueError(f"hold: must be a positive int, got {hold!r}")
-        if not math.isfinite(beta) or beta < 0:
-            raise ValueError(f"beta: must be finite and >= 0, got {beta!r}")
+        check_beta(beta)
         self.env = env
         self.model = model
         self.hold, self.beta = int(hold), float(beta)
