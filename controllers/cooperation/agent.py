@@ -501,9 +501,14 @@ class CooperativeAgent:
         if self.config.force_regulation.enabled:
             W = None if any(dg.wrench is None for dg in team) else \
                 np.array([dg.wrench for dg in team])
-            # goes out in the next datagram; the gain knows how old the readings are
-            self.regulator.update(W, self.index, rec.fusion_age,
-                                  tuple(dg.cycle for dg in team), self._squeeze_axis(rec.view))
+            # goes out in the next datagram; the gain knows how old the readings are, the
+            # integral which fused cycle they are from (without a sensor, neither is needed)
+            if W is None:
+                self.regulator.update(None, self.index, rec.fusion_age)
+            else:
+                self.regulator.update(W, self.index, rec.fusion_age,
+                                      tuple(dg.cycle for dg in team),
+                                      self._squeeze_axis(rec.view))
         X = np.empty((n, 6))
         c = np.empty(n)
         for i, dg in enumerate(team):
