@@ -74,9 +74,9 @@ class ForceRegulation:
 
     Attributes:
         gain: admittance [m/s per N]; 0 turns the regulation off (the integral term too).
-            The default acts only
-            where the environment has the sensors (off by default, as on the paper's robots);
-            twice the default already makes the loop oscillate (``docs/results/ft_sensor.md``).
+            The default acts only where the environment has the sensors (off by default, as
+            on the paper's robots); twice the default already makes the loop oscillate
+            (``docs/results/ft_sensor.md``).
         deadband: internal force [N] below which nothing is requested (sensor noise, the
             residual a sensor bias leaves).
         max_speed: largest request [m/s].
@@ -88,9 +88,10 @@ class ForceRegulation:
             proportional law alone (``docs/results/configs/ft_integral_0.json``, the default
             before the integral term). Five times the default oscillates with two robots.
         integral_directions: ``"squeeze"`` (default): the integral acts along ``d_i`` only;
-            ``"all"``: on every direction of the internal force, what the module docstring
-            says a biased sensor turns into a lasting torque
-            (``docs/results/configs/ft_integral_all.json``, measured there).
+            ``"all"``: on every direction of the internal force, which turns a biased sensor's
+            reading into a lasting torque on the object (module docstring;
+            ``docs/results/configs/ft_integral_all.json``, measured in
+            ``docs/results/ft_sensor.md``).
     """
 
     gain: float = 0.002
