@@ -3,14 +3,15 @@
 # sensors, with the regulation's proportional law alone (ft_integral_0.json, the previous
 # default) and with its integral term (the default), two, three and four robots, on the
 # ideal channel and over the WiFi-like link; the paper's teleop profile and five randomized
-# obstacle scenes (seeds 600-604, not used to pick the gain).
-# Usage: bash scripts/results_ft_integral.sh [OUT]   (about 20 minutes on 2 cores)
+# obstacle scenes (seeds 600-604, not used to pick the gain); and the named profile
+# shared_damping_ft (shared damping, halved regulation gains, 0.4 rad joint bands).
+# Usage: bash scripts/results_ft_integral.sh [OUT]   (about 25 minutes on 2 cores)
 set -euo pipefail
 out=${1:-out/results/ft_integral}
 mkdir -p "$out"
 links=("ideal|" "wifi|--channel-delay 0.05 --channel-jitter 0.01 --channel-loss 0.3")
 sensors=("off|" "p|--ft-sensor --config docs/results/configs/ft_integral_0.json"
-         "pi|--ft-sensor")
+         "pi|--ft-sensor" "profile|--ft-sensor --config shared_damping_ft")
 scenes=("teleop|--scenario teleop" "obstacle|--scenario obstacle --randomize --episodes 5 --seed 600")
 for n in 2 3 4; do
   for link in "${links[@]}"; do
@@ -28,7 +29,8 @@ python - "$out" <<'PY'
 import json, sys
 from pathlib import Path
 out = Path(sys.argv[1])
-names = {"off": "no sensor", "p": "sensor, proportional", "pi": "sensor, + integral (default)"}
+names = {"off": "no sensor", "p": "sensor, proportional", "pi": "sensor, + integral (default)",
+         "profile": "sensor, profile `shared_damping_ft`"}
 def load(n, link, sensor, scene):
     return json.loads((out / f"n{n}_{link}_{sensor}_{scene}.json").read_text())["episodes"]
 print("| robots | link | regulation | teleop: peak [N] | obstacle: peak [N], seeds 600-604 "
@@ -37,7 +39,7 @@ print("| robots | link | regulation | teleop: peak [N] | obstacle: peak [N], see
 print("|---|---|---|---|---|---|---|---|---|")
 for link in ("ideal", "wifi"):
     for n in (2, 3, 4):
-        for sensor in ("off", "p", "pi"):
+        for sensor in ("off", "p", "pi", "profile"):
             tel, obs = load(n, link, sensor, "teleop"), load(n, link, sensor, "obstacle")
             tel2, obs2 = load(2, link, sensor, "teleop"), load(2, link, sensor, "obstacle")
             peaks = [e["internal_force_max_N"] for e in obs]

@@ -199,3 +199,38 @@ def test_the_integral_grows_once_per_fused_cycle_and_stays_within_the_cap():
         ForceRegulation(integral_directions="radial")
     with pytest.raises(ValueError, match="integral_gain"):
         ForceRegulation(integral_gain=float("nan"))
+
+
+def _teleop_peak(config, cycles=800, n_agents=4):
+    env = coop_env.parallel_env("teleop", n_agents=n_agents, ft_sensor=True, max_cycles=cycles)
+    obs, _ = env.reset(seed=0)
+    pol = ScriptedPolicy(env, "tpik", config=config, seed=0)
+    pol.reset(obs, seed=0)
+    peak = 0.0
+    while env.agents:
+        obs, _, _, _, infos = env.step(pol.act(obs))
+        peak = max(peak, max(float(infos[a]["internal_force"]) for a in pol.agents))
+    env.close()
+    return peak
+
+
+def test_the_shared_damping_ft_profile_is_shared_damping_with_halved_regulation_and_wide_bands():
+    import json
+
+    from baselines.experiments.episode import PROFILES, load_named_config
+
+    base = json.loads(PROFILES["shared_damping"].read_text())
+    prof = json.loads(PROFILES["shared_damping_ft"].read_text())
+    assert prof["force_regulation"] == {"gain": 0.001, "integral_gain": 0.05}
+    assert prof["task_params"]["joint_limits"] == {"delta": [0.4] * 5}
+    rest = {k: v for k, v in prof.items() if k != "force_regulation"}
+    rest["task_params"] = {k: v for k, v in prof["task_params"].items() if k != "joint_limits"}
+    assert rest == base
+    cfg = load_named_config("shared_damping_ft")
+    assert cfg.shared_damping and cfg.force_regulation.gain == 0.001
+    # shared damping leaves TPIK 2 only a floor of regularization, so the arms answer a request
+    # along their weak directions more stiffly and the default regulation's loop oscillates
+    # there (four robots, the paper's teleop profile); the profile's halved gains do not
+    oscillating = _teleop_peak(load_named_config("shared_damping"))
+    assert oscillating > 15.0
+    assert _teleop_peak(cfg) < 5.0

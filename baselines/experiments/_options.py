@@ -14,7 +14,7 @@ from baselines.experiments.episode import load_named_config
 __all__ = ["CONFIG_HELP", "add_config_option", "add_episode_options", "load_controller_config"]
 
 CONFIG_HELP = ("controller parameters: a JSON file (controllers.cooperation.load_config) or a "
-               "profile name (tuned, smooth, shared_damping: "
+               "profile name (tuned, smooth, shared_damping, shared_damping_ft: "
                "baselines.experiments.episode.PROFILES)")
 
 

@@ -29,7 +29,9 @@ POLICY_CHOICES = ("tpik", "equal", "leader-youbot_a", "leader-youbot_b", "noncoo
 PROFILES = {"tuned": Path(__file__).resolve().parents[1] / "pretrained" / "kcl_tuned.json",
             "smooth": Path(__file__).resolve().parents[1] / "profiles" / "smooth.json",
             "shared_damping": Path(__file__).resolve().parents[1] / "profiles"
-            / "shared_damping.json"}
+            / "shared_damping.json",
+            "shared_damping_ft": Path(__file__).resolve().parents[1] / "profiles"
+            / "shared_damping_ft.json"}
 
 
 def config_file(name: str) -> str:

@@ -202,7 +202,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the agents' channel time-out [s] (default 0.2)")
     p.add_argument("--config", default=None, metavar="FILE",
                    help="controller parameters: a JSON file (controllers.cooperation."
-                        "load_config) or a profile name (tuned, smooth, shared_damping)")
+                        "load_config) or a profile name (tuned, smooth, shared_damping, "
+                        "shared_damping_ft)")
     p.add_argument("--no-arm-agreement", action="store_true")
     p.add_argument("--driver-limits", action="store_true",
                    help="the arms' drivers stop each joint at the KUKA driver's soft limits "
@@ -248,8 +249,8 @@ def _config_dict(args) -> dict:
     from baselines.experiments.episode import load_named_config
 
     try:
-        # a profile name (tuned, smooth, shared_damping) or a file, as for coop-env evaluate
-        # --config
+        # a profile name (tuned, smooth, shared_damping, shared_damping_ft) or a file, as for
+        # coop-env evaluate --config
         cfg = load_named_config(args.config)
         changes = {k: v for k, v in (("mu0", args.mu0), ("timeout", args.timeout))
                    if v is not None}
