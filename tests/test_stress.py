@@ -91,3 +91,41 @@ def test_markdown_keeps_the_page_s_text_above_the_marker(tmp_path):
     page.write_text("no marker here\n")
     assert stress_mod.keep_preamble(page, "new tables") == "new tables\n"
     assert stress_mod.keep_preamble(tmp_path / "absent.md", "t") == "t\n"
+
+
+def test_ft_sensor_reaches_every_cell_s_environment(monkeypatch):
+    """``--ft-sensor``: every cell's environments carry the wrist sensors (so the regulation of
+    controllers.cooperation.force acts, as the profile shared_damping_ft needs); without it,
+    none does."""
+    import baselines.experiments.evaluate as ev
+
+    seen = []
+
+    def fake_evaluate(scenario, policy, episodes, seed, **kw):
+        seen.append(kw["env_kwargs"])
+        eps = [{"seed": seed + k, "success": True, "collision": False, "grasp_broken": False,
+                "cooperation_stopped": False, "internal_force_max_N": 1.0,
+                "xdot_coop_jump_max": 0.0, "fusion_age_mean_cycles": 0.0}
+               for k in range(episodes)]
+        return {"episodes": eps, "summary": {}}
+
+    monkeypatch.setattr(ev, "evaluate", fake_evaluate)
+    cells = stress_mod.stress(["agents", "faults"], 1, quick=True, progress=False,
+                              ft_sensor=True)
+    assert len(seen) == len(cells) and all(kw == {"ft_sensor": True} for kw in seen)
+    seen.clear()
+    stress_mod.stress(["agents"], 1, quick=True, progress=False)
+    assert seen and all(kw == {} for kw in seen)
+    with pytest.raises(ValueError, match="ft_sensor"):
+        stress_mod.stress(["agents"], 1, quick=True, progress=False, ft_sensor="yes")
+
+
+def test_the_cli_runs_with_the_sensors_and_says_so_in_the_json(tmp_path):
+    out = tmp_path / "stress.json"
+    code = stress_mod.main(["--groups", "agents", "--quick", "--episodes", "1",
+                            "--max-cycles", "40", "--ft-sensor", "--config", "shared_damping_ft",
+                            "--json", str(out), "--no-progress"])
+    assert code == 0
+    cells = json.loads(out.read_text())
+    assert cells and all(c["ft_sensor"] is True and c["config"] == "shared_damping_ft"
+                         for c in cells)

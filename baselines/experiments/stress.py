@@ -120,9 +120,10 @@ _EVAL_KEYS = ("n_agents", "channel_delay", "channel_jitter", "channel_loss",
 
 
 def run_cell(cell: dict, episodes: int, seed: int, max_cycles: int | None = None,
-             config=None) -> dict:
+             config=None, env_kwargs: dict | None = None) -> dict:
     """One cell: ``evaluate`` with the cell's arguments and ``config`` (a ``ControllerConfig``;
-    None: the defaults) with the cell's fusion rule; returns the cell with ``episodes``
+    None: the defaults) with the cell's fusion rule, on environments built with the further
+    ``env_kwargs`` (e.g. ``{"ft_sensor": True}``); returns the cell with ``episodes``
     (per-episode metrics) and ``summary``."""
     from baselines.experiments.evaluate import evaluate
     from controllers import ControllerConfig
@@ -130,7 +131,8 @@ def run_cell(cell: dict, episodes: int, seed: int, max_cycles: int | None = None
     kw = {k: cell[k] for k in _EVAL_KEYS if k in cell}
     cfg = (ControllerConfig() if config is None else config).replace(fusion=cell["fusion"])
     res = evaluate(cell["scenario"], "tpik", episodes, seed, randomize=cell["randomize"],
-                   max_cycles=max_cycles, progress=False, policy_kwargs={"config": cfg}, **kw)
+                   max_cycles=max_cycles, progress=False, policy_kwargs={"config": cfg},
+                   env_kwargs=dict(env_kwargs or {}), **kw)
     out = dict(cell)
     out["episodes"] = res["episodes"]
     out["summary"] = res["summary"]
@@ -290,14 +292,19 @@ def plot(cells: list[dict], out_dir: str | Path) -> list[Path]:
 def stress(groups: Sequence[str] = GROUPS, episodes: int = 5, seed: int = 300, *,
            fusions: Sequence[str] = FUSIONS, quick: bool = False, jobs: int = 1,
            max_cycles: int | None = None, progress: bool = True,
-           config=None) -> list[dict]:
+           config=None, ft_sensor: bool = False) -> list[dict]:
     """Run the campaign (module docstring) with the controller parameters ``config`` (a
-    ``ControllerConfig``; None: the defaults); returns the cells with their episodes."""
+    ``ControllerConfig``; None: the defaults), every cell with the wrist force/torque sensors
+    when ``ft_sensor`` (the regulation of ``controllers.cooperation.force`` then acts); returns
+    the cells with their episodes."""
     if int(episodes) != episodes or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     for f in fusions:
         if f not in FUSIONS:
             raise ValueError(f"fusion {f!r}: choose from {', '.join(FUSIONS)}")
+    if not isinstance(ft_sensor, bool):
+        raise ValueError(f"ft_sensor must be True or False, got {ft_sensor!r}")
+    env_kwargs = {"ft_sensor": True} if ft_sensor else None
     cells = build_cells(groups, fusions, quick)
     bar = None
     if progress:
@@ -308,7 +315,7 @@ def stress(groups: Sequence[str] = GROUPS, episodes: int = 5, seed: int = 300, *
     try:
         if jobs > 1:
             with ProcessPoolExecutor(max_workers=jobs) as pool:
-                futs = [pool.submit(run_cell, c, episodes, seed, max_cycles, config)
+                futs = [pool.submit(run_cell, c, episodes, seed, max_cycles, config, env_kwargs)
                         for c in cells]
                 for fut in futs:
                     done.append(fut.result())
@@ -316,7 +323,7 @@ def stress(groups: Sequence[str] = GROUPS, episodes: int = 5, seed: int = 300, *
                         bar.update(1)
         else:
             for c in cells:
-                done.append(run_cell(c, episodes, seed, max_cycles, config))
+                done.append(run_cell(c, episodes, seed, max_cycles, config, env_kwargs))
                 if bar is not None:
                     bar.update(1)
     finally:
@@ -342,9 +349,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plots", default=None, metavar="DIR", help="heat maps into this folder")
     p.add_argument("--markdown", default=None, metavar="FILE", help="the tables, as markdown")
     add_config_option(p, "controller parameters of every cell: a profile name (tuned, smooth, "
-                         "shared_damping) or a JSON file (controllers.cooperation.load_config); "
+                         "shared_damping, shared_damping_ft) or a JSON file "
+                         "(controllers.cooperation.load_config); "
                          "the channel grids set the fusion rule per cell, the others run the "
                          "consistent one")
+    p.add_argument("--ft-sensor", action="store_true",
+                   help="wrist force/torque sensors in every cell (the env's ft_sensor): the "
+                        "internal-force regulation acts, e.g. with --config shared_damping_ft")
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -362,9 +373,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     config = None if args.config is None else load_controller_config(args.config)
     cells = stress(args.groups, args.episodes, args.seed, fusions=args.fusion,
                    quick=args.quick, jobs=args.jobs, max_cycles=args.max_cycles,
-                   progress=not args.no_progress, config=config)
+                   progress=not args.no_progress, config=config, ft_sensor=args.ft_sensor)
     for c in cells:  # which parameters played the cells, in the JSON
         c["config"] = args.config
+        c["ft_sensor"] = args.ft_sensor
     text = markdown(cells)
     print(text)
     if args.markdown:
