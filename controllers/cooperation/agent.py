@@ -506,9 +506,11 @@ class CooperativeAgent:
             if W is None:
                 self.regulator.update(None, self.index, rec.fusion_age)
             else:
+                fr = self.config.force_regulation
+                axis = self._squeeze_axis(rec.view) if fr.integral_gain > 0.0 and \
+                    fr.integral_directions == "squeeze" else None
                 self.regulator.update(W, self.index, rec.fusion_age,
-                                      tuple(dg.cycle for dg in team),
-                                      self._squeeze_axis(rec.view))
+                                      tuple(dg.cycle for dg in team), axis)
         X = np.empty((n, 6))
         c = np.empty(n)
         for i, dg in enumerate(team):

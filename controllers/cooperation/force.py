@@ -165,7 +165,6 @@ class ForceRegulator:
             f = internal_forces(wrenches)[index]
             self.internal_force = f
             norm = float(np.sqrt(f @ f))
-            scale = 3.0 / (4.0 * age + 3.0) if s.age_scaling else 1.0
             if norm > s.deadband:
                 gain = s.gain * 3.0 / (4.0 * age + 3.0) if s.age_scaling else s.gain
                 v = -gain * (1.0 - s.deadband / norm) * f
@@ -175,6 +174,7 @@ class ForceRegulator:
                     # the integral only grows on what lies beyond the deadband, and is held
                     # within the speed cap (anti-windup), so it never asks for more than the
                     # cap however long a force lasts
+                    scale = 3.0 / (4.0 * age + 3.0) if s.age_scaling else 1.0
                     e = (s.integral_gain * scale * self.dt * (1.0 - s.deadband / norm)) * f
                     if squeeze:
                         e = (e @ axis) * axis
