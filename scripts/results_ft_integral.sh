@@ -25,31 +25,4 @@ for n in 2 3 4; do
   done
   echo "robots $n done" >&2
 done
-python - "$out" <<'PY'
-import json, sys
-from pathlib import Path
-out = Path(sys.argv[1])
-names = {"off": "no sensor", "p": "sensor, proportional", "pi": "sensor, + integral (default)",
-         "profile": "sensor, profile `shared_damping_ft`"}
-def load(n, link, sensor, scene):
-    return json.loads((out / f"n{n}_{link}_{sensor}_{scene}.json").read_text())["episodes"]
-print("| robots | link | regulation | teleop: peak [N] | obstacle: peak [N], seeds 600-604 "
-      "| obstacle: mean peak [N] | mean internal force [N] | success | vs two robots, same "
-      "regulation (teleop; obstacle mean / worst) |")
-print("|---|---|---|---|---|---|---|---|---|")
-for link in ("ideal", "wifi"):
-    for n in (2, 3, 4):
-        for sensor in ("off", "p", "pi", "profile"):
-            tel, obs = load(n, link, sensor, "teleop"), load(n, link, sensor, "obstacle")
-            tel2, obs2 = load(2, link, sensor, "teleop"), load(2, link, sensor, "obstacle")
-            peaks = [e["internal_force_max_N"] for e in obs]
-            ratios = [a["internal_force_max_N"] / b["internal_force_max_N"]
-                      for a, b in zip(obs, obs2)]
-            rt = tel[0]["internal_force_max_N"] / tel2[0]["internal_force_max_N"]
-            mean_f = sum(e["internal_force_mean_N"] for e in obs) / len(obs)
-            ok = sum(e["success"] for e in obs) + sum(e["success"] for e in tel)
-            print(f"| {n} | {link} | {names[sensor]} | {tel[0]['internal_force_max_N']:.1f} | "
-                  + " / ".join(f"{p:.1f}" for p in peaks)
-                  + f" | {sum(peaks) / len(peaks):.1f} | {mean_f:.2f} | {ok}/{len(obs) + 1} | "
-                  f"{rt:.2f}x; {sum(ratios) / len(ratios):.2f}x / {max(ratios):.2f}x |")
-PY
+python scripts/results_tables.py ft_integral "$out"

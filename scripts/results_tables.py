@@ -4,6 +4,7 @@
     python scripts/results_tables.py accel DIR       # DIR/<scenario>.<robots>.<on|off|ft>.json
     python scripts/results_tables.py continuity DIR  # DIR/<config>.<obstacle|teleop|rand>.json
     python scripts/results_tables.py stop_ramp DIR   # DIR/<off|on>/<case>.json
+    python scripts/results_tables.py ft_integral DIR # DIR/n<N>_<link>_<regulation>_<scene>.json
 """
 
 from __future__ import annotations
@@ -139,7 +140,38 @@ def stop_ramp(d: Path) -> None:
               f"{off == on} |")
 
 
+def ft_integral(d: Path) -> None:
+    """``scripts/results_ft_integral.sh``: each regulation's peaks, against two robots with the
+    same regulation on the same link."""
+    names = {"off": "no sensor", "p": "sensor, proportional", "pi": "sensor, + integral (default)",
+             "profile": "sensor, profile `shared_damping_ft`"}
+
+    def load(n, link, sensor, scene):
+        return json.loads((d / f"n{n}_{link}_{sensor}_{scene}.json").read_text())["episodes"]
+
+    print("| robots | link | regulation | teleop: peak [N] | obstacle: peak [N], seeds 600-604 "
+          "| obstacle: mean peak [N] | mean internal force [N] | success | vs two robots, same "
+          "regulation (teleop; obstacle mean / worst) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for link in ("ideal", "wifi"):
+        for n in (2, 3, 4):
+            for sensor in names:
+                tel, obs = load(n, link, sensor, "teleop"), load(n, link, sensor, "obstacle")
+                tel2, obs2 = load(2, link, sensor, "teleop"), load(2, link, sensor, "obstacle")
+                peaks = [e["internal_force_max_N"] for e in obs]
+                ratios = [a["internal_force_max_N"] / b["internal_force_max_N"]
+                          for a, b in zip(obs, obs2, strict=True)]
+                rt = tel[0]["internal_force_max_N"] / tel2[0]["internal_force_max_N"]
+                mean_f = sum(e["internal_force_mean_N"] for e in obs) / len(obs)
+                ok = sum(e["success"] for e in obs) + sum(e["success"] for e in tel)
+                print(f"| {n} | {link} | {names[sensor]} | {tel[0]['internal_force_max_N']:.1f} | "
+                      + " / ".join(f"{p:.1f}" for p in peaks)
+                      + f" | {sum(peaks) / len(peaks):.1f} | {mean_f:.2f} | {ok}/{len(obs) + 1} | "
+                      f"{rt:.2f}x; {sum(ratios) / len(ratios):.2f}x / {max(ratios):.2f}x |")
+
+
 if __name__ == "__main__":
     kind, folder = sys.argv[1], Path(sys.argv[2])
     {"faults": faults, "accel": accel, "continuity": continuity,
-     "continuity_scenes": continuity_scenes, "stop_ramp": stop_ramp}[kind](folder)
+     "continuity_scenes": continuity_scenes, "stop_ramp": stop_ramp,
+     "ft_integral": ft_integral}[kind](folder)
