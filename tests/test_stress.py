@@ -120,12 +120,18 @@ def test_ft_sensor_reaches_every_cell_s_environment(monkeypatch):
         stress_mod.stress(["agents"], 1, quick=True, progress=False, ft_sensor="yes")
 
 
-def test_the_cli_runs_with_the_sensors_and_says_so_in_the_json(tmp_path):
-    out = tmp_path / "stress.json"
-    code = stress_mod.main(["--groups", "agents", "--quick", "--episodes", "1",
-                            "--max-cycles", "40", "--ft-sensor", "--config", "shared_damping_ft",
-                            "--json", str(out), "--no-progress"])
-    assert code == 0
-    cells = json.loads(out.read_text())
-    assert cells and all(c["ft_sensor"] is True and c["config"] == "shared_damping_ft"
-                         for c in cells)
+def test_the_cli_s_sensors_change_what_the_cells_play(tmp_path):
+    """End to end: with ``--ft-sensor`` the regulation acts in every cell, so the internal
+    forces differ from the same cells without the sensors (same seeds, same profile)."""
+    peaks = {}
+    for flag in ([], ["--ft-sensor"]):
+        out = tmp_path / f"stress{len(flag)}.json"
+        code = stress_mod.main(["--groups", "agents", "--quick", "--episodes", "1",
+                                "--max-cycles", "150", "--config", "shared_damping_ft",
+                                "--json", str(out), "--no-progress", *flag])
+        assert code == 0
+        cells = json.loads(out.read_text())
+        assert all(c["ft_sensor"] is bool(flag) for c in cells)
+        peaks[bool(flag)] = [c["episodes"][0]["internal_force_max_N"] for c in cells]
+    assert len(peaks[True]) == len(peaks[False]) == 4
+    assert all(a != b for a, b in zip(peaks[True], peaks[False], strict=True))

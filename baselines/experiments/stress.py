@@ -302,9 +302,9 @@ def stress(groups: Sequence[str] = GROUPS, episodes: int = 5, seed: int = 300, *
     for f in fusions:
         if f not in FUSIONS:
             raise ValueError(f"fusion {f!r}: choose from {', '.join(FUSIONS)}")
-    if not isinstance(ft_sensor, bool):
-        raise ValueError(f"ft_sensor must be True or False, got {ft_sensor!r}")
-    env_kwargs = {"ft_sensor": True} if ft_sensor else None
+    from controllers.tpik import check_bool
+
+    env_kwargs = {"ft_sensor": True} if check_bool("ft_sensor", ft_sensor) else None
     cells = build_cells(groups, fusions, quick)
     bar = None
     if progress:

@@ -98,6 +98,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from controllers.tpik import check_number
 from coop_env._display import render_fps
 from coop_env.transport_env import END_REASONS, real_array
 
@@ -149,10 +150,10 @@ MAX_BETA = 100.0
 
 def check_beta(beta) -> float:
     """``beta`` as a float in [0, :data:`MAX_BETA`]; ValueError otherwise."""
-    if isinstance(beta, bool) or not isinstance(beta, int | float | np.integer | np.floating) \
-            or not (math.isfinite(beta) and 0 <= beta <= MAX_BETA):
+    v = check_number("beta", beta)  # refuses bools and strings, naming beta
+    if not (math.isfinite(v) and 0 <= v <= MAX_BETA):
         raise ValueError(f"beta: must be a number in [0, {MAX_BETA:g}], got {beta!r}")
-    return float(beta)
+    return v
 
 
 #: Nominal values used when ``imperfections=None`` (those of ``CoopTransportEnv``'s defaults).
@@ -304,7 +305,7 @@ def fixed_robot(env_kwargs: Mapping[str, Any], drawn: str | None,
     learning env's episodes. ``drawn``: the option that draws them per episode instead (then
     they are refused: every reset set the drawn values over them, unsaid), None when none
     does; ``nominal``: the option value that asks for the fixed robot (for the message)."""
-    given = {k: float(env_kwargs[k]) for k in ROBOT_KEYS if k in env_kwargs}
+    given = {k: check_number(k, env_kwargs[k]) for k in ROBOT_KEYS if k in env_kwargs}
     if given and drawn is not None:
         raise ValueError(f"{', '.join(sorted(given))}: {drawn} draws them per episode, over "
                          f"the values given; {nominal} plays a fixed robot with them")
@@ -354,8 +355,6 @@ def apply_conditions(par_env, conditions: Mapping[str, float]) -> None:
 def check_reward_weights(reward_weights: Mapping[str, float] | None,
                          defaults: Mapping[str, float]) -> dict[str, float]:
     """``defaults`` with the overrides of ``reward_weights`` (known terms, finite values)."""
-    from controllers.tpik.task import check_number
-
     if reward_weights is not None and not isinstance(reward_weights, Mapping):
         raise ValueError(f"reward_weights: expected a dict term -> weight, got "
                          f"{reward_weights!r}")
