@@ -42,20 +42,28 @@ def check_obs_dtype(obs_dtype) -> np.dtype:
     return dt
 
 
-def real_array(action) -> np.ndarray:
-    """``action`` as a float64 array; TypeError (the callers name the action) for what is not
-    real numbers: None (numpy reads it as NaN), strings (numpy parses ``"1"`` as 1.0) and
-    complex values (numpy drops the imaginary part with only a ComplexWarning)."""
-    if action is None:
-        raise TypeError("None")
+def _unreal_kind(action) -> str | None:
+    """``"strings"`` or ``"complex values"`` when numpy would take ``action`` as such (it
+    parses ``"1"`` as 1.0 and drops an imaginary part with only a ComplexWarning), else None;
+    a ragged sequence raises numpy's error."""
     kind = getattr(getattr(action, "dtype", None), "kind", None)
     if kind is None:  # a list or tuple: the dtype numpy reads it as
-        try:
-            kind = np.asarray(action).dtype.kind
-        except (TypeError, ValueError) as exc:  # ragged
-            raise TypeError(str(exc)) from None
-    if kind in "USVc":
-        raise TypeError("strings" if kind != "c" else "complex values")
+        kind = np.asarray(action).dtype.kind
+    return "strings" if kind in "USV" else "complex values" if kind == "c" else None
+
+
+def real_array(action) -> np.ndarray:
+    """``action`` as a float64 array; TypeError (the callers name the action) for what is not
+    real numbers: None (numpy reads it as NaN), strings and complex values
+    (:func:`_unreal_kind`)."""
+    if action is None:
+        raise TypeError("None")
+    try:
+        why = _unreal_kind(action)
+    except (TypeError, ValueError) as exc:  # ragged
+        raise TypeError(str(exc)) from None
+    if why is not None:
+        raise TypeError(why)
     try:
         return np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -607,12 +615,10 @@ class CoopTransportEnv(ParallelEnv):
                 got = f"shape {shape}" if shape not in (None, ()) else type(a).__name__
                 raise ValueError(f"action of agent {agent!r} must be a numeric array of "
                                  f"shape (8,), got {got}")
-        kind = getattr(getattr(a, "dtype", None), "kind", None)
-        if kind is None:  # a list or tuple: the dtype numpy reads it as
-            kind = np.asarray(a).dtype.kind
-        if kind == "c":  # numpy would drop the imaginary part with a ComplexWarning
+        why = _unreal_kind(a)  # the shape is (8,): not ragged
+        if why == "complex values":
             raise ValueError(f"action of agent {agent!r} must be real, got complex values")
-        if kind in "USV":  # numpy would parse "1" as 1.0
+        if why is not None:
             raise ValueError(f"action of agent {agent!r} is not numeric, got strings")
         try:
             out[:] = a
