@@ -246,15 +246,7 @@ def agent_features(agent, obs: np.ndarray, ix: Mapping[str, slice], last_action:
 
 def _check_actions(a, n: int) -> np.ndarray:
     """``a`` (n,) of every agent, finite, clipped to [-1, 1]."""
-    try:
-        arr = real_array(a).reshape(-1)  # complex values and strings refused
-    except TypeError:
-        raise ValueError(f"action: not numeric, got {a!r}") from None
-    if arr.shape != (n,):
-        raise ValueError(f"action: expected {n} values (one per agent), got {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"action: contains NaN or inf: {arr}")
-    return np.clip(arr, -1.0, 1.0)
+    return res._check_action(a, n, flat=True, what="one per agent")
 
 
 # ------------------------------------------------------------------------------------------------

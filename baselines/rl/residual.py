@@ -515,13 +515,18 @@ def observation_features(
     return np.clip(feat, -OBS_BOUND, OBS_BOUND).astype(np.float32).astype(dtype, copy=False)
 
 
-def _check_action(a, n: int) -> np.ndarray:
+def _check_action(a, n: int, flat: bool = False, what: str | None = None) -> np.ndarray:
+    """``a`` as (n,) floats, finite, clipped to [-1, 1]; ``flat``: any shape of n values
+    (``what`` names them in the error)."""
     try:
         arr = real_array(a)  # complex values and strings refused: numpy would cast them
     except TypeError:
         raise ValueError(f"action: not numeric, got {a!r}") from None
+    if flat:
+        arr = arr.reshape(-1)
     if arr.shape != (n,):
-        raise ValueError(f"action: expected shape ({n},), got {arr.shape}")
+        want = f"{n} values ({what})" if what else f"shape ({n},)"
+        raise ValueError(f"action: expected {want}, got {arr.shape}")
     if not np.isfinite(arr).all():
         raise ValueError(f"action: contains NaN or inf: {arr}")
     return np.clip(arr, -1.0, 1.0)

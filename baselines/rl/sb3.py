@@ -345,7 +345,7 @@ class SuperSuitVecEnv(VecEnv):
     def render(self, mode: str | None = None) -> np.ndarray | None:
         """SB3's ``render``, but an ``rgb_array`` tiles one frame per copy of the env: per
         slot, every agent of a copy would repeat the same scene."""
-        if (mode or self.render_mode) == "rgb_array" and self.render_mode == "rgb_array":
+        if self.render_mode == "rgb_array" and mode in (None, "rgb_array"):
             return tile_images(self._copy_frames())
         return super().render(mode)
 
