@@ -624,6 +624,118 @@ def test_shared_damping_inputs_are_checked():
         coop.ControllerConfig(shared_damping=True, arm_agreement=False)
 
 
+def test_joint_stop_rows_measure_the_rate_toward_the_stop():
+    """Independent reference: for a twist the arm produces with rates ``qdot``, each row's
+    residual is ``sqrt(w_j) sigma_j qdot_j`` (w the joint-stop weight, sigma the stop's side),
+    for the joints in their last stretch only."""
+    g = rng(80)
+    J = weak_arm_jacobian(g, 0.05)
+    Ja, Jb = J[:, :5], J[:, 5:]
+    v = g.standard_normal(3)
+    act = np.array([0.2, 0.6, 0.99, 0.5, 0.8])  # joints 1, 2, 4 (0-based) in the stretch
+    toward = np.array([1.0, -1.0, 1.0, -1.0, -1.0])
+    S, d = coop.arm_joint_stops(J, v, act, toward, cost=0.03)
+    assert S.shape == (3, 6) and d.shape == (3,)
+    beta = (act - 0.5) / 0.5
+    w = 0.03 * beta ** 2 / (1.01 - act)
+    for _ in range(5):
+        qdot = g.standard_normal(5)
+        x = Jb @ v + Ja @ qdot
+        want = (np.sqrt(w) * toward * qdot)[[1, 2, 4]]
+        np.testing.assert_allclose(S @ x - d, want, rtol=1e-9, atol=1e-12)
+    S0, d0 = coop.arm_joint_stops(J, v, np.full(5, 0.5), toward, cost=0.03)
+    assert S0.shape == (0, 6) and d0.shape == (0,)
+
+
+def _joint_stop_team(g, n_agents=3):
+    Js = [weak_arm_jacobian(g, 0.05 + 0.02 * i) for i in range(n_agents)]
+    vs = [g.standard_normal(3) for _ in range(n_agents)]
+    cons = [coop.arm_motion_constraint(J, v) for J, v in zip(Js, vs, strict=True)]
+    return Js, vs, cons
+
+
+def test_the_joint_stop_agreement_is_one_sided():
+    """A joint that the plain agreement moves away from its stop costs nothing (the plain
+    agreement, bit for bit); one it drives toward its stop is slowed, and the result solves
+    the damped agreement's KKT system with that joint's row (numpy's solve)."""
+    g = rng(81)
+    act = np.array([0.0, 0.9, 0.0, 0.0, 0.0])
+    for _ in range(10):
+        Js, vs, cons = _joint_stop_team(g)
+        xt = g.standard_normal(6)
+        plain = coop.agree_on_arm_motion(xt, cons)
+        rate = np.linalg.lstsq(Js[0][:, :5], plain - Js[0][:, 5:] @ vs[0], rcond=None)[0][1]
+        away = np.full(5, -np.sign(rate))  # joint 1 of agent 0 leaves its stop
+        rows = [coop.arm_joint_stops(Js[0], vs[0], act, away, cost=0.1)] + \
+            [(np.zeros((0, 6)), np.zeros(0))] * 2
+        assert np.array_equal(coop.agree_on_arm_motion(xt, cons, joint_stops=rows), plain)
+        into = -away
+        rows[0] = coop.arm_joint_stops(Js[0], vs[0], act, into, cost=0.1)
+        z = coop.agree_on_arm_motion(xt, cons, joint_stops=rows)
+        S, d = rows[0]
+        N = np.vstack([n for n, _ in cons])
+        c = np.concatenate([c for _, c in cons])
+        K = np.block([[np.eye(6) + S.T @ S, N.T], [N, np.zeros((3, 3))]])
+        ref = np.linalg.solve(K, np.concatenate([xt + S.T @ d, c]))[:6]
+        np.testing.assert_allclose(z, ref, atol=1e-9)
+        np.testing.assert_allclose(N @ z, c, atol=1e-9)  # every arm can still produce it
+        rate_z = np.linalg.lstsq(Js[0][:, :5], z - Js[0][:, 5:] @ vs[0], rcond=None)[0][1]
+        assert abs(rate_z) < abs(rate)  # slowed toward its stop
+
+
+def test_the_joint_stop_agreement_is_continuous_where_a_row_switches_on():
+    """Along a line of cooperative velocities on which the plain agreement's rate of the joint
+    changes sign, the agreed twist has no jump at the switch (the row's cost has zero gradient
+    there), and none where the activation enters the last stretch (beta^2)."""
+    g = rng(82)
+    Js, vs, cons = _joint_stop_team(g)
+    act = np.array([0.0, 0.0, 0.95, 0.0, 0.0])
+    toward = np.ones(5)
+    rows = [coop.arm_joint_stops(Js[0], vs[0], act, toward, cost=1.0)] + \
+        [(np.zeros((0, 6)), np.zeros(0))] * 2
+    S, d = rows[0]
+    x0, u = g.standard_normal(6), g.standard_normal(6)
+    r = [float((S @ coop.agree_on_arm_motion(x0 + t * u, cons) - d)[0]) for t in (0.0, 1.0)]
+    t_star = r[0] / (r[0] - r[1])  # the plain residual is affine in t
+    eps = 1e-7
+    lo, hi = (coop.agree_on_arm_motion(x0 + t * u, cons, joint_stops=rows)
+              for t in (t_star - eps, t_star + eps))
+    assert np.linalg.norm(hi - lo) < 10 * eps * np.linalg.norm(u)
+    # far past the switch the cost acts: a visible change from the plain agreement
+    t_far = t_star + 2.0 * np.sign(r[1] - r[0])
+    far = coop.agree_on_arm_motion(x0 + t_far * u, cons, joint_stops=rows)
+    assert np.linalg.norm(far - coop.agree_on_arm_motion(x0 + t_far * u, cons)) > 1e-3
+    # entering the stretch: the change from the plain agreement grows from 0 as beta^2
+    xt = x0 + t_far * u
+    plain = coop.agree_on_arm_motion(xt, cons)
+    change = []
+    for a in (0.5 + 1e-4, 0.5 + 1e-2):
+        edge = [coop.arm_joint_stops(Js[0], vs[0], np.array([0, 0, a, 0, 0]), toward,
+                                     cost=1.0)] + [(np.zeros((0, 6)), np.zeros(0))] * 2
+        change.append(np.linalg.norm(coop.agree_on_arm_motion(xt, cons, joint_stops=edge) - plain))
+    assert 0.0 < change[0] < 2e-4 * change[1]  # (1e-4 / 1e-2)^2 = 1e-4
+
+
+def test_joint_stop_inputs_are_checked():
+    J = weak_arm_jacobian(rng(83), 0.05)
+    cons = [coop.arm_motion_constraint(J, np.zeros(3))]
+    rows = [coop.arm_joint_stops(J, np.zeros(3), np.full(5, 0.9), np.ones(5), cost=0.1)]
+    with pytest.raises(ValueError, match="toward"):
+        coop.arm_joint_stops(J, np.zeros(3), np.full(5, 0.9), np.zeros(5), cost=0.1)
+    with pytest.raises(ValueError, match="joint_activation"):
+        coop.arm_joint_stops(J, np.zeros(3), np.full(5, 1.5), np.ones(5), cost=0.1)
+    for bad in (0.0, -1.0, np.nan, np.inf):
+        with pytest.raises(ValueError, match="cost"):
+            coop.arm_joint_stops(J, np.zeros(3), np.full(5, 0.9), np.ones(5), cost=bad)
+    with pytest.raises(ValueError, match="give one"):
+        coop.agree_on_arm_motion(np.zeros(6), cons, damping=rows, joint_stops=rows)
+    with pytest.raises(ValueError, match="joint_stops: expected one"):
+        coop.agree_on_arm_motion(np.zeros(6), cons, joint_stops=rows * 2)
+    for bad in (-0.1, np.nan, np.inf, "0.1", True, None):
+        with pytest.raises(ValueError, match="joint_stop_cost"):
+            coop.ControllerConfig(joint_stop_cost=bad)
+
+
 # ---------------------------------------------------------------------------------------------
 # the compiled full-rank certificate of eq. 9 (the agent's per-cycle path)
 # ---------------------------------------------------------------------------------------------

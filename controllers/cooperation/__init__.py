@@ -22,6 +22,7 @@ from controllers.cooperation.arm_agreement import (
     ARM_AGREEMENT_RTOL,
     agree_on_arm_motion,
     arm_damping,
+    arm_joint_stops,
     arm_motion_constraint,
 )
 from controllers.cooperation.base_response import BaseResponseEstimator, predict_offset
@@ -98,6 +99,7 @@ __all__ = [
     "agent_tpik",
     "agree_on_arm_motion",
     "arm_damping",
+    "arm_joint_stops",
     "arm_motion_constraint",
     "blkdiag",
     "constrained_motion_projector",

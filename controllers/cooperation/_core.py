@@ -379,6 +379,65 @@ JOINT_STOP_COST = 0.01
 JOINT_STOP_ACTIVATION = 0.5
 
 
+def joint_stop_weights(joint_activation: np.ndarray, cost: float) -> np.ndarray:
+    """(5,) the joint-stop weights ``cost beta^2 / (1.01 - a)`` of the joints in their last
+    stretch before the stop (activation ``a`` above :data:`JOINT_STOP_ACTIVATION`; ``beta``
+    rises from 0 to 1 over that stretch, so a weight grows from 0, continuously), 0 elsewhere."""
+    a = np.asarray(joint_activation, dtype=np.float64)
+    beta = np.clip((a - JOINT_STOP_ACTIVATION) / (1.0 - JOINT_STOP_ACTIVATION), 0.0, 1.0)
+    return cost * beta * beta / (1.01 - a)
+
+
+def joint_stop_rows(J: np.ndarray, v: np.ndarray, joint_activation: np.ndarray,
+                    toward: np.ndarray, cost: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(S, d)``: one row per arm joint in its last stretch before its stop, for the
+    one-sided joint-stop cost of the plain arm agreement (:func:`agree_joint_stops`).
+
+    The arm produces a tool twist ``x`` against its base's velocity ``v`` with the rates
+    ``qdot = J_a^+ (x - J_b v)``; joint ``j``'s row is ``sqrt(w_j) sigma_j e_j^T J_a^+``,
+    ``d_j`` its value at ``J_b v``, so that ``S_j x - d_j = sqrt(w_j) sigma_j qdot_j``: positive
+    exactly when ``x`` drives the joint toward its stop (``toward`` (5,): ``sigma_j`` = +1 for
+    the upper stop, -1 for the lower). ``w`` is :func:`joint_stop_weights`. No row (``(0, 6)``)
+    when no joint is in its last stretch.
+    """
+    if not joint_activation.max() > JOINT_STOP_ACTIVATION:  # the common case, said quickly
+        return np.zeros((0, 6)), np.zeros(0)
+    w = joint_stop_weights(joint_activation, cost)
+    sel = np.flatnonzero(w > 0.0)
+    # a singular arm (s = 0) gets numpy's truncated pseudo-inverse: no rate along a direction
+    # the arm cannot move in, hence no cost there (the arm constraint already excludes it)
+    P = np.linalg.pinv(J[:, :N_ARM_COLUMNS])[sel]
+    S = (np.asarray(toward, dtype=np.float64)[sel] * np.sqrt(w[sel]))[:, None] * P
+    return S, S @ (J[:, N_ARM_COLUMNS:] @ v)
+
+
+def agree_joint_stops(x: np.ndarray, constraints: Sequence[tuple[np.ndarray, np.ndarray]],
+                      rows: Sequence[tuple[np.ndarray, np.ndarray]],
+                      rtol: float = ARM_AGREEMENT_RTOL, fast: bool = True) -> np.ndarray:
+    """The arm agreement with each arm's one-sided joint-stop cost (:func:`joint_stop_rows`).
+
+    First the plain agreement ``z0`` (:func:`agree`). The rows whose joint ``z0`` drives toward
+    its stop (``S_j z0 - d_j > 0``) then become costs of the damped agreement
+    (:func:`agree_damped`): the twist ``z`` minimizing ``||z - x||^2 + sum ||S_j z - d_j||^2``
+    over those rows, subject to every arm's constraint. A joint moving away from its stop costs
+    nothing, so a joint that rests in its last stretch does not hold the team back. Without an
+    active row the result is ``z0`` itself, bit for bit. At a row's switch-on ``S_j z0 = d_j``:
+    the added cost's gradient vanishes at ``z0``, so ``z`` is continuous there too. The same in
+    every agent that holds the same rows (a deterministic function of the fused cycle's data).
+    """
+    z0 = agree(x, constraints, rtol, fast)
+    if not any(S.shape[0] for S, _ in rows):
+        return z0
+    active, any_row = [], False
+    for S, d in rows:
+        on = (S @ z0 - d > 0.0) if S.shape[0] else np.zeros(0, dtype=bool)
+        any_row |= bool(on.any())
+        active.append((S[on], d[on]))
+    if not any_row:
+        return z0
+    return agree_damped(x, constraints, active, rtol, fast)
+
+
 def arm_damping(J: np.ndarray, v: np.ndarray, lam: float, theta: float,
                 joint_activation: np.ndarray | None = None, fast: bool = True
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -517,10 +576,9 @@ def arm_damping_reference(J: np.ndarray, v: np.ndarray, lam: float, theta: float
     Jb_v = J[:, N_ARM_COLUMNS:] @ v
     w = None
     if joint_activation is not None:
-        a = np.asarray(joint_activation, dtype=np.float64)
-        beta = np.clip((a - JOINT_STOP_ACTIVATION) / (1.0 - JOINT_STOP_ACTIVATION), 0.0, 1.0)
-        if beta.any():
-            w = JOINT_STOP_COST * beta * beta / (1.01 - a)
+        w = joint_stop_weights(joint_activation, JOINT_STOP_COST)
+        if not w.any():
+            w = None
     if w is not None:
         W = (Vt.T * bell(s2, lam, theta)) @ Vt + np.diag(w)
         ev, E = np.linalg.eigh(W)

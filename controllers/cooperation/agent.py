@@ -324,9 +324,17 @@ class CooperativeAgent:
                 xw[:3] += cfg.squeeze * d / n
         v_arm = self._arm_base_velocity(view)
         arm = _core.arm_constraint(J, v_arm) if cfg.arm_agreement else None
-        damping = _core.arm_damping(J, v_arm, cfg.tpik2.lam, cfg.tpik2.theta,
-                                    self.tpik.joint_limit_activations()) \
-            if cfg.shared_damping else None
+        damping = None
+        if cfg.shared_damping:
+            damping = _core.arm_damping(J, v_arm, cfg.tpik2.lam, cfg.tpik2.theta,
+                                        self.tpik.joint_limit_activations())
+        elif arm is not None and cfg.joint_stop_cost > 0.0:
+            # the sign of each joint's rate toward its nearer stop (the one its activation
+            # measures)
+            toward = np.where(self.tpik.joint_upper - view.q < view.q - self.tpik.joint_lower,
+                              1.0, -1.0)
+            damping = _core.joint_stop_rows(J, v_arm, self.tpik.joint_limit_activations(),
+                                            toward, cfg.joint_stop_cost)
         response = None
         if cfg.base_prediction and arm is not None:
             # the set-point sent last cycle is what the base has been answering to since
@@ -546,12 +554,16 @@ class CooperativeAgent:
         if self.config.arm_agreement and all(arm is not None for arm in arms):
             # the same correction in every agent (same data, same order): eq. 7 holds for the
             # twists the arms command against their bases' velocities (measured, or with
-            # config.base_lead the expected ones). Shared damping needs every agent's rows; a
-            # team configured differently (a peer without them) falls back to the plain
-            # agreement
+            # config.base_lead the expected ones). Shared damping and the joint-stop cost need
+            # every agent's rows; a team configured differently (a peer without them) falls
+            # back to the plain agreement. The joint-stop rows' offsets are the sent ones (the
+            # base prediction moves only the arm constraints')
             damping = [dg.arm_damping for dg in team]
             if self.config.shared_damping and all(d is not None for d in damping):
                 rec.xdot_arm = _core.agree_damped(step.xtilde, arms, damping)
+            elif self.config.joint_stop_cost > 0.0 and not self.config.shared_damping and \
+                    all(d is not None for d in damping):
+                rec.xdot_arm = _core.agree_joint_stops(step.xtilde, arms, damping)
             else:
                 rec.xdot_arm = _core.agree(step.xtilde, arms)
             ref_arm = ref + (rec.xdot_arm - step.xtilde)

@@ -30,7 +30,7 @@ from controllers.cooperation._core import (
 from controllers.cooperation.equations import as_array
 
 __all__ = ["ARM_AGREEMENT_RTOL", "SHARED_DAMPING_TOOL_LEVEL", "agree_on_arm_motion", "arm_damping",
-           "arm_motion_constraint"]
+           "arm_joint_stops", "arm_motion_constraint"]
 
 
 def arm_motion_constraint(tool_jacobian, base_velocity, *, rtol: float = RANK_RTOL,
@@ -88,8 +88,34 @@ def arm_damping(tool_jacobian, base_velocity, *, lam: float = 1e-4, theta: float
     return _core.arm_damping(J, v, lam, theta, a, fast)
 
 
+def arm_joint_stops(tool_jacobian, base_velocity, joint_activation, toward, *,
+                    cost: float) -> tuple[np.ndarray, np.ndarray]:
+    """This agent's one-sided joint-stop rows for the plain arm agreement
+    (``ControllerConfig.joint_stop_cost``): ``(S (m, 6), d (m,))``, one row per joint in its
+    last stretch before its stop (activation above 0.5; ``m`` = 0 to 5), scaled so that ``S_j x -
+    d_j`` is ``sqrt(w_j)`` times the rate at which twist ``x`` drives joint ``j`` toward its
+    stop (``w_j = cost beta^2 / (1.01 - a_j)``, ``beta`` rising from 0 to 1 over the stretch).
+
+    ``joint_activation`` (5,) in [0, 1]: the joint-limit task's activations; ``toward`` (5,),
+    each +1 (the upper stop is the nearer) or -1 (the lower).
+    """
+    J = as_array("tool_jacobian", tool_jacobian, (6, 8))
+    v = as_array("base_velocity", base_velocity, (3,))
+    a = as_array("joint_activation", joint_activation, (5,))
+    if not ((a >= 0.0).all() and (a <= 1.0).all()):
+        raise ValueError(f"joint_activation: must lie in [0, 1], got {a}")
+    sign = as_array("toward", toward, (5,))
+    if not np.all(np.abs(sign) == 1.0):
+        raise ValueError(f"toward: each must be +1 or -1, got {sign}")
+    cost = float(cost)
+    if not (np.isfinite(cost) and cost > 0.0):
+        raise ValueError(f"cost: must be finite and > 0, got {cost}")
+    return _core.joint_stop_rows(J, v, a, sign, cost)
+
+
 def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGREEMENT_RTOL,
-                        fast: bool = True, damping: Sequence | None = None) -> np.ndarray:
+                        fast: bool = True, damping: Sequence | None = None,
+                        joint_stops: Sequence | None = None) -> np.ndarray:
     """The twist closest to ``xtilde`` that every agent's arm can produce this cycle.
 
     ``constraints`` holds each agent's ``(N_i, c_i)`` of :func:`arm_motion_constraint`. The
@@ -105,6 +131,11 @@ def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGRE
     order of ``constraints``. The result is then the twist ``z`` minimizing ``||z - xtilde||^2
     + sum_i ||S_i z - d_i||^2`` subject to the constraints: the arms' damping applied once, to
     the team's twist, instead of by each arm to its own.
+
+    ``joint_stops`` (the joint-stop cost, without ``damping``): each agent's ``(S_i, d_i)`` of
+    :func:`arm_joint_stops`. The plain agreement first; if it drives a joint toward its stop,
+    that joint's row becomes a cost of the damped agreement above (one-sided: a joint moving
+    away from its stop costs nothing). Without such a joint the plain agreement, bit for bit.
     """
     x = as_array("xtilde", xtilde, (6,))
     if not isinstance(constraints, Sequence) or len(constraints) < 1:
@@ -113,12 +144,18 @@ def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGRE
     rtol = float(rtol)
     if not (np.isfinite(rtol) and 0.0 < rtol < 1.0):
         raise ValueError(f"rtol: must lie in (0, 1), got {rtol}")
-    if damping is None:
+    if damping is not None and joint_stops is not None:
+        raise ValueError("damping, joint_stops: give one (the shared damping carries a "
+                         "joint-stop cost of its own)")
+    if damping is None and joint_stops is None:
         return _core.agree(x, checked, rtol, fast)
-    if not isinstance(damping, Sequence) or len(damping) != len(checked):
-        raise ValueError(f"damping: expected one (S_i, d_i) per constraint ({len(checked)})")
-    rows = _row_pairs("damping", damping, ("S_i", "d_i"), allow_empty=True)
-    return _core.agree_damped(x, checked, rows, rtol, fast)
+    name, given = ("damping", damping) if damping is not None else ("joint_stops", joint_stops)
+    if not isinstance(given, Sequence) or len(given) != len(checked):
+        raise ValueError(f"{name}: expected one (S_i, d_i) per constraint ({len(checked)})")
+    rows = _row_pairs(name, given, ("S_i", "d_i"), allow_empty=True)
+    if damping is not None:
+        return _core.agree_damped(x, checked, rows, rtol, fast)
+    return _core.agree_joint_stops(x, checked, rows, rtol, fast)
 
 
 def _row_pairs(name: str, items: Sequence, names: tuple[str, str], *, allow_empty: bool

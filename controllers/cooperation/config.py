@@ -66,6 +66,15 @@ class ControllerConfig:
             of its own (:data:`~controllers.cooperation.arm_agreement.SHARED_DAMPING_TOOL_LEVEL`),
             so that every arm produces the same twist. Needs ``arm_agreement``. Off by default
             (``docs/cooperation.md``).
+        joint_stop_cost: the plain arm agreement's one-sided joint-stop cost, >= 0 (0: off).
+            Every agent sends one row per arm joint in its last stretch before its mechanical
+            stop (joint-limit activation above 0.5), and the agreed twist pays ``cost beta^2 /
+            (1.01 - a)`` times the squared rate of each joint that it drives toward its stop
+            (:func:`~controllers.cooperation.arm_agreement.agree_on_arm_motion`'s
+            ``joint_stops``). TPIK 2's joint-limit level sits below the constrained tool
+            velocity, so without it a team can push an arm into its stop while its base lags
+            (``docs/results/joint_stops.md``). Used with ``arm_agreement``, not with
+            ``shared_damping`` (which carries a joint-stop cost of its own).
         base_lead: Algorithm 1's arm (TPIK 2) and the arm constraint compensate the base
             velocity ``v + base_lead (v1 - v)`` instead of the measured ``v`` (``v1``: the
             base set-point the agent sent last cycle, which the base is catching up with while
@@ -110,6 +119,7 @@ class ControllerConfig:
     safety_weight: float = 0.0
     arm_agreement: bool = True
     shared_damping: bool = False
+    joint_stop_cost: float = 0.0
     base_lead: float = 0.0
     base_prediction: bool = True
     fusion_step_limit: tuple[float, float] = (0.0, 0.0)
@@ -148,6 +158,11 @@ class ControllerConfig:
             put(self, key, v)
         put(self, "arm_agreement", check_bool("arm_agreement", self.arm_agreement))
         put(self, "shared_damping", check_bool("shared_damping", self.shared_damping))
+        jsc = check_number("joint_stop_cost", self.joint_stop_cost)
+        if not (math.isfinite(jsc) and jsc >= 0.0):
+            raise ValueError(f"joint_stop_cost: must be finite and >= 0, got "
+                             f"{self.joint_stop_cost!r}")
+        put(self, "joint_stop_cost", jsc)
         lead = check_number("base_lead", self.base_lead)
         if not (math.isfinite(lead) and 0.0 <= lead <= 1.0):
             raise ValueError(f"base_lead: must lie in [0, 1], got {self.base_lead!r}")

@@ -32,7 +32,12 @@ field                  type        meaning
 ``arm_damping``        None or     ``(S_i (m, 6), d_i (m,))``: the cost ``||S_i x - d_i||^2``
                        pair        the sender's arm puts on a tool twist (its weak directions,
                                    m <= 5), for the arm agreement with shared damping
-                                   (:func:`~controllers.cooperation.arm_agreement.arm_damping`)
+                                   (:func:`~controllers.cooperation.arm_agreement.arm_damping`);
+                                   with the joint-stop cost instead (``ControllerConfig.
+                                   joint_stop_cost``), one row per joint near its stop
+                                   (:func:`~controllers.cooperation.arm_agreement.
+                                   arm_joint_stops`). The team shares one configuration, which
+                                   says how to read them
 ``base_response``      None or     ``(c_u,i (k,), L_i)``: the arm constraint's offset for the
                        pair        base set-point the sender commanded last, and its base's
                                    estimated per-cycle response in [0, 1], for the arm agreement
