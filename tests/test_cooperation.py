@@ -645,6 +645,14 @@ def test_joint_stop_rows_measure_the_rate_toward_the_stop():
         np.testing.assert_allclose(S @ x - d, want, rtol=1e-9, atol=1e-12)
     S0, d0 = coop.arm_joint_stops(J, v, np.full(5, 0.5), toward, cost=0.03)
     assert S0.shape == (0, 6) and d0.shape == (0,)
+    # an allowed rate toward the stop: the residual counts only the rate beyond it
+    r = np.array([0.0, 0.2, 0.1, 0.0, 0.3])
+    Sr, dr = coop.arm_joint_stops(J, v, act, toward, cost=0.03, allowed_rate=r)
+    np.testing.assert_array_equal(Sr, S)
+    qdot = g.standard_normal(5)
+    x = Jb @ v + Ja @ qdot
+    want = (np.sqrt(w) * (toward * qdot - r))[[1, 2, 4]]
+    np.testing.assert_allclose(Sr @ x - dr, want, rtol=1e-9, atol=1e-12)
 
 
 def _joint_stop_team(g, n_agents=3):
@@ -731,9 +739,13 @@ def test_joint_stop_inputs_are_checked():
         coop.agree_on_arm_motion(np.zeros(6), cons, damping=rows, joint_stops=rows)
     with pytest.raises(ValueError, match="joint_stops: expected one"):
         coop.agree_on_arm_motion(np.zeros(6), cons, joint_stops=rows * 2)
-    for bad in (-0.1, np.nan, np.inf, "0.1", True, None):
-        with pytest.raises(ValueError, match="joint_stop_cost"):
-            coop.ControllerConfig(joint_stop_cost=bad)
+    with pytest.raises(ValueError, match="allowed_rate"):
+        coop.arm_joint_stops(J, np.zeros(3), np.full(5, 0.9), np.ones(5), cost=0.1,
+                             allowed_rate=np.full(5, -0.1))
+    for key in ("joint_stop_cost", "joint_stop_time"):
+        for bad in (-0.1, np.nan, np.inf, "0.1", True, None):
+            with pytest.raises(ValueError, match=key):
+                coop.ControllerConfig(**{key: bad})
 
 
 # ---------------------------------------------------------------------------------------------

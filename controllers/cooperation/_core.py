@@ -389,16 +389,18 @@ def joint_stop_weights(joint_activation: np.ndarray, cost: float) -> np.ndarray:
 
 
 def joint_stop_rows(J: np.ndarray, v: np.ndarray, joint_activation: np.ndarray,
-                    toward: np.ndarray, cost: float) -> tuple[np.ndarray, np.ndarray]:
+                    toward: np.ndarray, cost: float, allowed: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """``(S, d)``: one row per arm joint in its last stretch before its stop, for the
     one-sided joint-stop cost of the plain arm agreement (:func:`agree_joint_stops`).
 
     The arm produces a tool twist ``x`` against its base's velocity ``v`` with the rates
-    ``qdot = J_a^+ (x - J_b v)``; joint ``j``'s row is ``sqrt(w_j) sigma_j e_j^T J_a^+``,
-    ``d_j`` its value at ``J_b v``, so that ``S_j x - d_j = sqrt(w_j) sigma_j qdot_j``: positive
-    exactly when ``x`` drives the joint toward its stop (``toward`` (5,): ``sigma_j`` = +1 for
-    the upper stop, -1 for the lower). ``w`` is :func:`joint_stop_weights`. No row (``(0, 6)``)
-    when no joint is in its last stretch.
+    ``qdot = J_a^+ (x - J_b v)``; joint ``j``'s row is ``sqrt(w_j) sigma_j e_j^T J_a^+`` and
+    ``d_j`` its value at ``J_b v`` plus ``sqrt(w_j) r_j``, so that ``S_j x - d_j = sqrt(w_j)
+    (sigma_j qdot_j - r_j)``: positive exactly when ``x`` drives the joint toward its stop
+    (``toward`` (5,): ``sigma_j`` = +1 for the upper stop, -1 for the lower) faster than the
+    ``allowed`` rate ``r_j`` >= 0 (default 0). ``w`` is :func:`joint_stop_weights`. No row
+    (``(0, 6)``) when no joint is in its last stretch.
     """
     if not joint_activation.max() > JOINT_STOP_ACTIVATION:  # the common case, said quickly
         return np.zeros((0, 6)), np.zeros(0)
@@ -408,7 +410,10 @@ def joint_stop_rows(J: np.ndarray, v: np.ndarray, joint_activation: np.ndarray,
     # the arm cannot move in, hence no cost there (the arm constraint already excludes it)
     P = np.linalg.pinv(J[:, :N_ARM_COLUMNS])[sel]
     S = (np.asarray(toward, dtype=np.float64)[sel] * np.sqrt(w[sel]))[:, None] * P
-    return S, S @ (J[:, N_ARM_COLUMNS:] @ v)
+    d = S @ (J[:, N_ARM_COLUMNS:] @ v)
+    if allowed is not None:
+        d = d + np.sqrt(w[sel]) * allowed[sel]
+    return S, d
 
 
 def agree_joint_stops(x: np.ndarray, constraints: Sequence[tuple[np.ndarray, np.ndarray]],

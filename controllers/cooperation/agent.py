@@ -333,8 +333,13 @@ class CooperativeAgent:
             # measures)
             toward = np.where(self.tpik.joint_upper - view.q < view.q - self.tpik.joint_lower,
                               1.0, -1.0)
+            # the rate toward the stop that still stops in joint_stop_time: free of cost
+            allowed = None
+            if cfg.joint_stop_time > 0.0:
+                gap = np.minimum(view.q - self.tpik.joint_lower, self.tpik.joint_upper - view.q)
+                allowed = np.maximum(gap, 0.0) / cfg.joint_stop_time
             damping = _core.joint_stop_rows(J, v_arm, self.tpik.joint_limit_activations(),
-                                            toward, cfg.joint_stop_cost)
+                                            toward, cfg.joint_stop_cost, allowed)
         response = None
         if cfg.base_prediction and arm is not None:
             # the set-point sent last cycle is what the base has been answering to since

@@ -89,15 +89,18 @@ def arm_damping(tool_jacobian, base_velocity, *, lam: float = 1e-4, theta: float
 
 
 def arm_joint_stops(tool_jacobian, base_velocity, joint_activation, toward, *,
-                    cost: float) -> tuple[np.ndarray, np.ndarray]:
+                    cost: float, allowed_rate=None) -> tuple[np.ndarray, np.ndarray]:
     """This agent's one-sided joint-stop rows for the plain arm agreement
     (``ControllerConfig.joint_stop_cost``): ``(S (m, 6), d (m,))``, one row per joint in its
     last stretch before its stop (activation above 0.5; ``m`` = 0 to 5), scaled so that ``S_j x -
     d_j`` is ``sqrt(w_j)`` times the rate at which twist ``x`` drives joint ``j`` toward its
-    stop (``w_j = cost beta^2 / (1.01 - a_j)``, ``beta`` rising from 0 to 1 over the stretch).
+    stop beyond ``allowed_rate_j`` (``w_j = cost beta^2 / (1.01 - a_j)``, ``beta`` rising from
+    0 to 1 over the stretch).
 
     ``joint_activation`` (5,) in [0, 1]: the joint-limit task's activations; ``toward`` (5,),
-    each +1 (the upper stop is the nearer) or -1 (the lower).
+    each +1 (the upper stop is the nearer) or -1 (the lower); ``allowed_rate`` (5,) >= 0
+    [rad/s], optional (0): the rate toward the stop that costs nothing (the agent's is the
+    joint's distance to its stop over ``ControllerConfig.joint_stop_time``).
     """
     J = as_array("tool_jacobian", tool_jacobian, (6, 8))
     v = as_array("base_velocity", base_velocity, (3,))
@@ -110,7 +113,12 @@ def arm_joint_stops(tool_jacobian, base_velocity, joint_activation, toward, *,
     cost = float(cost)
     if not (np.isfinite(cost) and cost > 0.0):
         raise ValueError(f"cost: must be finite and > 0, got {cost}")
-    return _core.joint_stop_rows(J, v, a, sign, cost)
+    r = None
+    if allowed_rate is not None:
+        r = as_array("allowed_rate", allowed_rate, (5,))
+        if not (r >= 0.0).all():
+            raise ValueError(f"allowed_rate: must be >= 0, got {r}")
+    return _core.joint_stop_rows(J, v, a, sign, cost, r)
 
 
 def agree_on_arm_motion(xtilde, constraints: Sequence, *, rtol: float = ARM_AGREEMENT_RTOL,

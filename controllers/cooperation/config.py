@@ -66,15 +66,18 @@ class ControllerConfig:
             of its own (:data:`~controllers.cooperation.arm_agreement.SHARED_DAMPING_TOOL_LEVEL`),
             so that every arm produces the same twist. Needs ``arm_agreement``. Off by default
             (``docs/cooperation.md``).
-        joint_stop_cost: the plain arm agreement's one-sided joint-stop cost, >= 0 (0: off).
-            Every agent sends one row per arm joint in its last stretch before its mechanical
-            stop (joint-limit activation above 0.5), and the agreed twist pays ``cost beta^2 /
-            (1.01 - a)`` times the squared rate of each joint that it drives toward its stop
+        joint_stop_cost, joint_stop_time: the plain arm agreement's one-sided joint-stop cost
+            (``cost`` >= 0, 0: off; ``time`` [s] >= 0). Every agent sends one row per arm joint
+            in its last stretch before its stop (joint-limit activation above 0.5), and the
+            agreed twist pays ``cost beta^2 / (1.01 - a)`` times the square of the rate at which
+            it drives that joint toward its stop beyond ``gap / time`` (the rate that still
+            stops within ``time``; ``gap``: the joint's distance to that stop)
             (:func:`~controllers.cooperation.arm_agreement.agree_on_arm_motion`'s
-            ``joint_stops``). TPIK 2's joint-limit level sits below the constrained tool
-            velocity, so without it a team can push an arm into its stop while its base lags
-            (``docs/results/joint_stops.md``). Used with ``arm_agreement``, not with
-            ``shared_damping`` (which carries a joint-stop cost of its own).
+            ``joint_stops``): a velocity damper for the team. TPIK 2's joint-limit level sits
+            below the constrained tool velocity, so without it a team can push an arm into its
+            stop while its base lags (``docs/results/joint_stops.md``). Used with
+            ``arm_agreement``, not with ``shared_damping`` (which carries a joint-stop cost of
+            its own).
         base_lead: Algorithm 1's arm (TPIK 2) and the arm constraint compensate the base
             velocity ``v + base_lead (v1 - v)`` instead of the measured ``v`` (``v1``: the
             base set-point the agent sent last cycle, which the base is catching up with while
@@ -120,6 +123,7 @@ class ControllerConfig:
     arm_agreement: bool = True
     shared_damping: bool = False
     joint_stop_cost: float = 0.0
+    joint_stop_time: float = 0.1
     base_lead: float = 0.0
     base_prediction: bool = True
     fusion_step_limit: tuple[float, float] = (0.0, 0.0)
@@ -163,6 +167,11 @@ class ControllerConfig:
             raise ValueError(f"joint_stop_cost: must be finite and >= 0, got "
                              f"{self.joint_stop_cost!r}")
         put(self, "joint_stop_cost", jsc)
+        jst = check_number("joint_stop_time", self.joint_stop_time)
+        if not (math.isfinite(jst) and jst >= 0.0):
+            raise ValueError(f"joint_stop_time: must be finite and >= 0, got "
+                             f"{self.joint_stop_time!r}")
+        put(self, "joint_stop_time", jst)
         lead = check_number("base_lead", self.base_lead)
         if not (math.isfinite(lead) and 0.0 <= lead <= 1.0):
             raise ValueError(f"base_lead: must lie in [0, 1], got {self.base_lead!r}")
