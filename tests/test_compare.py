@@ -270,11 +270,14 @@ def test_joint_stop_survey_finds_the_arm_driven_into_its_stop():
     import importlib.util
     from pathlib import Path
 
+    from controllers.cooperation import ControllerConfig
+
     spec = importlib.util.spec_from_file_location(
         "joint_stop_survey", Path(__file__).parents[1] / "scripts" / "joint_stop_survey.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    r = mod.survey(600, 3, None, 0.003, max_cycles=270)
+    # without the joint-stop cost (the default since, which keeps the arms off their stops)
+    r = mod.survey(600, 3, ControllerConfig(joint_stop_cost=0.0), 0.003, max_cycles=270)
     assert list(r["joint_stops"]) == ["youbot_c:4"]
     hit = r["joint_stops"]["youbot_c:4"]
     assert 2.5 < hit["t"] < 2.7 and hit["commanded_rate"] > 0.1  # upward, into the stop
@@ -284,9 +287,9 @@ def test_joint_stop_survey_finds_the_arm_driven_into_its_stop():
 
 def test_the_joint_stop_cost_keeps_the_arms_off_their_stops_and_lowers_the_peak():
     """docs/results/joint_stops.md, "The joint-stop cost": three robots, seed 600, the first
-    9 s. With the defaults youbot_c's wrist pitch (2.59 s) and shoulder (8.59 s) are driven
-    into their stops and the internal force peaks at 24.6 N (8.65 s); with the one-sided
-    joint-stop cost of 0.03 no joint is driven into its stop and the peak is lower."""
+    9 s. Without the cost youbot_c's wrist pitch (2.59 s) and shoulder (8.59 s) are driven
+    into their stops and the internal force peaks at 24.6 N (8.65 s); with it (the default)
+    no joint is driven into its stop and the peak is lower."""
     import importlib.util
     from pathlib import Path
 
@@ -296,8 +299,8 @@ def test_the_joint_stop_cost_keeps_the_arms_off_their_stops_and_lowers_the_peak(
         "joint_stop_survey", Path(__file__).parents[1] / "scripts" / "joint_stop_survey.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    base = mod.survey(600, 3, None, 0.003, max_cycles=900)
-    cost = mod.survey(600, 3, ControllerConfig(joint_stop_cost=0.03), 0.003, max_cycles=900)
+    base = mod.survey(600, 3, ControllerConfig(joint_stop_cost=0.0), 0.003, max_cycles=900)
+    cost = mod.survey(600, 3, None, 0.003, max_cycles=900)
     assert {"youbot_c:2", "youbot_c:4"} <= set(base["joint_stops"])
     assert base["joint_stops"]["youbot_c:2"]["commanded_rate"] < -0.3  # down, into the stop
     assert all(abs(hit["commanded_rate"]) < 0.05 for hit in cost["joint_stops"].values())
