@@ -20,6 +20,7 @@ from coop_env import _display
 from coop_env import _kernels as kn
 from coop_env import robot as rb
 from coop_env import scene as scn
+from coop_env._checks import is_finite_number, is_int
 from coop_env.layout import reach_layout
 from coop_env.transport_env import check_obs_dtype, real_array
 
@@ -161,12 +162,11 @@ class YouBotReachEnv(gymnasium.Env):
         self._dt = 1.0 / float(control_hz)  # one control cycle, for the driver's stops
         for name, value in (("position_tolerance", position_tolerance),
                             ("attitude_tolerance", attitude_tolerance)):
-            if not scn.is_number(value) or not np.isfinite(value) or value <= 0:
+            if not is_finite_number(value) or value <= 0:
                 raise ValueError(f"{name} must be > 0, got {value!r}")
-        if not scn.is_number(success_hold) or not np.isfinite(success_hold) or success_hold < 0:
+        if not is_finite_number(success_hold) or success_hold < 0:
             raise ValueError(f"success_hold must be >= 0, got {success_hold!r}")
-        if not isinstance(max_obstacles, int | np.integer) or isinstance(max_obstacles, bool) \
-                or max_obstacles < 1:  # bool is an int: True was one slot, unsaid
+        if not is_int(max_obstacles) or max_obstacles < 1:
             raise ValueError(f"max_obstacles must be a positive int, got {max_obstacles!r}")
         if target is not None and target_distance is not None:
             # it was taken and never used: a fixed target has no drawn distance

@@ -25,6 +25,7 @@ import mujoco
 import numpy as np
 
 import youbot_description as yd
+from coop_env._checks import is_finite_number
 
 # ---------------------------------------------------------------------------------------------
 # The robot's numbers come from youbot_description (written once there; docs/youbot.md)
@@ -109,10 +110,7 @@ class RobotParams:
     def __post_init__(self) -> None:
         for name in ("arm_kv", "base_time_constant", "finger_kp"):
             value = getattr(self, name)
-            # a string or None: numpy's isfinite raised a TypeError naming nothing
-            if isinstance(value, bool | np.bool_) or \
-                    not isinstance(value, int | float | np.integer | np.floating) or \
-                    not np.isfinite(value) or value <= 0:
+            if not is_finite_number(value) or value <= 0:
                 raise ValueError(f"RobotParams.{name} must be a positive finite number, "
                                  f"got {value!r}")
 

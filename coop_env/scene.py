@@ -32,6 +32,7 @@ import mujoco
 import numpy as np
 
 from coop_env import robot as rb
+from coop_env._checks import is_finite_number, is_int
 
 AGENT_LETTERS = "abcdefgh"
 INITIAL_ARM_POSE = np.array([0.0, 0.2, 0.9, 0.8, 0.0])
@@ -47,9 +48,7 @@ FAR_AWAY = 50.0
 
 
 def agent_names(n_agents: int) -> list[str]:
-    # bool is an int subclass: n_agents=True would build one robot
-    if isinstance(n_agents, bool) or not isinstance(n_agents, int | np.integer) \
-            or not 1 <= n_agents <= len(AGENT_LETTERS):
+    if not is_int(n_agents) or not 1 <= n_agents <= len(AGENT_LETTERS):
         raise ValueError(f"n_agents must be an int in 1..{len(AGENT_LETTERS)}, got {n_agents!r}")
     return [f"youbot_{AGENT_LETTERS[k]}" for k in range(n_agents)]
 
@@ -115,30 +114,21 @@ def add_robots(spec: mujoco.MjSpec, agents: list[str], params: rb.RobotParams) -
         spec.attach(rb.build_youbot_spec(params), prefix=name + "/", frame=frame)
 
 
-def is_number(value) -> bool:
-    """A real number (bool excluded): numpy's ``isfinite`` raised a TypeError naming no argument
-    for a string or None (a JSON ``"100"`` in ``--env-kwargs``)."""
-    return isinstance(value, int | float | np.integer | np.floating) and \
-        not isinstance(value, bool | np.bool_)
-
-
 def check_timing(max_cycles, control_hz: float, physics_hz: float, base_noise: float) -> int:
     """Validate the arguments every env shares; returns the physics substeps per control cycle.
 
     ``physics_hz`` must be an integer multiple of ``control_hz`` so that one ``step`` holds the
     commands for a whole number of physics steps."""
-    # bool is an int: True was a one-cycle episode, unsaid
-    if not isinstance(max_cycles, int | np.integer) or isinstance(max_cycles, bool) \
-            or max_cycles < 1:
+    if not is_int(max_cycles) or max_cycles < 1:
         raise ValueError(f"max_cycles must be a positive int, got {max_cycles!r}")
     for name, value in (("control_hz", control_hz), ("physics_hz", physics_hz)):
-        if not is_number(value) or not np.isfinite(value) or value <= 0:
+        if not is_finite_number(value) or value <= 0:
             raise ValueError(f"{name} must be > 0, got {value!r}")
     substeps = physics_hz / control_hz
     if abs(substeps - round(substeps)) > 1e-9 or round(substeps) < 1:
         raise ValueError(f"physics_hz ({physics_hz}) must be an integer multiple of "
                          f"control_hz ({control_hz})")
-    if not is_number(base_noise) or not np.isfinite(base_noise) or base_noise < 0:
+    if not is_finite_number(base_noise) or base_noise < 0:
         raise ValueError(f"base_noise must be >= 0, got {base_noise!r}")
     return int(round(substeps))
 
@@ -210,9 +200,7 @@ def build_transport_scene(n_agents: int = 2, *, max_obstacles: int = 4,
     """Compile the cooperative transport scene: N robots, one object, K obstacle slots, goal."""
     params = params or rb.RobotParams()
     agents = agent_names(n_agents)
-    # bool is an int: True built one slot unsaid (as n_agents=True built one robot)
-    if not isinstance(max_obstacles, int | np.integer) or isinstance(max_obstacles, bool) \
-            or max_obstacles < 0:
+    if not is_int(max_obstacles) or max_obstacles < 0:
         raise ValueError(f"max_obstacles must be a non-negative int, got {max_obstacles!r}")
     spec = mujoco.MjSpec()
     spec.modelname = f"coop_transport_{n_agents}"
