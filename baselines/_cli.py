@@ -156,11 +156,12 @@ def positive(flag: str, value, *, allow_zero: bool = False) -> None:
         raise UserError(f"{flag} must be {'>= 0' if allow_zero else '> 0'}, got {value}")
 
 
-def check_ranges(args, ranges: dict[str, tuple[float | None, float | None, bool]]) -> None:
-    """UserError naming the flag of the first parsed value outside its range. ``ranges``:
-    attribute -> (low, high, low is exclusive); None bounds are open; None values (flag not
-    given) are skipped. The flag is the attribute with dashes (``max_cycles``:
-    ``--max-cycles``)."""
+def check_ranges(args, ranges: dict[str, tuple[float | None, float | None, bool]], *,
+                 error: type[Exception] = UserError) -> None:
+    """``error`` (UserError, or the command's own usage error, as in :func:`check_outputs`)
+    naming the flag of the first parsed value outside its range. ``ranges``: attribute ->
+    (low, high, low is exclusive); None bounds are open; None values (flag not given) are
+    skipped. The flag is the attribute with dashes (``max_cycles``: ``--max-cycles``)."""
     for attr, (low, high, open_low) in ranges.items():
         value = getattr(args, attr, None)
         if value is None:
@@ -172,8 +173,8 @@ def check_ranges(args, ranges: dict[str, tuple[float | None, float | None, bool]
             if bad or v != v:  # NaN too
                 lo = "" if low is None else (f"> {low:g}" if open_low else f">= {low:g}")
                 hi = "" if high is None else f"<= {high:g}"
-                raise UserError(f"{flag} must be {' and '.join(x for x in (lo, hi) if x)}, "
-                                f"got {v:g}")
+                raise error(f"{flag} must be {' and '.join(x for x in (lo, hi) if x)}, "
+                            f"got {v:g}")
 
 
 def one_line_errors(prog: str):

@@ -35,14 +35,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-from baselines._cli import ArgumentParser, check_outputs, one_line_errors, output_path
+from baselines._cli import (
+    ArgumentParser,
+    check_outputs,
+    check_ranges,
+    one_line_errors,
+    output_path,
+)
 from baselines.experiments._options import add_config_option, load_controller_config
 
 __all__ = ["GROUPS", "build_cells", "main", "run_cell", "stress"]
@@ -363,12 +368,8 @@ def build_parser() -> argparse.ArgumentParser:
 @one_line_errors("coop-env stress")
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.episodes < 1 or args.jobs < 1:
-        print("coop-env stress: error: --episodes and --jobs must be >= 1", file=sys.stderr)
-        return 2
-    if args.seed < 0:
-        print(f"coop-env stress: error: --seed must be >= 0, got {args.seed}", file=sys.stderr)
-        return 2
+    check_ranges(args, {"episodes": (1, None, False), "jobs": (1, None, False),
+                        "seed": (0, None, False)})
     check_outputs({"--json": args.json, "--markdown": args.markdown}, {"--plots": args.plots})
     config = None if args.config is None else load_controller_config(args.config)
     cells = stress(args.groups, args.episodes, args.seed, fusions=args.fusion,

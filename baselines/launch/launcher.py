@@ -53,7 +53,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from baselines._cli import ArgumentParser, check_outputs, output_path
+from baselines._cli import ArgumentParser, check_outputs, check_ranges, output_path
 from baselines.launch._util import child_env, free_ports
 from baselines.launch.config import (
     LOOPBACK,
@@ -272,8 +272,8 @@ def _check_args(args) -> None:
         raise UsageError(f"--n-agents must be <= {len(AGENT_LETTERS)}, got {args.n_agents}")
     if args.max_cycles is not None and args.max_cycles < 1:
         raise UsageError("--max-cycles must be >= 1")
-    if args.seed < 0:  # the simulator process would end on Gymnasium's error
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    # said here: the simulator process would end on Gymnasium's error
+    check_ranges(args, {"seed": (0, None, False)}, error=UsageError)
     for name in ("timeout", "startup_timeout"):
         v = getattr(args, name)
         # --startup-timeout 0 failed as "the simulator ended before 'listening'"

@@ -53,6 +53,7 @@ from baselines._cli import (
     ArgumentParser,
     UserError,
     check_outputs,
+    check_ranges,
     one_line_errors,
     output_path,
 )
@@ -335,25 +336,18 @@ def _storage_problem(url: str) -> str | None:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
-    for flag, v in (("--trials", args.trials), ("--scenes", args.scenes),
-                    ("--jobs", args.jobs), ("--max-cycles", args.max_cycles)):
-        if v < 1:
-            print(f"coop-env tune: error: {flag} must be >= 1, got {v}", file=sys.stderr)
-            return 2
+    # said by the flag's name, not by numpy's or the scene list's message (the seeds); with
+    # --timeout <= 0 no trial would ever start
+    check_ranges(args, {"trials": (1, None, False), "scenes": (1, None, False),
+                        "jobs": (1, None, False), "max_cycles": (1, None, False),
+                        "seed": (0, None, False), "sampler_seed": (0, None, False),
+                        "timeout": (0, None, True)})
     from coop_env.scene import AGENT_LETTERS
 
     if any(not 2 <= n <= len(AGENT_LETTERS) for n in args.n_agents):
         # said here: past the upper bound every trial would fail, each with a traceback
         print(f"coop-env tune: error: --n-agents values must be in 2..{len(AGENT_LETTERS)}, "
               f"got {args.n_agents}", file=sys.stderr)
-        return 2
-    for flag, v in (("--seed", args.seed), ("--sampler-seed", args.sampler_seed)):
-        if v < 0:  # said by the flag's name, not by numpy's or the scene list's message
-            print(f"coop-env tune: error: {flag} must be >= 0, got {v}", file=sys.stderr)
-            return 2
-    if args.timeout is not None and not args.timeout > 0:  # no trial would ever start
-        print(f"coop-env tune: error: --timeout must be > 0, got {args.timeout:g}",
-              file=sys.stderr)
         return 2
     check_outputs({"--out": args.out, "--storage": args.storage[len("sqlite:///"):]
                    if args.storage.startswith("sqlite:///") else None})
