@@ -94,10 +94,6 @@ def main(argv: list[str] | None = None) -> int:
     check_ranges(args, {"n_agents": (2, None, False), "cycles": (1, None, False),
                         "warmup": (0, None, False), "repeats": (1, None, False),
                         "seed": (0, None, False)})  # a negative one: Gymnasium's traceback
-    if args.n_agents < 2:
-        parser.error("--n-agents must be >= 2")
-    if args.cycles < 1 or args.repeats < 1 or args.warmup < 0:
-        parser.error("--cycles and --repeats must be >= 1, --warmup >= 0")
     pin = "not pinned (--no-pin)" if args.no_pin else pin_one_core()
 
     t_start = time.perf_counter()

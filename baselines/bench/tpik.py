@@ -139,8 +139,6 @@ def main(argv: list[str] | None = None) -> int:
     # a negative seed: numpy's "expected non-negative integer", which names no flag
     check_ranges(args, {"reps": (1, None, False), "warmup": (0, None, False),
                         "seed": (0, None, False)})
-    if args.reps < 1 or args.warmup < 0:
-        parser.error("--reps must be >= 1 and --warmup >= 0")
 
     pin = pin_one_core()
     t0 = time.perf_counter()
