@@ -94,6 +94,16 @@ def _tasks(base: ControllerConfig) -> Mapping[str, Any]:
     return make_cooperative_hierarchy(1, base.task_params).tasks
 
 
+def _task_value(tasks: Mapping[str, Any], path: str) -> Any:
+    """The value of ``task_params.<task>.<attr>`` (``path``) in ``tasks`` (:func:`_tasks`),
+    a vector as a list: the base config's, else the task's own default. The one reader of
+    :func:`default_params` and :func:`config_from_params`, so that the defaults' trial and a
+    written config start from the same value."""
+    _, task, attr = path.split(".")
+    v = getattr(tasks[task], attr)
+    return v.tolist() if hasattr(v, "tolist") else v
+
+
 def default_params(space: Sequence[Param], base: ControllerConfig = DEFAULT_CONFIG) -> dict:
     """The values ``base`` gives the parameters of ``space`` (the defaults' trial), as a
     cooperating agent's tasks have them
@@ -108,8 +118,7 @@ def default_params(space: Sequence[Param], base: ControllerConfig = DEFAULT_CONF
     for p in space:
         keys = p.path.split(".")
         if keys[0] == "task_params":
-            v = getattr(tasks[keys[1]], keys[2])
-            v = v.tolist() if hasattr(v, "tolist") else v
+            v = _task_value(tasks, p.path)
         elif keys[0] == "level_regularization":  # the level's values, defaults included
             v = regularization[keys[1]][("lam", "theta", "eta_weight").index(keys[2])]
         else:
@@ -144,7 +153,7 @@ def config_from_params(params: Mapping[str, Any], space: Sequence[Param],
             current = node.get(keys[-1])
             if current is None:  # the task's own default (a cooperating agent's)
                 tasks = _tasks(base) if tasks is None else tasks
-                current = getattr(tasks[keys[1]], keys[2])
+                current = _task_value(tasks, p.path)
             vector = np.broadcast_to(np.asarray(current, dtype=float), (N_ARM,)).tolist()
             for j in p.joints:
                 vector[j] = value
