@@ -463,10 +463,9 @@ class MuCorrectionEnv(ParallelEnv):
         self.scenario = scenario
         self.seed_split = seed_split
         self.conditions_name = conditions
-        from controllers.tpik.task import check_number
-
-        # a string was parsed, None a bare TypeError: the control layer's number check
-        self.channel = {k: check_number(k, v) for k, v in channel.items()}
+        # as given: the team's ScriptedPolicy (built below, with these) checks them under these
+        # names, "0.1" and None refused, ranges too; scene_conditions makes them floats
+        self.channel = channel
         self.reward_weights = weights
         env_kwargs.setdefault("max_cycles", res.DEFAULT_MAX_CYCLES.get(scenario, 3000))
         self.par = CoopTransportEnv(scenario, n_agents=n_agents, randomize=randomize,
