@@ -158,13 +158,29 @@ def test_parallel_api_and_registry():
 
 def test_pettingzoos_module_checker_finds_the_constructors():
     """``max_cycles_test(mod)`` calls ``mod.env`` and ``mod.parallel_env`` (the module had no
-    ``env``); it counts learner steps, and ``max_cycles`` control cycles, hence ``hold=1``."""
+    ``env``); it counts learner steps, and ``max_cycles`` control cycles, hence ``hold=1``.
+    The module itself cannot be handed over: its constructors' default ``hold=5`` ends a
+    4-cycle episode at the first learner step, and the checker passes ``max_cycles`` alone."""
     import functools
     import types
 
     from pettingzoo.test import max_cycles_test
 
-    assert muc.env is muc.aec_env
+    # the module-level env builds the AEC form of the parallel env: same agents, spaces and
+    # first observations
+    kw = {"hold": 1, "conditions": "nominal", "max_cycles": 20}
+    aec, par = muc.env(**kw), muc.parallel_env(**kw)
+    assert isinstance(aec, pettingzoo.AECEnv) and isinstance(aec.unwrapped, muc.MuCorrectionEnv)
+    assert aec.possible_agents == par.possible_agents == ["youbot_a", "youbot_b"]
+    for a in par.possible_agents:
+        assert aec.observation_space(a) == par.observation_space(a)
+        assert aec.action_space(a) == par.action_space(a)
+    aec.reset(seed=3)
+    obs, _ = par.reset(seed=3)
+    for a in par.possible_agents:
+        np.testing.assert_array_equal(aec.observe(a), obs[a])
+    aec.close()
+    par.close()
     max_cycles_test(types.SimpleNamespace(
         env=functools.partial(muc.env, hold=1, conditions="nominal"),
         parallel_env=functools.partial(muc.parallel_env, hold=1, conditions="nominal")))
