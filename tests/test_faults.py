@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _linear_team import DT, cycle, setup
 
 from baselines.experiments.episode import make_env, make_policy, run_episode
 from baselines.experiments.faults import parse_fault
 from controllers.cooperation import ControllerConfig, Datagram, load_config
 from controllers.cooperation._core import IDENTITY6
-from tests.test_policy import DT, cycle, setup
 
 AGENTS = ["youbot_a", "youbot_b"]
 T = 2.0  # fault onset [s]

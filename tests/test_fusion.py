@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _linear_team import cycle, setup
 
 import coop_env
 from controllers import ControllerConfig, Datagram, ScriptedPolicy
 from controllers.cooperation._core import IDENTITY6
 from controllers.cooperation.agent import HISTORY, history_cycles
 from coop_env.transport_env import END_REASONS
-from tests.test_policy import cycle, setup
 
 
 def _run(n_agents, fusion, cycles, **channel):
