@@ -100,6 +100,9 @@ def test_level_regularization_reaches_every_solve():
     ({"joint_limits": {"eta": 0.1}}, "joint_limits.*'eta_weight'"),
     ({"joint_limits": {"lam": 1e-4}}, "joint_limits.*both 'lam' and 'theta'"),
     ({"tool": {"eta_weight": 0.1}}, "unknown level 'tool'"),
+    # not a mapping at all: an AttributeError ('int' object has no attribute 'items') before
+    (3, "level_regularization: expected a mapping"),
+    ([{"lam": 1e-4}], "level_regularization: expected a mapping"),
 ])
 def test_level_regularization_errors_name_the_level_and_key(reg, match):
     with pytest.raises(ValueError, match=match):

@@ -115,6 +115,10 @@ def level_regularization(overrides: Mapping[str, Mapping] | None = None
     out["manipulability"] = (MANIPULABILITY_LAM, MANIPULABILITY_THETA, 1.0)
     out["joint_limits"] = (None, None, JOINT_LIMITS_ETA_WEIGHT)
     keys = {"lam", "theta", "eta_weight"}
+    if overrides is not None and not isinstance(overrides, Mapping):
+        # a config file's "level_regularization": 3 or [..] had no .items(): AttributeError
+        raise ValueError(f"level_regularization: expected a mapping of level names to "
+                         f"{{'lam', 'theta', 'eta_weight'}}, got {overrides!r}")
     for name, kw in (overrides or {}).items():
         if name not in out:
             raise ValueError(f"level_regularization: unknown level {name!r}; known: "
