@@ -53,6 +53,11 @@ def test_round_trip_through_a_file(tmp_path):
     ({"base_prediction": "false"}, "base_prediction: must be true or false"),
     ({"am": {"damping_level": "no"}}, "am: damping_level: must be true or false"),
     ({"fault_detection": {"enabled": 0}}, "fault_detection.enabled: must be true or false"),
+    # int(inf) raised OverflowError (a traceback from coop-env evaluate --config)
+    ({"fault_detection": {"freeze_cycles": float("inf")}}, "fault_detection.freeze_cycles"),
+    ({"fault_detection": {"freeze_cycles": float("nan")}}, "fault_detection.freeze_cycles"),
+    ({"fault_detection": {"freeze_cycles": "x"}}, "fault_detection.freeze_cycles: must be a"),
+    ({"fault_detection": {"detect_time": True}}, "fault_detection.detect_time: must be a"),
 ])
 def test_errors_name_the_key(data, match):
     with pytest.raises(ValueError, match=match):

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from controllers.tpik.task import check_bool
+from controllers.tpik.task import check_bool, check_number
 
 __all__ = ["FaultDetection", "FaultMonitor"]
 
@@ -61,12 +61,14 @@ class FaultDetection:
     def __post_init__(self) -> None:
         for key in ("base_tau", "arm_tau", "base_threshold", "yaw_threshold", "arm_threshold",
                     "detect_time"):
-            v = float(getattr(self, key))
+            v = check_number(f"fault_detection.{key}", getattr(self, key))
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"fault_detection.{key}: must be finite and > 0, got "
                                  f"{getattr(self, key)!r}")
             object.__setattr__(self, key, v)
-        if int(self.freeze_cycles) != self.freeze_cycles or self.freeze_cycles < 0:
+        # checked as a number first: int(inf) raised OverflowError, int("x") named nothing
+        n = check_number("fault_detection.freeze_cycles", self.freeze_cycles)
+        if not math.isfinite(n) or int(n) != n or n < 0:
             raise ValueError(f"fault_detection.freeze_cycles: an integer >= 0, got "
                              f"{self.freeze_cycles!r}")
         object.__setattr__(self, "enabled", check_bool("fault_detection.enabled",
