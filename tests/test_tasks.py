@@ -259,6 +259,11 @@ def test_tool_position_and_preferred_pose_references_converge():
         task.set_target([1.0, np.nan, 0.0])
     with pytest.raises(ValueError, match="joints"):
         PreferredPoseTask(joints=(1, 1))
+    # 1.5 was truncated to joint 1 without a word, inf raised OverflowError, True was joint 1
+    for bad in ((0, 1.5), (float("inf"),), (True, 2), ("1",), [[0, 1]], 3):
+        with pytest.raises(ValueError, match="joints"):
+            PreferredPoseTask(joints=bad)
+    assert PreferredPoseTask(joints=(np.int64(4), 2.0)).joints.tolist() == [4, 2]
 
 
 def test_non_reactive_tasks():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -37,8 +39,20 @@ class PreferredPoseTask(Task):
 
     def __init__(self, preferred=None, joints=(0, 1, 2, 3, 4), gain: float = 0.5,
                  max_rate: float = 0.3):
-        self.joints = np.array(joints, dtype=np.int64)
-        if self.joints.ndim != 1 or np.any(self.joints < 0) or np.any(self.joints >= N_ARM) \
+        # the indices as given, before the int cast: np.array(..., dtype=int64) truncated 1.5
+        # to 1 without a word and raised OverflowError for inf; bools and strings are mistakes
+        try:
+            given = np.array(joints, dtype=object).ravel().tolist() \
+                if np.ndim(joints) == 1 else None
+        except (TypeError, ValueError):
+            given = None
+        if given is None or not all(
+                isinstance(j, int | np.integer | float | np.floating)
+                and not isinstance(j, bool | np.bool_) and math.isfinite(j) and int(j) == j
+                for j in given):
+            raise ValueError(f"joints must be distinct indices in 0..4, got {joints!r}")
+        self.joints = np.array([int(j) for j in given], dtype=np.int64)
+        if np.any(self.joints < 0) or np.any(self.joints >= N_ARM) \
                 or len(set(self.joints.tolist())) != len(self.joints):
             raise ValueError(f"joints must be distinct indices in 0..4, got {joints!r}")
         super().__init__(len(self.joints), N_DOF)
