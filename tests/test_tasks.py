@@ -187,6 +187,12 @@ def test_joint_limit_bands_and_reference_direction():
     np.testing.assert_allclose(rows.reference_rate, np.full(5, 0.15))
     with pytest.raises(ValueError, match="overlap"):
         JointLimitsTask(delta=3.0)
+    # NaN passed the band check and switched the joint's limit task off (activation 0)
+    nan5 = [0.25, 0.25, np.nan, 0.4, 0.25]
+    for kw, key in ((dict(delta=np.nan), "delta"), (dict(delta=nan5), "delta"),
+                    (dict(lower=nan5), "lower"), (dict(upper=np.full(5, np.nan)), "upper")):
+        with pytest.raises(ValueError, match=f"{key} must not be NaN"):
+            JointLimitsTask(**kw)
 
 
 def _obstacle_around(rng, d_low, d_high):

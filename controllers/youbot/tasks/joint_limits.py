@@ -78,6 +78,12 @@ class JointLimitsTask(Task):
         self.delta = np.broadcast_to(np.asarray(delta, dtype=float), (N_ARM,)).copy()
         if self.lower.shape != (N_ARM,) or self.upper.shape != (N_ARM,):
             raise ValueError("lower and upper must have shape (5,)")
+        # NaN fails every comparison: the band check below passed it, and the kernel then
+        # left that joint's activation at 0, the limit unguarded without a word (an infinite
+        # limit stays what it says: no band on that side)
+        for key, value in (("lower", self.lower), ("upper", self.upper), ("delta", self.delta)):
+            if np.any(np.isnan(value)):
+                raise ValueError(f"{key} must not be NaN, got {value.tolist()!r}")
         if np.any(self.delta <= 0) or np.any(self.lower + self.delta > self.upper - self.delta):
             raise ValueError("delta must be > 0 and the two bands of a joint must not overlap")
         self.gain = check_positive("gain", gain)
