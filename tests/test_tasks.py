@@ -414,6 +414,15 @@ def test_obstacle_outer_pass_row_is_the_axis_seen_along_the_arm_and_its_jacobian
     assert 0.0 < rows.activation[1] <= rows.activation[0]
     with pytest.raises(ValueError, match="outer_band"):
         ObstacleAvoidanceTask(outer_pass=True, outer_band=0.0)
+    # d_min was unchecked (-inf: the task off without a word), the switches went through
+    # bool() ("no" switched the arm rows on), an infinite radius made every row active
+    for kw, key in ((dict(d_min=-np.inf), "d_min"), (dict(d_min=np.nan), "d_min"),
+                    (dict(d_min="0.1"), "d_min"), (dict(arm="no"), "arm"),
+                    (dict(outer_pass=np.nan), "outer_pass"),
+                    (dict(robot_radius=np.inf), "robot_radius"),
+                    (dict(arm_radius=np.nan), "arm_radius")):
+        with pytest.raises(ValueError, match=key):
+            ObstacleAvoidanceTask(**kw)
 
 
 def test_obstacle_stop_time_moves_the_band_out_by_the_approach_distance():

@@ -7,7 +7,7 @@ import math
 
 from numba import njit
 
-from controllers.tpik import Task, check_positive, saturate_compiled
+from controllers.tpik import Task, check_bool, check_number, check_positive, saturate_compiled
 from controllers.youbot.params import ARM_BASE_OFFSET, N_DOF
 
 
@@ -235,8 +235,9 @@ class ObstacleAvoidanceTask(Task):
                  arm: bool = True, arm_radius: float = 0.06, stop_time: float = 0.6,
                  outer_pass: bool = True, outer_y_min: float = 0.05, outer_band: float = 0.1,
                  outer_gain: float | None = None):
-        self.arm = bool(arm)
-        self.outer_pass = bool(outer_pass)
+        # switches: bool() took a config's "no" (or NaN) as True
+        self.arm = check_bool("arm", arm)
+        self.outer_pass = check_bool("outer_pass", outer_pass)
         self.stop_time = float(stop_time)
         if not (math.isfinite(self.stop_time) and self.stop_time >= 0.0):
             raise ValueError(f"stop_time must be finite and >= 0, got {stop_time!r}")
@@ -246,13 +247,17 @@ class ObstacleAvoidanceTask(Task):
         self.outer_band = check_positive("outer_band", outer_band)
         self.max_obstacles = int(max_obstacles)
         super().__init__(self.max_obstacles * (1 + self.arm + self.outer_pass), N_DOF)
-        self.arm_radius = float(arm_radius)
-        if not self.arm_radius >= 0.0:
-            raise ValueError(f"arm_radius must be >= 0, got {arm_radius!r}")
-        self.robot_radius = float(robot_radius)
-        if not self.robot_radius >= 0.0:
-            raise ValueError(f"robot_radius must be >= 0, got {robot_radius!r}")
-        self.d_min = float(d_min)
+        self.arm_radius = check_number("arm_radius", arm_radius)
+        if not (math.isfinite(self.arm_radius) and self.arm_radius >= 0.0):
+            raise ValueError(f"arm_radius must be finite and >= 0, got {arm_radius!r}")
+        self.robot_radius = check_number("robot_radius", robot_radius)
+        if not (math.isfinite(self.robot_radius) and self.robot_radius >= 0.0):
+            raise ValueError(f"robot_radius must be finite and >= 0, got {robot_radius!r}")
+        # d_min was not checked: -inf switched the task off without a word (the band never
+        # reached), NaN failed later as "activation must be finite", naming nothing
+        self.d_min = check_number("d_min", d_min)
+        if not math.isfinite(self.d_min):
+            raise ValueError(f"d_min must be finite, got {d_min!r}")
         self.delta = check_positive("delta", delta)
         self.gain = check_positive("gain", gain)
         self.max_rate = check_positive("max_rate", max_rate, allow_inf=True)
