@@ -71,6 +71,10 @@ def test_missing_or_broken_file_is_a_clear_error(tmp_path):
     bad.write_text("{mu0: 1}")
     with pytest.raises(ValueError, match="not valid JSON"):
         load_config(bad)
+    binary = tmp_path / "binary.json"  # UnicodeDecodeError's text named no file
+    binary.write_bytes(b"\xff\xfe{}")
+    with pytest.raises(ValueError, match="config .*binary.json: not valid JSON"):
+        load_config(binary)
     with pytest.raises(ValueError, match="is a directory, not a JSON file"):
         load_config(tmp_path)
 

@@ -294,7 +294,8 @@ def load_config(source: str | Path | Mapping[str, Any] | ControllerConfig | None
     if not path.is_file():
         raise ValueError(f"config: no such file {str(path)!r}")
     try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        # a binary or non-UTF-8 file raised UnicodeDecodeError, whose text names no file
         raise ValueError(f"config {path}: not valid JSON ({exc})") from None
     return ControllerConfig.from_dict(data, where=f"config {path}")
