@@ -14,7 +14,7 @@ import pytest
 from _linear_team import DT, cycle, setup
 
 from baselines.experiments.episode import make_env, make_policy, run_episode
-from baselines.experiments.faults import parse_fault
+from baselines.experiments.faults import FaultInjector, parse_fault
 from controllers.cooperation import ControllerConfig, Datagram, load_config
 from controllers.cooperation._core import IDENTITY6
 
@@ -98,6 +98,19 @@ def test_healthy_sloppy_teams_raise_no_false_alarm():
 def test_bad_specs_are_named(spec, match):
     with pytest.raises(ValueError, match=match):
         parse_fault(spec, AGENTS)
+
+
+def test_two_freezes_of_one_robot_each_hold_its_onset_observation():
+    """Two sensor-freeze faults of one robot: each holds the observation of its own onset
+    (before, the one not active released the other's every cycle: nothing froze)."""
+    faults = [parse_fault(s, AGENTS) for s in ("sensor-freeze:youbot_a@0.1+0.05",
+                                               "sensor-freeze:youbot_a@0+0.03")]
+    injector = FaultInjector(faults, AGENTS, policy=None)
+    seen = [injector.observations({a: np.array([float(k)]) for a in AGENTS}, k * DT)
+            for k in range(20)]
+    assert [o["youbot_a"][0] for o in seen] == [0, 0, 0, 3, 4, 5, 6, 7, 8, 9, 10, 10, 10, 10,
+                                                10, 15, 16, 17, 18, 19]
+    assert [o["youbot_b"][0] for o in seen] == list(range(20))
 
 
 def test_link_down_needs_a_channel():

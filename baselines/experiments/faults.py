@@ -125,15 +125,16 @@ class FaultInjector:
     def observations(self, obs: Mapping[str, np.ndarray], t: float) -> dict:
         """What the controllers receive at time ``t`` (frozen sensors hold their value)."""
         out = dict(obs)
-        for f in self.faults:
-            if f.kind != "sensor-freeze":
-                continue
-            if f.active(t):
-                if f.agent not in self._frozen:
-                    self._frozen[f.agent] = np.array(obs[f.agent], copy=True)
-                out[f.agent] = self._frozen[f.agent]
+        # per robot, not per fault: with two freezes of one robot, the one not active
+        # released the other's held observation every cycle, so neither froze anything
+        freezes = [f for f in self.faults if f.kind == "sensor-freeze"]
+        for agent in dict.fromkeys(f.agent for f in freezes):
+            if any(f.active(t) for f in freezes if f.agent == agent):
+                if agent not in self._frozen:
+                    self._frozen[agent] = np.array(obs[agent], copy=True)
+                out[agent] = self._frozen[agent]
             else:
-                self._frozen.pop(f.agent, None)
+                self._frozen.pop(agent, None)
         self._links(t)
         return out
 
