@@ -113,6 +113,21 @@ def test_two_freezes_of_one_robot_each_hold_its_onset_observation():
     assert [o["youbot_b"][0] for o in seen] == list(range(20))
 
 
+def test_waiting_for_the_first_datagrams_is_no_stop():
+    """A fault at t = 0 over a delayed link: the agents command zero while they wait for
+    their peers' first datagrams, which the reaction counted as the team's stop at 0 s (and
+    the object at rest 0.03 s later, before it had moved). The stop is the time-out's."""
+    env = make_env("obstacle", max_cycles=60)
+    policy = make_policy("tpik", env, seed=0, channel_delay=0.02)
+    metrics, _ = run_episode(env, policy, seed=0,
+                             faults=[parse_fault("link-down:youbot_b@0", AGENTS)])
+    env.close()
+    r = metrics["fault_reaction"]
+    assert r["first_stop_after_s"] == pytest.approx(0.21, abs=0.015)
+    assert r["team_stop_after_s"] >= r["first_stop_after_s"]
+    assert r["object_rest_after_s"] >= r["team_stop_after_s"]
+
+
 def test_link_down_needs_a_channel():
     env = make_env("obstacle", max_cycles=5)
     with pytest.raises(ValueError, match="no channel"):

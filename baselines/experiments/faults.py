@@ -172,7 +172,11 @@ class FaultInjector:
         grasp = max(float(infos[a]["grasp_force"]) for a in self.agents)
         self.peak_internal = max(self.peak_internal, internal)
         self.peak_grasp = max(self.peak_grasp, grasp)
-        zero = [not np.any(commands[a]) for a in self.agents]
+        # a cooperating agent also commands zero while it waits for its peers' first
+        # datagrams (a fault at t = 0 over a delayed link): that is no stop, so its own
+        # stopped flag must say so too (policies without cooperative agents: zero alone)
+        stopped = {ag.name: ag.stopped for ag in getattr(self.policy, "cooperative_agents", ())}
+        zero = [not np.any(commands[a]) and stopped.get(a, True) for a in self.agents]
         if self.first_stop is None and any(zero):
             self.first_stop = t
         if self.team_stop is None and all(zero):
