@@ -171,6 +171,17 @@ def test_compare_table_directions_and_verdicts():
     assert "| 1 [1, 1] |" in rows["internal_force"]
 
 
+def test_compare_table_gives_no_verdict_on_one_pair():
+    """One episode: the bootstrap CI is that pair's difference, which excluded zero for any
+    difference at all (4e-14 N read "worse" in coop-env compare --episodes 1)."""
+    res = {"tpik": {"internal_force": np.array([1.79])},
+           "equal": {"internal_force": np.array([1.79 + 4e-14])}}
+    table = stats.compare_table(res, "tpik", n_resamples=100, seed=0)
+    assert table.splitlines()[2].rstrip().endswith("| too few episodes |")
+    res = {p: {"internal_force": np.array([v, v])} for p, v in (("tpik", 1.0), ("equal", 2.0))}
+    assert stats.compare_table(res, "tpik", n_resamples=100).rstrip().endswith("| worse |")
+
+
 def test_compare_table_errors_and_nan_pairs():
     res = _results()
     with pytest.raises(ValueError, match="baseline"):

@@ -355,9 +355,10 @@ def compare_table(
     IQM is not shown. ``directions[metric]`` is ``"higher"`` or ``"lower"`` (which is better);
     missing entries come from :data:`DEFAULT_DIRECTIONS`. Differences are ``policy - baseline``;
     the verdict column says ``better``/``worse`` only where the 95 % CI of the mean difference
-    excludes zero. With ``drop_nonfinite_pairs`` a metric that is undefined in some episodes (a
-    time to goal of a failed episode, NaN) is compared on the episodes where both policies have
-    it, and the table's ``n`` column says how many; otherwise a NaN raises ValueError.
+    excludes zero, and ``too few episodes`` for a single pair (its CI has zero width). With
+    ``drop_nonfinite_pairs`` a metric that is undefined in some episodes (a time to goal of a
+    failed episode, NaN) is compared on the episodes where both policies have it, and the
+    table's ``n`` column says how many; otherwise a NaN raises ValueError.
     """
     if baseline not in results:
         raise ValueError(f"baseline: {baseline!r} not among the policies {list(results)}")
@@ -405,7 +406,11 @@ def compare_table(
                     iqm_y = f"{iqm(y):.{digits}g}"
             except ValueError as exc:
                 raise ValueError(f"results[{label!r}]: {exc}") from exc
-            if diff.excludes(0.0):
+            if x.size < 2:
+                # one pair's bootstrap CI is that pair's difference: it "excludes zero" for
+                # any difference at all, float noise included (coop-env compare --episodes 1)
+                verdict = "too few episodes"
+            elif diff.excludes(0.0):
                 verdict = "better" if (diff.value > 0) == higher else "worse"
             else:
                 verdict = "no difference"
