@@ -22,6 +22,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+import youbot_description as yd
 from coop_env._kernels import position_loop
 
 #: Default operator profile (section 4 of the paper, Fig. 5c/6): hold still, then tilt the
@@ -240,6 +241,9 @@ paper's Fig. 8."""
 #: base's half diagonal (0.34 m) and more than the obstacle task's band (0.35 m), so that no robot
 #: starts inside its activation band.
 START_CLEARANCE = 0.8
+#: A base's half diagonal [m] (the YouBot's base box): a cylinder surface nearer a base centre
+#: may be inside the base.
+BASE_HALF_DIAGONAL = float(np.hypot(*yd.BASE_BOX_HALF[:2]))
 
 
 def default_obstacles(base_xy_near: np.ndarray, goal: np.ndarray,
@@ -257,7 +261,11 @@ def default_obstacles(base_xy_near: np.ndarray, goal: np.ndarray,
     ``bases_xy`` (N, 2): every base's start; the cylinder is then moved further along the path
     until its surface is at least :data:`START_CLEARANCE` from each of them. With three or
     more robots another base can stand on the named one's path (the radial layout puts two
-    bases on one line for N = 3), so the cylinder may lie on several robots' ways.
+    bases on one line for N = 3), so the cylinder may lie on several robots' ways. When the
+    goal is so near the start that even the path's end leaves the cylinder within a base's
+    half diagonal of a base centre, ValueError: it would stand on that robot
+    (``goal=(0, 0, 3.1)`` put it inside ``youbot_b``, and the first cycle ended the episode
+    as a collision).
     """
     start = np.asarray(base_xy_near, dtype=np.float64)
     end = start + np.asarray(goal[:2], dtype=np.float64)  # object starts at the origin
@@ -274,6 +282,14 @@ def default_obstacles(base_xy_near: np.ndarray, goal: np.ndarray,
                 < radius + START_CLEARANCE:
             f += step
     c = start + f * d + offset
+    if bases_xy is not None:
+        gap = float(np.min(np.hypot(*(others - c).T))) - radius
+        if gap < BASE_HALF_DIAGONAL:
+            raise ValueError(
+                f"goal {tuple(round(float(g), 3) for g in goal)}: too near the start for the "
+                f"obstacle scenario's cylinder, whose surface would stand {gap:.2f} m from a "
+                f"base centre, on that robot (its half diagonal: {BASE_HALF_DIAGONAL:.2f} m); "
+                "move the goal further or give obstacles=[...] (or obstacles=[])")
     return np.array([[c[0], c[1], radius]])
 
 

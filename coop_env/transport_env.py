@@ -126,7 +126,8 @@ class CoopTransportEnv(ParallelEnv):
       arm into it. With three or more robots another base can stand on the same line (the
       cylinder is then moved along it until it is 0.8 m clear of every base at the start:
       :func:`coop_env.scenarios.default_obstacles`). ``obstacles=[(x, y, r), ...]`` and
-      ``goal=(x, y, yaw)`` override the defaults.
+      ``goal=(x, y, yaw)`` override the defaults; a goal so near the start that the default
+      cylinder would stand on a robot raises ValueError at the reset (give ``obstacles``).
     - Options that the chosen scene would not use are refused, not ignored: ``goal`` with
       ``teleop``, ``profile`` unless the reference is ``"profile"``, ``position_loop`` unless it
       is ``"position_loop"``, ``obstacle_near`` with ``teleop`` or with ``obstacles``;

@@ -115,6 +115,25 @@ def test_obstacle_near_and_overrides():
     assert np.linalg.norm(rows[0, :2]) - rows[0, 2] <= np.linalg.norm(rows[1, :2]) - rows[1, 2]
 
 
+@pytest.mark.parametrize("n_agents, goal", [(2, (0.0, 0.0, 3.1)), (3, (1.5, 0.0, 0.0)),
+                                             (4, (0.0, 0.3, 0.0)), (8, (0.5, 0.0, 0.0))])
+def test_a_goal_too_near_for_the_default_cylinder_is_a_clear_error(n_agents, goal):
+    """The default cylinder goes on the near robot's path; with the goal next to the start
+    the search for a clear place ran out at the path's end and left it inside a robot
+    (clearance < 0 at the reset, a collision at the first cycle). Both forms say so."""
+    for randomize in (False, True):
+        env = coop_env.parallel_env("obstacle", n_agents=n_agents, goal=goal,
+                                    randomize=randomize)
+        with pytest.raises(ValueError, match=r"goal .*too near the start.*obstacles=\[\]"):
+            env.reset(seed=1)
+    # the goal's own scene without the cylinder, and goals further out, still build
+    env = coop_env.parallel_env("obstacle", n_agents=n_agents, goal=goal, obstacles=[])
+    env.reset(seed=1)
+    env = coop_env.parallel_env("obstacle", n_agents=n_agents, goal=(2.0, 0.0, 0.0))
+    _, infos = env.reset(seed=1)
+    assert min(i["clearance"] for i in infos.values()) > 0.1
+
+
 def test_randomize_draws_from_seed():
     env = coop_env.parallel_env("obstacle", randomize=True)
     o1, _ = env.reset(seed=3)
