@@ -36,6 +36,9 @@ def _run(capsys, argv):
     (["evaluate", "--config", "tunde"],
      "profile name: tuned, smooth, shared_damping, shared_damping_ft"),
     (["evaluate", "--seed", "-1"], "--seed must be >= 0, got -1"),
+    # was: the episode ran, the JSON was written, then "trace['t'] must be 1-D with at least 2"
+    (["evaluate", "--max-cycles", "1", "--plots", "p", "--json", "e.json"],
+     "--plots needs --max-cycles >= 2"),
     (["evaluate", "--scenario", "reach", "--seed", "-1"], "--seed must be >= 0, got -1"),
     (["policies", "--seed", "-1"], "--seed must be >= 0, got -1"),
     (["demo", "--seed", "-1"], "--seed must be >= 0, got -1"),

@@ -248,8 +248,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if a != "--scenario=reach" and not (a == "--scenario" or
                                                     (i > 0 and argv[i - 1] == "--scenario"))]
         return int(reach_main(rest) or 0)
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     check_ranges(args, RANGES)
+    if args.plots and args.max_cycles == 1:
+        # the panels draw over time: a one-cycle trace failed only after the episode had run
+        # and the JSON and trace had been written, as "trace['t'] must be 1-D with at least 2"
+        parser.error("--plots needs --max-cycles >= 2 (the panels are curves over time), got 1")
     check_outputs({"--json": args.json, "--trace": args.trace, "--video": args.video},
                   {"--plots": args.plots})
     policy_kwargs = {"squeeze": args.squeeze} if args.squeeze else {}
