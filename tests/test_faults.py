@@ -100,6 +100,20 @@ def test_bad_specs_are_named(spec, match):
         parse_fault(spec, AGENTS)
 
 
+@pytest.mark.parametrize("spec, time, duration", [
+    # an exponent's "+" was taken for the separator: T = "2e", "T and D must be numbers"
+    ("base-stall:youbot_a@2e+0", 2.0, None),
+    ("link-down:youbot_a@1e+1+5", 10.0, 5.0),
+    ("link-down:youbot_a@1+2e+0", 1.0, 2.0),
+    ("sensor-freeze:youbot_b@1e-3+1.5E-2", 0.001, 0.015),
+    ("link-down:youbot_a@.5+1.", 0.5, 1.0),
+])
+def test_times_in_any_float_notation(spec, time, duration):
+    f = parse_fault(spec, AGENTS)
+    assert (f.time, f.duration) == (time, duration)
+    assert parse_fault(f.spec, AGENTS) == f  # the spec it reports reads back
+
+
 def test_two_freezes_of_one_robot_each_hold_its_onset_observation():
     """Two sensor-freeze faults of one robot: each holds the observation of its own onset
     (before, the one not active released the other's every cycle: nothing froze)."""

@@ -35,8 +35,11 @@ FAULT_KINDS = ("base-stall", "arm-stall", "link-down", "sensor-freeze")
 #: the object counts as at rest below these speeds [m/s, rad/s]
 REST_SPEED = (0.01, 0.02)
 
+#: a number of seconds: a "+" only as the sign of an exponent, so that "2e+0" is T, not T = "2e"
+#: and D = 0 (the "+" before D is the separator)
+_NUM = r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?"
 _SPEC = re.compile(r"^(?P<kind>[a-z-]+):(?P<agent>[^:@]+)(?::(?P<joint>\d+))?"
-                   r"@(?P<t>[0-9.eE+-]+?)(?:\+(?P<d>[0-9.eE+-]+))?$")
+                   rf"@(?P<t>{_NUM})(?:\+(?P<d>{_NUM}))?$")
 
 
 @dataclass(frozen=True)
@@ -76,11 +79,8 @@ def parse_fault(spec: str, agents: Sequence[str]) -> Fault:
     if agent not in agents:
         raise ValueError(f"fault {spec!r}: unknown agent {agent!r}; the agents are "
                          f"{', '.join(agents)}")
-    try:
-        t = float(m["t"])
-        d = None if m["d"] is None else float(m["d"])
-    except ValueError:
-        raise ValueError(f"fault {spec!r}: T and D must be numbers of seconds") from None
+    t = float(m["t"])  # _NUM matched: a number
+    d = None if m["d"] is None else float(m["d"])
     if not (math.isfinite(t) and t >= 0.0) or (d is not None and not (math.isfinite(d)
                                                                        and d > 0.0)):
         raise ValueError(f"fault {spec!r}: need T >= 0 and D > 0")
