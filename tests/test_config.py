@@ -58,6 +58,16 @@ def test_round_trip_through_a_file(tmp_path):
     ({"fault_detection": {"freeze_cycles": float("nan")}}, "fault_detection.freeze_cycles"),
     ({"fault_detection": {"freeze_cycles": "x"}}, "fault_detection.freeze_cycles: must be a"),
     ({"fault_detection": {"detect_time": True}}, "fault_detection.detect_time: must be a"),
+    # the nested settings and task parameters took a JSON true as 1.0 (float(True)), as the
+    # top-level fields no longer do: "gain": true was 500 times the default force gain
+    ({"force_regulation": {"gain": True}}, "force_regulation.gain: must be a number"),
+    ({"tpik2": {"lam": True}}, "tpik2: lam: must be a number, got True"),
+    ({"am": {"theta": "1e-3"}}, "am: theta: must be a number"),
+    ({"task_params": {"manipulability": {"mu_min": True}}}, "mu_min: must be a number"),
+    ({"task_params": {"obstacle_avoidance": {"stop_time": True}}}, "stop_time: must be a"),
+    ({"task_params": {"obstacle_avoidance": {"outer_y_min": "0"}}}, "outer_y_min: must be"),
+    ({"task_params": {"joint_limits": {"delta": True}}}, "delta: must be a number"),
+    ({"task_params": {"joint_limits": {"delta": ["0.4"] * 5}}}, "delta: must be a number"),
 ])
 def test_errors_name_the_key(data, match):
     with pytest.raises(ValueError, match=match):

@@ -62,6 +62,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controllers.tpik.task import check_number
+
 __all__ = ["INTEGRAL_DIRECTIONS", "ForceRegulation", "ForceRegulator", "internal_forces"]
 
 #: What the integral term may act on (:attr:`ForceRegulation.integral_directions`).
@@ -104,7 +106,9 @@ class ForceRegulation:
 
     def __post_init__(self) -> None:
         for key in ("gain", "deadband", "max_speed", "rate", "integral_gain"):
-            v = float(getattr(self, key))
+            # check_number: float(True) is 1.0, so a config's "gain": true was 500 times the
+            # default gain without a word (the top-level fields refuse it already)
+            v = check_number(f"force_regulation.{key}", getattr(self, key))
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"force_regulation.{key}: must be finite and >= 0, got "
                                  f"{getattr(self, key)!r}")

@@ -28,7 +28,7 @@ import numpy as np
 
 from controllers.tpik._kernels.recursion import STATUS, tpik_kernel, workspace_size
 from controllers.tpik.reference import check_regularization, tpik_recursion
-from controllers.tpik.task import check_bool
+from controllers.tpik.task import check_bool, check_number
 
 __all__ = ["BACKENDS", "LevelData", "SolverSettings", "TPIKSolver", "check_levels",
            "solve_tpik"]
@@ -49,7 +49,9 @@ class SolverSettings:
     damping_level: bool = True
 
     def __post_init__(self) -> None:
-        check_regularization(float(self.lam), float(self.theta), float(self.eta))
+        # check_number, not float(): a config's "lam": true was 1.0, "theta": "1e-3" a number
+        check_regularization(check_number("lam", self.lam), check_number("theta", self.theta),
+                             check_number("eta", self.eta))
         # bool("no") is True: a config file's "no" would keep the damping level
         check_bool("damping_level", self.damping_level)
 

@@ -75,6 +75,8 @@ class JointLimitsTask(Task):
         set_lower, set_upper = JOINT_LIMIT_SETS[limits]
         self.lower = np.array(set_lower if lower is None else lower, dtype=float)
         self.upper = np.array(set_upper if upper is None else upper, dtype=float)
+        if np.asarray(delta).dtype.kind in "bUSO":  # true is 1 rad, "0.4" a number: mistakes
+            raise ValueError(f"delta: must be a number or 5 numbers [rad], got {delta!r}")
         self.delta = np.broadcast_to(np.asarray(delta, dtype=float), (N_ARM,)).copy()
         if self.lower.shape != (N_ARM,) or self.upper.shape != (N_ARM,):
             raise ValueError("lower and upper must have shape (5,)")

@@ -6,7 +6,7 @@ import math
 
 from numba import njit
 
-from controllers.tpik import Task, check_positive, check_release_rate
+from controllers.tpik import Task, check_number, check_positive, check_release_rate
 from controllers.youbot.params import N_DOF
 
 
@@ -48,7 +48,7 @@ class ManipulabilityTask(Task):
     def __init__(self, mu_min: float = 0.003, delta: float = 0.003, gain: float = 1.0,
                  max_rate: float = 0.01, release_rate: float | None = None):
         super().__init__(1, N_DOF)
-        self.mu_min = float(mu_min)
+        self.mu_min = check_number("mu_min", mu_min)
         if not self.mu_min >= 0.0:
             raise ValueError(f"mu_min must be >= 0, got {mu_min!r}")
         self.delta = check_positive("delta", delta)

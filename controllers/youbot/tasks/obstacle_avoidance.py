@@ -238,10 +238,10 @@ class ObstacleAvoidanceTask(Task):
         # switches: bool() took a config's "no" (or NaN) as True
         self.arm = check_bool("arm", arm)
         self.outer_pass = check_bool("outer_pass", outer_pass)
-        self.stop_time = float(stop_time)
+        self.stop_time = check_number("stop_time", stop_time)
         if not (math.isfinite(self.stop_time) and self.stop_time >= 0.0):
             raise ValueError(f"stop_time must be finite and >= 0, got {stop_time!r}")
-        self.outer_y_min = float(outer_y_min)
+        self.outer_y_min = check_number("outer_y_min", outer_y_min)
         if not math.isfinite(self.outer_y_min):
             raise ValueError(f"outer_y_min must be finite, got {outer_y_min!r}")
         self.outer_band = check_positive("outer_band", outer_band)
