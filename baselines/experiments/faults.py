@@ -35,8 +35,11 @@ FAULT_KINDS = ("base-stall", "arm-stall", "link-down", "sensor-freeze")
 #: the object counts as at rest below these speeds [m/s, rad/s]
 REST_SPEED = (0.01, 0.02)
 
+#: a number of seconds: a "+" only as the sign of an exponent, so that "2e+0" is T, not T = "2e"
+#: and D = 0 (the "+" before D is the separator)
+_NUM = r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?"
 _SPEC = re.compile(r"^(?P<kind>[a-z-]+):(?P<agent>[^:@]+)(?::(?P<joint>\d+))?"
-                   r"@(?P<t>[0-9.eE+-]+?)(?:\+(?P<d>[0-9.eE+-]+))?$")
+                   rf"@(?P<t>{_NUM})(?:\+(?P<d>{_NUM}))?$")
 
 
 @dataclass(frozen=True)
@@ -76,11 +79,8 @@ def parse_fault(spec: str, agents: Sequence[str]) -> Fault:
     if agent not in agents:
         raise ValueError(f"fault {spec!r}: unknown agent {agent!r}; the agents are "
                          f"{', '.join(agents)}")
-    try:
-        t = float(m["t"])
-        d = None if m["d"] is None else float(m["d"])
-    except ValueError:
-        raise ValueError(f"fault {spec!r}: T and D must be numbers of seconds") from None
+    t = float(m["t"])  # _NUM matched: a number
+    d = None if m["d"] is None else float(m["d"])
     if not (math.isfinite(t) and t >= 0.0) or (d is not None and not (math.isfinite(d)
                                                                        and d > 0.0)):
         raise ValueError(f"fault {spec!r}: need T >= 0 and D > 0")
@@ -125,15 +125,16 @@ class FaultInjector:
     def observations(self, obs: Mapping[str, np.ndarray], t: float) -> dict:
         """What the controllers receive at time ``t`` (frozen sensors hold their value)."""
         out = dict(obs)
-        for f in self.faults:
-            if f.kind != "sensor-freeze":
-                continue
-            if f.active(t):
-                if f.agent not in self._frozen:
-                    self._frozen[f.agent] = np.array(obs[f.agent], copy=True)
-                out[f.agent] = self._frozen[f.agent]
+        # per robot, not per fault: with two freezes of one robot, the one not active
+        # released the other's held observation every cycle, so neither froze anything
+        freezes = [f for f in self.faults if f.kind == "sensor-freeze"]
+        for agent in dict.fromkeys(f.agent for f in freezes):
+            if any(f.active(t) for f in freezes if f.agent == agent):
+                if agent not in self._frozen:
+                    self._frozen[agent] = np.array(obs[agent], copy=True)
+                out[agent] = self._frozen[agent]
             else:
-                self._frozen.pop(f.agent, None)
+                self._frozen.pop(agent, None)
         self._links(t)
         return out
 
@@ -171,7 +172,11 @@ class FaultInjector:
         grasp = max(float(infos[a]["grasp_force"]) for a in self.agents)
         self.peak_internal = max(self.peak_internal, internal)
         self.peak_grasp = max(self.peak_grasp, grasp)
-        zero = [not np.any(commands[a]) for a in self.agents]
+        # a cooperating agent also commands zero while it waits for its peers' first
+        # datagrams (a fault at t = 0 over a delayed link): that is no stop, so its own
+        # stopped flag must say so too (policies without cooperative agents: zero alone)
+        stopped = {ag.name: ag.stopped for ag in getattr(self.policy, "cooperative_agents", ())}
+        zero = [not np.any(commands[a]) and stopped.get(a, True) for a in self.agents]
         if self.first_stop is None and any(zero):
             self.first_stop = t
         if self.team_stop is None and all(zero):
