@@ -53,6 +53,21 @@ def test_round_trip_through_a_file(tmp_path):
     ({"base_prediction": "false"}, "base_prediction: must be true or false"),
     ({"am": {"damping_level": "no"}}, "am: damping_level: must be true or false"),
     ({"fault_detection": {"enabled": 0}}, "fault_detection.enabled: must be true or false"),
+    # int(inf) raised OverflowError (a traceback from coop-env evaluate --config)
+    ({"fault_detection": {"freeze_cycles": float("inf")}}, "fault_detection.freeze_cycles"),
+    ({"fault_detection": {"freeze_cycles": float("nan")}}, "fault_detection.freeze_cycles"),
+    ({"fault_detection": {"freeze_cycles": "x"}}, "fault_detection.freeze_cycles: must be a"),
+    ({"fault_detection": {"detect_time": True}}, "fault_detection.detect_time: must be a"),
+    # the nested settings and task parameters took a JSON true as 1.0 (float(True)), as the
+    # top-level fields no longer do: "gain": true was 500 times the default force gain
+    ({"force_regulation": {"gain": True}}, "force_regulation.gain: must be a number"),
+    ({"tpik2": {"lam": True}}, "tpik2: lam: must be a number, got True"),
+    ({"am": {"theta": "1e-3"}}, "am: theta: must be a number"),
+    ({"task_params": {"manipulability": {"mu_min": True}}}, "mu_min: must be a number"),
+    ({"task_params": {"obstacle_avoidance": {"stop_time": True}}}, "stop_time: must be a"),
+    ({"task_params": {"obstacle_avoidance": {"outer_y_min": "0"}}}, "outer_y_min: must be"),
+    ({"task_params": {"joint_limits": {"delta": True}}}, "delta: must be a number"),
+    ({"task_params": {"joint_limits": {"delta": ["0.4"] * 5}}}, "delta: must be a number"),
 ])
 def test_errors_name_the_key(data, match):
     with pytest.raises(ValueError, match=match):
@@ -66,6 +81,10 @@ def test_missing_or_broken_file_is_a_clear_error(tmp_path):
     bad.write_text("{mu0: 1}")
     with pytest.raises(ValueError, match="not valid JSON"):
         load_config(bad)
+    binary = tmp_path / "binary.json"  # UnicodeDecodeError's text named no file
+    binary.write_bytes(b"\xff\xfe{}")
+    with pytest.raises(ValueError, match="config .*binary.json: not valid JSON"):
+        load_config(binary)
     with pytest.raises(ValueError, match="is a directory, not a JSON file"):
         load_config(tmp_path)
 
@@ -100,6 +119,9 @@ def test_level_regularization_reaches_every_solve():
     ({"joint_limits": {"eta": 0.1}}, "joint_limits.*'eta_weight'"),
     ({"joint_limits": {"lam": 1e-4}}, "joint_limits.*both 'lam' and 'theta'"),
     ({"tool": {"eta_weight": 0.1}}, "unknown level 'tool'"),
+    # not a mapping at all: an AttributeError ('int' object has no attribute 'items') before
+    (3, "level_regularization: expected a mapping"),
+    ([{"lam": 1e-4}], "level_regularization: expected a mapping"),
 ])
 def test_level_regularization_errors_name_the_level_and_key(reg, match):
     with pytest.raises(ValueError, match=match):

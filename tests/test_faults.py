@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _linear_team import DT, cycle, setup
 
 from baselines.experiments.episode import make_env, make_policy, run_episode
-from baselines.experiments.faults import parse_fault
+from baselines.experiments.faults import FaultInjector, parse_fault
 from controllers.cooperation import ControllerConfig, Datagram, load_config
 from controllers.cooperation._core import IDENTITY6
-from tests.test_policy import DT, cycle, setup
 
 AGENTS = ["youbot_a", "youbot_b"]
 T = 2.0  # fault onset [s]
@@ -98,6 +98,48 @@ def test_healthy_sloppy_teams_raise_no_false_alarm():
 def test_bad_specs_are_named(spec, match):
     with pytest.raises(ValueError, match=match):
         parse_fault(spec, AGENTS)
+
+
+@pytest.mark.parametrize("spec, time, duration", [
+    # an exponent's "+" was taken for the separator: T = "2e", "T and D must be numbers"
+    ("base-stall:youbot_a@2e+0", 2.0, None),
+    ("link-down:youbot_a@1e+1+5", 10.0, 5.0),
+    ("link-down:youbot_a@1+2e+0", 1.0, 2.0),
+    ("sensor-freeze:youbot_b@1e-3+1.5E-2", 0.001, 0.015),
+    ("link-down:youbot_a@.5+1.", 0.5, 1.0),
+])
+def test_times_in_any_float_notation(spec, time, duration):
+    f = parse_fault(spec, AGENTS)
+    assert (f.time, f.duration) == (time, duration)
+    assert parse_fault(f.spec, AGENTS) == f  # the spec it reports reads back
+
+
+def test_two_freezes_of_one_robot_each_hold_its_onset_observation():
+    """Two sensor-freeze faults of one robot: each holds the observation of its own onset
+    (before, the one not active released the other's every cycle: nothing froze)."""
+    faults = [parse_fault(s, AGENTS) for s in ("sensor-freeze:youbot_a@0.1+0.05",
+                                               "sensor-freeze:youbot_a@0+0.03")]
+    injector = FaultInjector(faults, AGENTS, policy=None)
+    seen = [injector.observations({a: np.array([float(k)]) for a in AGENTS}, k * DT)
+            for k in range(20)]
+    assert [o["youbot_a"][0] for o in seen] == [0, 0, 0, 3, 4, 5, 6, 7, 8, 9, 10, 10, 10, 10,
+                                                10, 15, 16, 17, 18, 19]
+    assert [o["youbot_b"][0] for o in seen] == list(range(20))
+
+
+def test_waiting_for_the_first_datagrams_is_no_stop():
+    """A fault at t = 0 over a delayed link: the agents command zero while they wait for
+    their peers' first datagrams, which the reaction counted as the team's stop at 0 s (and
+    the object at rest 0.03 s later, before it had moved). The stop is the time-out's."""
+    env = make_env("obstacle", max_cycles=60)
+    policy = make_policy("tpik", env, seed=0, channel_delay=0.02)
+    metrics, _ = run_episode(env, policy, seed=0,
+                             faults=[parse_fault("link-down:youbot_b@0", AGENTS)])
+    env.close()
+    r = metrics["fault_reaction"]
+    assert r["first_stop_after_s"] == pytest.approx(0.21, abs=0.015)
+    assert r["team_stop_after_s"] >= r["first_stop_after_s"]
+    assert r["object_rest_after_s"] >= r["team_stop_after_s"]
 
 
 def test_link_down_needs_a_channel():

@@ -187,6 +187,12 @@ def test_joint_limit_bands_and_reference_direction():
     np.testing.assert_allclose(rows.reference_rate, np.full(5, 0.15))
     with pytest.raises(ValueError, match="overlap"):
         JointLimitsTask(delta=3.0)
+    # NaN passed the band check and switched the joint's limit task off (activation 0)
+    nan5 = [0.25, 0.25, np.nan, 0.4, 0.25]
+    for kw, key in ((dict(delta=np.nan), "delta"), (dict(delta=nan5), "delta"),
+                    (dict(lower=nan5), "lower"), (dict(upper=np.full(5, np.nan)), "upper")):
+        with pytest.raises(ValueError, match=f"{key} must not be NaN"):
+            JointLimitsTask(**kw)
 
 
 def _obstacle_around(rng, d_low, d_high):
@@ -259,6 +265,11 @@ def test_tool_position_and_preferred_pose_references_converge():
         task.set_target([1.0, np.nan, 0.0])
     with pytest.raises(ValueError, match="joints"):
         PreferredPoseTask(joints=(1, 1))
+    # 1.5 was truncated to joint 1 without a word, inf raised OverflowError, True was joint 1
+    for bad in ((0, 1.5), (float("inf"),), (True, 2), ("1",), [[0, 1]], 3):
+        with pytest.raises(ValueError, match="joints"):
+            PreferredPoseTask(joints=bad)
+    assert PreferredPoseTask(joints=(np.int64(4), 2.0)).joints.tolist() == [4, 2]
 
 
 def test_non_reactive_tasks():
@@ -403,6 +414,15 @@ def test_obstacle_outer_pass_row_is_the_axis_seen_along_the_arm_and_its_jacobian
     assert 0.0 < rows.activation[1] <= rows.activation[0]
     with pytest.raises(ValueError, match="outer_band"):
         ObstacleAvoidanceTask(outer_pass=True, outer_band=0.0)
+    # d_min was unchecked (-inf: the task off without a word), the switches went through
+    # bool() ("no" switched the arm rows on), an infinite radius made every row active
+    for kw, key in ((dict(d_min=-np.inf), "d_min"), (dict(d_min=np.nan), "d_min"),
+                    (dict(d_min="0.1"), "d_min"), (dict(arm="no"), "arm"),
+                    (dict(outer_pass=np.nan), "outer_pass"),
+                    (dict(robot_radius=np.inf), "robot_radius"),
+                    (dict(arm_radius=np.nan), "arm_radius")):
+        with pytest.raises(ValueError, match=key):
+            ObstacleAvoidanceTask(**kw)
 
 
 def test_obstacle_stop_time_moves_the_band_out_by_the_approach_distance():

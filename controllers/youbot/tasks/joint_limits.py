@@ -75,9 +75,17 @@ class JointLimitsTask(Task):
         set_lower, set_upper = JOINT_LIMIT_SETS[limits]
         self.lower = np.array(set_lower if lower is None else lower, dtype=float)
         self.upper = np.array(set_upper if upper is None else upper, dtype=float)
+        if np.asarray(delta).dtype.kind in "bUSO":  # true is 1 rad, "0.4" a number: mistakes
+            raise ValueError(f"delta: must be a number or 5 numbers [rad], got {delta!r}")
         self.delta = np.broadcast_to(np.asarray(delta, dtype=float), (N_ARM,)).copy()
         if self.lower.shape != (N_ARM,) or self.upper.shape != (N_ARM,):
             raise ValueError("lower and upper must have shape (5,)")
+        # NaN fails every comparison: the band check below passed it, and the kernel then
+        # left that joint's activation at 0, the limit unguarded without a word (an infinite
+        # limit stays what it says: no band on that side)
+        for key, value in (("lower", self.lower), ("upper", self.upper), ("delta", self.delta)):
+            if np.any(np.isnan(value)):
+                raise ValueError(f"{key} must not be NaN, got {value.tolist()!r}")
         if np.any(self.delta <= 0) or np.any(self.lower + self.delta > self.upper - self.delta):
             raise ValueError("delta must be > 0 and the two bands of a joint must not overlap")
         self.gain = check_positive("gain", gain)
