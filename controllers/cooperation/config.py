@@ -67,19 +67,18 @@ class ControllerConfig:
             so that every arm produces the same twist. Needs ``arm_agreement``. Off by default
             (``docs/cooperation.md``).
         joint_stop_cost, joint_stop_time: the plain arm agreement's one-sided joint-stop cost
-            (``cost`` >= 0, 0.03 by default, 0: off; ``time`` [s] >= 0, 0.1). Every agent sends one row per arm joint
-            in its last stretch before its stop (joint-limit activation above 0.5), and the
-            agreed twist pays ``cost beta^2 / (1.01 - a)`` times the square of the rate at which
-            it drives that joint toward its stop beyond ``gap / time`` (the rate that still
-            stops within ``time``; ``gap``: the joint's distance to that stop)
-            (:func:`~controllers.cooperation.arm_agreement.agree_on_arm_motion`'s
+            (``cost`` >= 0, 0.03 by default, 0: off; ``time`` [s] >= 0, 0.1). Every agent
+            sends one row per arm joint in its last stretch before its stop (joint-limit
+            activation above 0.5), and the agreed twist pays ``cost beta^2 / (1.01 - a)`` times
+            the square of the rate at which it drives that joint toward its stop beyond ``gap /
+            time`` (the rate that still stops within ``time``; ``gap``: the joint's distance to
+            that stop) (:func:`~controllers.cooperation.arm_agreement.agree_on_arm_motion`'s
             ``joint_stops``): a velocity damper for the team. TPIK 2's joint-limit level sits
             below the constrained tool velocity, so without it a team can push an arm into its
             stop while its base lags. Two-robot runs are the same to the bit in every suite
             measured; three robots on the hard scenes peak 11 % lower
-            (``docs/results/joint_stops.md``). Used with
-            ``arm_agreement``, not with ``shared_damping`` (which carries a joint-stop cost of
-            its own).
+            (``docs/results/joint_stops.md``). Used with ``arm_agreement``, not with
+            ``shared_damping`` (which carries a joint-stop cost of its own).
         base_lead: Algorithm 1's arm (TPIK 2) and the arm constraint compensate the base
             velocity ``v + base_lead (v1 - v)`` instead of the measured ``v`` (``v1``: the
             base set-point the agent sent last cycle, which the base is catching up with while
