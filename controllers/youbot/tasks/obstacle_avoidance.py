@@ -177,6 +177,16 @@ def _outer_pass_kernel(obs, eta, mount, site, Js, a_base, a_arm, y_min, band, ga
     saturate_compiled(xbar, max_rate)
 
 
+def _finite(name: str, value, *, nonnegative: bool = False) -> float:
+    """``value`` as a finite float (and >= 0 if ``nonnegative``), else ValueError naming
+    ``name``."""
+    v = check_number(name, value)
+    if not math.isfinite(v) or (nonnegative and v < 0.0):
+        raise ValueError(f"{name} must be finite{' and >= 0' if nonnegative else ''}, "
+                         f"got {value!r}")
+    return v
+
+
 class ObstacleAvoidanceTask(Task):
     """Keep the base, and the arm's reach, away from vertical cylindrical obstacles: one row
     per obstacle slot for the base and, with ``arm`` (the default), one more per slot for the
@@ -238,26 +248,16 @@ class ObstacleAvoidanceTask(Task):
         # switches: bool() took a config's "no" (or NaN) as True
         self.arm = check_bool("arm", arm)
         self.outer_pass = check_bool("outer_pass", outer_pass)
-        self.stop_time = check_number("stop_time", stop_time)
-        if not (math.isfinite(self.stop_time) and self.stop_time >= 0.0):
-            raise ValueError(f"stop_time must be finite and >= 0, got {stop_time!r}")
-        self.outer_y_min = check_number("outer_y_min", outer_y_min)
-        if not math.isfinite(self.outer_y_min):
-            raise ValueError(f"outer_y_min must be finite, got {outer_y_min!r}")
+        self.stop_time = _finite("stop_time", stop_time, nonnegative=True)
+        self.outer_y_min = _finite("outer_y_min", outer_y_min)
         self.outer_band = check_positive("outer_band", outer_band)
         self.max_obstacles = int(max_obstacles)
         super().__init__(self.max_obstacles * (1 + self.arm + self.outer_pass), N_DOF)
-        self.arm_radius = check_number("arm_radius", arm_radius)
-        if not (math.isfinite(self.arm_radius) and self.arm_radius >= 0.0):
-            raise ValueError(f"arm_radius must be finite and >= 0, got {arm_radius!r}")
-        self.robot_radius = check_number("robot_radius", robot_radius)
-        if not (math.isfinite(self.robot_radius) and self.robot_radius >= 0.0):
-            raise ValueError(f"robot_radius must be finite and >= 0, got {robot_radius!r}")
+        self.arm_radius = _finite("arm_radius", arm_radius, nonnegative=True)
+        self.robot_radius = _finite("robot_radius", robot_radius, nonnegative=True)
         # d_min was not checked: -inf switched the task off without a word (the band never
         # reached), NaN failed later as "activation must be finite", naming nothing
-        self.d_min = check_number("d_min", d_min)
-        if not math.isfinite(self.d_min):
-            raise ValueError(f"d_min must be finite, got {d_min!r}")
+        self.d_min = _finite("d_min", d_min)
         self.delta = check_positive("delta", delta)
         self.gain = check_positive("gain", gain)
         self.max_rate = check_positive("max_rate", max_rate, allow_inf=True)
