@@ -655,6 +655,32 @@ def test_joint_stop_rows_measure_the_rate_toward_the_stop():
     np.testing.assert_allclose(Sr @ x - dr, want, rtol=1e-9, atol=1e-12)
 
 
+def test_the_agents_compiled_joint_stop_rows_equal_the_reference():
+    """What an agent sends (a compiled kernel: the activation check, each joint's nearer stop,
+    its allowed rate gap / time, J_a^+ through the Gram matrix) against the numpy reference
+    with those signs and rates spelled out; None without a joint in its last stretch."""
+    from controllers.cooperation import _core
+
+    g = rng(84)
+    lower, upper = np.full(5, -2.0), np.full(5, 2.0)
+    for trial in range(40):
+        J = weak_arm_jacobian(g, float(g.uniform(0.01, 0.5)))
+        v = g.standard_normal(3)
+        q = g.uniform(-2.1, 2.1, 5)  # some beyond a limit: a gap of 0
+        act = g.uniform(0.0, 1.0, 5) if trial else np.full(5, 0.3)
+        stop_time = (0.0, 0.1)[trial % 2]
+        got = _core.arm_joint_stop_rows(J, v, act, q, lower, upper, 0.03, stop_time)
+        if not (act > 0.5).any():
+            assert got is None
+            continue
+        toward = np.where(upper - q < q - lower, 1.0, -1.0)
+        allowed = np.maximum(np.minimum(q - lower, upper - q), 0.0) / stop_time \
+            if stop_time else None
+        S, d = coop.arm_joint_stops(J, v, act, toward, cost=0.03, allowed_rate=allowed)
+        np.testing.assert_allclose(got[0], S, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(got[1], d, rtol=1e-9, atol=1e-12)
+
+
 def _joint_stop_team(g, n_agents=3):
     Js = [weak_arm_jacobian(g, 0.05 + 0.02 * i) for i in range(n_agents)]
     vs = [g.standard_normal(3) for _ in range(n_agents)]

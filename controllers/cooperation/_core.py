@@ -379,6 +379,16 @@ JOINT_STOP_COST = 0.01
 JOINT_STOP_ACTIVATION = 0.5
 
 
+@njit(cache=True)
+def any_in_last_stretch(joint_activation: np.ndarray) -> bool:
+    """Whether a joint's activation is above :data:`JOINT_STOP_ACTIVATION` (compiled: the
+    agent asks every cycle, and numpy's ``max`` costs more than the answer)."""
+    for a in joint_activation:
+        if a > JOINT_STOP_ACTIVATION:
+            return True
+    return False
+
+
 def joint_stop_weights(joint_activation: np.ndarray, cost: float) -> np.ndarray:
     """(5,) the joint-stop weights ``cost beta^2 / (1.01 - a)`` of the joints in their last
     stretch before the stop (activation ``a`` above :data:`JOINT_STOP_ACTIVATION`; ``beta``
@@ -414,6 +424,76 @@ def joint_stop_rows(J: np.ndarray, v: np.ndarray, joint_activation: np.ndarray,
     if allowed is not None:
         d = d + np.sqrt(w[sel]) * allowed[sel]
     return S, d
+
+
+def arm_joint_stop_rows(J: np.ndarray, v: np.ndarray, joint_activation: np.ndarray,
+                        q: np.ndarray, lower: np.ndarray, upper: np.ndarray, cost: float,
+                        stop_time: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """What a cooperating agent sends: :func:`joint_stop_rows` for its arm at joint positions
+    ``q`` within ``[lower, upper]`` (the joint-limit task's limits), each joint's stop the
+    nearer one and its allowed rate ``gap / stop_time`` (none with ``stop_time`` 0); None when
+    no joint is in its last stretch. A compiled kernel when the arm is clearly of rank 5 (its
+    rows equal the reference's to rounding), the reference otherwise."""
+    if not any_in_last_stretch(joint_activation):
+        return None
+    S = np.empty((N_ARM_COLUMNS, 6))
+    d = np.empty(N_ARM_COLUMNS)
+    m = _joint_stop_rows(J, v, joint_activation, q, lower, upper, float(cost),
+                         float(stop_time), S, d)
+    if m >= 0:
+        return S[:m].copy(), d[:m].copy()
+    toward = np.where(upper - q < q - lower, 1.0, -1.0)
+    allowed = None
+    if stop_time > 0.0:
+        allowed = np.maximum(np.minimum(q - lower, upper - q), 0.0) / stop_time
+    return joint_stop_rows(J, v, joint_activation, toward, cost, allowed)
+
+
+@njit(cache=True)
+def _joint_stop_rows(J, v, a, q, lower, upper, cost, stop_time, S, d):
+    """Compiled :func:`arm_joint_stop_rows`: the rows ``sqrt(w_j) sigma_j (J_a G^-1 e_j)^T``
+    (``G = J_a^T J_a``: ``J_a^+ = G^-1 J_a^T`` for an arm of rank 5) into ``S`` (5, 6) and ``d``
+    (5,); returns their number, or -1 (declined: ``G`` not clearly positive definite)."""
+    n = N_ARM_COLUMNS
+    G = np.empty((n, n))
+    tr = gram(J[:, :n].T, G)
+    L = np.empty((n, n))
+    if not (tr > 1e-20 and chol(G, n, FULL_RANK_GRAM_RTOL * tr, L)):
+        return -1
+    chol(G, n, 0.0, L)
+    jb = np.zeros(6)  # J_b v
+    for r in range(6):
+        acc = 0.0
+        for c in range(3):
+            acc += J[r, n + c] * v[c]
+        jb[r] = acc
+    y = np.empty((n, 1))
+    m = 0
+    for j in range(n):
+        beta = (a[j] - JOINT_STOP_ACTIVATION) / (1.0 - JOINT_STOP_ACTIVATION)
+        if not beta > 0.0:
+            continue
+        beta = min(beta, 1.0)
+        sw = math.sqrt(cost * beta * beta / (1.01 - a[j]))
+        up = upper[j] - q[j]
+        down = q[j] - lower[j]
+        f = sw if up < down else -sw
+        for i in range(n):
+            y[i, 0] = 0.0
+        y[j, 0] = 1.0
+        chol_solve(L, n, y, 1)  # G^-1 e_j
+        acc_d = 0.0
+        for r in range(6):
+            acc = 0.0
+            for c in range(n):
+                acc += J[r, c] * y[c, 0]
+            S[m, r] = f * acc
+            acc_d += S[m, r] * jb[r]
+        if stop_time > 0.0:
+            acc_d += sw * max(min(up, down), 0.0) / stop_time
+        d[m] = acc_d
+        m += 1
+    return m
 
 
 def agree_joint_stops(x: np.ndarray, constraints: Sequence[tuple[np.ndarray, np.ndarray]],

@@ -139,6 +139,9 @@ def history_cycles(latency: float, timeout: float, dt: float) -> int:
     return max(HISTORY, in_flight + 1 + silence)
 
 
+#: No joint-stop rows (an agent with no joint near its stop sends None).
+_NO_ROWS = (np.zeros((0, 6)), np.zeros(0))
+
 def solve_alone(now: float, view: AgentObservation, tpik) -> tuple[AgentRecord, np.ndarray]:
     """Lines 2-3 of Algorithm 2, shared by every policy: the agent's own TPIK with action Am
     and what it implies; returns the cycle's record and ``J_t,i``."""
@@ -329,17 +332,11 @@ class CooperativeAgent:
             damping = _core.arm_damping(J, v_arm, cfg.tpik2.lam, cfg.tpik2.theta,
                                         self.tpik.joint_limit_activations())
         elif arm is not None and cfg.joint_stop_cost > 0.0:
-            # the sign of each joint's rate toward its nearer stop (the one its activation
-            # measures)
-            toward = np.where(self.tpik.joint_upper - view.q < view.q - self.tpik.joint_lower,
-                              1.0, -1.0)
-            # the rate toward the stop that still stops in joint_stop_time: free of cost
-            allowed = None
-            if cfg.joint_stop_time > 0.0:
-                gap = np.minimum(view.q - self.tpik.joint_lower, self.tpik.joint_upper - view.q)
-                allowed = np.maximum(gap, 0.0) / cfg.joint_stop_time
-            damping = _core.joint_stop_rows(J, v_arm, self.tpik.joint_limit_activations(),
-                                            toward, cfg.joint_stop_cost, allowed)
+            # None unless a joint is in its last stretch (the common case, said cheaply)
+            damping = _core.arm_joint_stop_rows(J, v_arm, self.tpik.joint_limit_activations(),
+                                                view.q, self.tpik.joint_lower,
+                                                self.tpik.joint_upper, cfg.joint_stop_cost,
+                                                cfg.joint_stop_time)
         response = None
         if cfg.base_prediction and arm is not None:
             # the set-point sent last cycle is what the base has been answering to since
@@ -559,16 +556,18 @@ class CooperativeAgent:
         if self.config.arm_agreement and all(arm is not None for arm in arms):
             # the same correction in every agent (same data, same order): eq. 7 holds for the
             # twists the arms command against their bases' velocities (measured, or with
-            # config.base_lead the expected ones). Shared damping and the joint-stop cost need
-            # every agent's rows; a team configured differently (a peer without them) falls
-            # back to the plain agreement. The joint-stop rows' offsets are the sent ones (the
-            # base prediction moves only the arm constraints')
+            # config.base_lead the expected ones). Shared damping needs every agent's rows; a
+            # team configured differently (a peer without them) falls back to the plain
+            # agreement. Joint-stop rows come only from agents with a joint near its stop (the
+            # team shares one configuration); their offsets are the sent ones (the base
+            # prediction moves only the arm constraints')
             damping = [dg.arm_damping for dg in team]
             if self.config.shared_damping and all(d is not None for d in damping):
                 rec.xdot_arm = _core.agree_damped(step.xtilde, arms, damping)
             elif self.config.joint_stop_cost > 0.0 and not self.config.shared_damping and \
-                    all(d is not None for d in damping):
-                rec.xdot_arm = _core.agree_joint_stops(step.xtilde, arms, damping)
+                    any(d is not None for d in damping):
+                rec.xdot_arm = _core.agree_joint_stops(
+                    step.xtilde, arms, [_NO_ROWS if d is None else d for d in damping])
             else:
                 rec.xdot_arm = _core.agree(step.xtilde, arms)
             ref_arm = ref + (rec.xdot_arm - step.xtilde)
