@@ -142,6 +142,7 @@ def history_cycles(latency: float, timeout: float, dt: float) -> int:
 #: No joint-stop rows (an agent with no joint near its stop sends None).
 _NO_ROWS = (np.zeros((0, 6)), np.zeros(0))
 
+
 def solve_alone(now: float, view: AgentObservation, tpik) -> tuple[AgentRecord, np.ndarray]:
     """Lines 2-3 of Algorithm 2, shared by every policy: the agent's own TPIK with action Am
     and what it implies; returns the cycle's record and ``J_t,i``."""

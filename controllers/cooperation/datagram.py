@@ -36,8 +36,8 @@ field                  type        meaning
                                    with the joint-stop cost instead (``ControllerConfig.
                                    joint_stop_cost``), one row per joint near its stop
                                    (:func:`~controllers.cooperation.arm_agreement.
-                                   arm_joint_stops`). The team shares one configuration, which
-                                   says how to read them
+                                   arm_joint_stops`), None without one. The team shares one
+                                   configuration, which says how to read them
 ``base_response``      None or     ``(c_u,i (k,), L_i)``: the arm constraint's offset for the
                        pair        base set-point the sender commanded last, and its base's
                                    estimated per-cycle response in [0, 1], for the arm agreement
