@@ -166,7 +166,7 @@ def test_bad_construction_raises():
     agent = CooperativeAgent("a", ["a", "b"], tpik, IX)
     with pytest.raises(ValueError, match="observation"):
         agent.send(np.zeros(LAYOUT.size + 1), 0.0)
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(ValueError, match="observation of a contains NaN"):
         agent.send(np.full(LAYOUT.size, np.nan), 0.0)
 
 
@@ -176,6 +176,32 @@ def test_bad_construction_raises():
 import coop_env  # noqa: E402
 from controllers import ScriptedPolicy  # noqa: E402
 from controllers.cooperation import make_agent  # noqa: E402
+
+
+@pytest.mark.parametrize("spec", ["tpik", "noncoop", "centralized"])
+def test_a_bad_observation_names_its_agent_and_leaves_the_policy_usable(spec):
+    """A NaN in one robot's observation: the error says whose (it said "observation" only),
+    and the next good cycle commands what a policy that never saw the bad one commands."""
+    def fresh():
+        env = coop_env.parallel_env("obstacle", n_agents=3)
+        obs, _ = env.reset(seed=0)
+        pol = ScriptedPolicy(env, spec, seed=0)
+        pol.reset(obs, seed=0)
+        return env, obs, pol
+
+    env, obs, pol = fresh()
+    bad = {k: v.copy() for k, v in obs.items()}
+    bad["youbot_c"][0] = np.nan
+    with pytest.raises(ValueError, match="observation of youbot_c contains NaN or inf"):
+        pol.act(bad)
+    with pytest.raises(ValueError, match="observation of youbot_c"):
+        pol.reset(bad)
+    got = pol.act(obs)
+    env2, obs2, pol2 = fresh()
+    want = pol2.act(obs2)
+    assert all(np.array_equal(got[a], want[a]) for a in want)
+    env.close()
+    env2.close()
 
 
 def run(env, policy, cycles, seed=0, on_cycle=None):

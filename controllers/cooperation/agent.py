@@ -302,7 +302,7 @@ class CooperativeAgent:
     def send(self, obs, now: float) -> Datagram:
         """Lines 1-5: the agent's own TPIK (Am), ``xdot_t,i = J_t,i ydot_i`` (eq. 16), ``H_i``
         (eq. 9), the eq. 20 request and the arm constraint; returns the datagram to send."""
-        view = self.parser.parse(obs)
+        view = self.parser.parse(obs, self.name)
         # the arm's joints cannot be checked while a joint is on its end stop, nor while the
         # team requests internal wrenches (eq. 20 pushes the welded arms without moving them)
         arm_blocked = bool(np.any(self.tpik.joints_at_limit(view.q))) or \

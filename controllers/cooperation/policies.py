@@ -108,7 +108,7 @@ class NoncoopAgent:
 
     def act(self, obs, received=(), now: float = 0.0) -> np.ndarray:
         """The agent's own Am solution (Algorithm 2 line 2 alone), through the joint hold."""
-        rec, _ = solve_alone(float(now), self.parser.parse(obs), self.tpik)
+        rec, _ = solve_alone(float(now), self.parser.parse(obs, self.name), self.tpik)
         rec.command = rec.ydot_noncoop
         self.record = rec
         return self.hold(rec.command, rec.view.q)
@@ -262,8 +262,8 @@ class ScriptedPolicy:
         self._clear_diagnostics()
         self._reset(seed)
         if observations is not None:
-            for o in self._ordered(observations):
-                self.parser.parse(o)
+            for a, o in zip(self.agents, self._ordered(observations), strict=True):
+                self.parser.parse(o, a)
 
     def _reset(self, seed: int | None) -> None:
         pass
@@ -369,8 +369,8 @@ class NoncoopPolicy(ScriptedPolicy):
 
     def _act(self, obs: list, now: float) -> list[np.ndarray]:
         records, cmds = [], []
-        for o, t, hold in zip(obs, self.tpiks, self.holds, strict=True):
-            rec, _ = solve_alone(now, self.parser.parse(o), t)
+        for a, o, t, hold in zip(self.agents, obs, self.tpiks, self.holds, strict=True):
+            rec, _ = solve_alone(now, self.parser.parse(o, a), t)
             rec.command = rec.ydot_noncoop
             records.append(rec)
             cmds.append(hold(rec.command, rec.view.q))
@@ -449,8 +449,8 @@ class CentralizedPolicy(ScriptedPolicy):
         return ydot
 
     def _act(self, obs: list, now: float) -> list[np.ndarray]:
-        records = [solve_alone(now, self.parser.parse(o), t)[0]
-                   for o, t in zip(obs, self.tpiks, strict=True)]
+        records = [solve_alone(now, self.parser.parse(o, a), t)[0]
+                   for a, o, t in zip(self.agents, obs, self.tpiks, strict=True)]
         ydot = self._solve()
         cmds = []
         for i, (rec, hold) in enumerate(zip(records, self.holds, strict=True)):

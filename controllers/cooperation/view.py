@@ -114,15 +114,17 @@ class ObservationParser:
         self.size = max(s.stop for s in obs_index.values())
         self._order = tuple(sl[n] for n in COOPERATIVE_OBSERVATION)
 
-    def parse(self, obs) -> AgentObservation:
+    def parse(self, obs, who: str | None = None) -> AgentObservation:
         """The typed view of ``obs`` (a 1-D float array of the layout's size, finite);
-        ValueError otherwise. The views share the observation's memory (read-only)."""
+        ValueError otherwise, naming the agent ``who`` when given. The views share the
+        observation's memory (read-only)."""
         a = np.array(obs, dtype=np.float64)  # a private copy: the views must not change
+        whose = "observation" if who is None else f"observation of {who}"
         if a.ndim != 1 or a.shape[0] != self.size:
-            raise ValueError(f"observation must be a 1-D array of {self.size} values, got shape "
+            raise ValueError(f"{whose} must be a 1-D array of {self.size} values, got shape "
                              f"{a.shape}")
         if not all_finite(a):
-            raise ValueError("observation contains NaN or inf")
+            raise ValueError(f"{whose} contains NaN or inf")
         a.setflags(write=False)
         q, qdot, pose, vel, opos, oquat, gpos, gquat, xref, obst = (a[s] for s in self._order)
         return AgentObservation(q, qdot, pose, vel, opos, oquat, gpos, gquat, xref,
