@@ -142,6 +142,18 @@ def test_waiting_for_the_first_datagrams_is_no_stop():
     assert r["object_rest_after_s"] >= r["team_stop_after_s"]
 
 
+def test_a_fault_between_two_cycles_is_refused():
+    """A fault that holds no control cycle was never applied, yet the report named it: it is
+    refused, naming the spec; one that holds a single cycle runs."""
+    env = make_env("obstacle", max_cycles=3)
+    policy = make_policy("tpik", env)
+    with pytest.raises(ValueError, match="link-down:youbot_a@0.001\\+0.001.*never act"):
+        run_episode(env, policy, seed=0,
+                    faults=[parse_fault("link-down:youbot_a@1e-3+1e-3", AGENTS)])
+    FaultInjector([parse_fault("link-down:youbot_a@0.005+0.01", AGENTS),
+                   parse_fault("sensor-freeze:youbot_b@0.01+0.005", AGENTS)], AGENTS, policy)
+
+
 def test_link_down_needs_a_channel():
     env = make_env("obstacle", max_cycles=5)
     with pytest.raises(ValueError, match="no channel"):

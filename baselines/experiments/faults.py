@@ -112,6 +112,13 @@ class FaultInjector:
                 getattr(policy, "channel", None) is None:
             raise ValueError("fault link-down: this policy has no channel (use a cooperative "
                              "policy: tpik, equal, leader-<agent>)")
+        dt = getattr(policy, "dt", None)
+        for f in self.faults:
+            # a fault between two cycles was never seen by anybody, and reported as applied
+            if dt and f.duration is not None and \
+                    math.ceil((f.time - 1e-9) / dt) * dt >= f.time + f.duration - 1e-9:
+                raise ValueError(f"fault {f.spec!r}: its {f.duration:g} s hold no control cycle "
+                                 f"(one every {dt:g} s), so it would never act; make D longer")
         self._frozen: dict[str, np.ndarray] = {}
         self._link_down: set[str] = set()
         self.onset = min((f.time for f in self.faults), default=None)
