@@ -461,12 +461,7 @@ def _joint_stop_rows(J, v, a, q, lower, upper, cost, stop_time, S, d):
     if not (tr > 1e-20 and chol(G, n, FULL_RANK_GRAM_RTOL * tr, L)):
         return -1
     chol(G, n, 0.0, L)
-    jb = np.zeros(6)  # J_b v
-    for r in range(6):
-        acc = 0.0
-        for c in range(3):
-            acc += J[r, n + c] * v[c]
-        jb[r] = acc
+    jb = _base_twist(J, v)  # J_b v
     y = np.empty((n, 1))
     m = 0
     for j in range(n):
@@ -523,6 +518,19 @@ def agree_joint_stops(x: np.ndarray, constraints: Sequence[tuple[np.ndarray, np.
     return agree_damped(x, constraints, active, rtol, fast)
 
 
+@njit(cache=True)
+def _base_twist(J, v):
+    """``J_b v`` (6,): the tool twist the base's velocity ``v`` gives (columns 5-7 of the
+    6 x 8 tool Jacobian ``J``), for the compiled kernels."""
+    jb = np.zeros(6)
+    for r in range(6):
+        acc = 0.0
+        for c in range(3):
+            acc += J[r, N_ARM_COLUMNS + c] * v[c]
+        jb[r] = acc
+    return jb
+
+
 def arm_damping(J: np.ndarray, v: np.ndarray, lam: float, theta: float,
                 joint_activation: np.ndarray | None = None, fast: bool = True
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -563,12 +571,7 @@ def _arm_damping(J, v, lam, theta, a, use_a, stop_cost, stop_act, S, d):
             return -1
         if w[j] < theta:
             p[j] = lam * 0.5 * (1.0 + math.cos(math.pi * w[j] / theta))
-    jb = np.zeros(6)  # J_b v
-    for r in range(6):
-        acc = 0.0
-        for c in range(3):
-            acc += J[r, n + c] * v[c]
-        jb[r] = acc
+    jb = _base_twist(J, v)  # J_b v
     wj = np.zeros(n)
     any_stop = False
     if use_a:
