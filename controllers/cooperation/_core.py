@@ -465,11 +465,10 @@ def _joint_stop_rows(J, v, a, q, lower, upper, cost, stop_time, S, d):
     y = np.empty((n, 1))
     m = 0
     for j in range(n):
-        beta = (a[j] - JOINT_STOP_ACTIVATION) / (1.0 - JOINT_STOP_ACTIVATION)
-        if not beta > 0.0:
+        w = _stop_weight(a[j], cost, JOINT_STOP_ACTIVATION)
+        if not w > 0.0:
             continue
-        beta = min(beta, 1.0)
-        sw = math.sqrt(cost * beta * beta / (1.01 - a[j]))
+        sw = math.sqrt(w)
         up = upper[j] - q[j]
         down = q[j] - lower[j]
         f = sw if up < down else -sw
@@ -506,16 +505,22 @@ def agree_joint_stops(x: np.ndarray, constraints: Sequence[tuple[np.ndarray, np.
     every agent that holds the same rows (a deterministic function of the fused cycle's data).
     """
     z0 = agree(x, constraints, rtol, fast)
-    if not any(S.shape[0] for S, _ in rows):
+    on = [S @ z0 - d > 0.0 for S, d in rows]  # (0,) for an arm without rows
+    if not any(o.any() for o in on):
         return z0
-    active, any_row = [], False
-    for S, d in rows:
-        on = (S @ z0 - d > 0.0) if S.shape[0] else np.zeros(0, dtype=bool)
-        any_row |= bool(on.any())
-        active.append((S[on], d[on]))
-    if not any_row:
-        return z0
+    active = [(S[o], d[o]) for (S, d), o in zip(rows, on, strict=True)]
     return agree_damped(x, constraints, active, rtol, fast)
+
+
+@njit(cache=True)
+def _stop_weight(a, cost, stop_act):
+    """One joint's joint-stop weight at activation ``a`` (:func:`joint_stop_weights`), for
+    the compiled kernels: 0 outside its last stretch."""
+    beta = (a - stop_act) / (1.0 - stop_act)
+    if not beta > 0.0:
+        return 0.0
+    beta = min(beta, 1.0)
+    return cost * beta * beta / (1.01 - a)
 
 
 @njit(cache=True)
@@ -576,10 +581,8 @@ def _arm_damping(J, v, lam, theta, a, use_a, stop_cost, stop_act, S, d):
     any_stop = False
     if use_a:
         for j in range(n):
-            beta = (a[j] - stop_act) / (1.0 - stop_act)
-            if beta > 0.0:
-                beta = min(beta, 1.0)
-                wj[j] = stop_cost * beta * beta / (1.01 - a[j])
+            wj[j] = _stop_weight(a[j], stop_cost, stop_act)
+            if wj[j] > 0.0:
                 any_stop = True
     if not any_stop:
         m = 0

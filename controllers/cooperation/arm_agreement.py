@@ -28,6 +28,7 @@ from controllers.cooperation._core import (
     SHARED_DAMPING_TOOL_LEVEL,
 )
 from controllers.cooperation.equations import as_array
+from controllers.tpik.task import check_number
 
 __all__ = ["ARM_AGREEMENT_RTOL", "SHARED_DAMPING_TOOL_LEVEL", "agree_on_arm_motion", "arm_damping",
            "arm_joint_stops", "arm_motion_constraint"]
@@ -110,7 +111,7 @@ def arm_joint_stops(tool_jacobian, base_velocity, joint_activation, toward, *,
     sign = as_array("toward", toward, (5,))
     if not np.all(np.abs(sign) == 1.0):
         raise ValueError(f"toward: each must be +1 or -1, got {sign}")
-    cost = float(cost)
+    cost = check_number("cost", cost)
     if not (np.isfinite(cost) and cost > 0.0):
         raise ValueError(f"cost: must be finite and > 0, got {cost}")
     r = None
