@@ -150,7 +150,8 @@ class ControllerConfig:
         if not timeout > 0.0:  # inf allowed (never time out); NaN rejected
             raise ValueError(f"timeout: must be > 0, got {self.timeout!r}")
         put(self, "timeout", timeout)
-        for key in ("stop_ramp", "safety_weight"):  # 0: off (the paper's)
+        # 0: off (the paper's; joint_stop_time 0: no allowed rate)
+        for key in ("stop_ramp", "safety_weight", "joint_stop_cost", "joint_stop_time"):
             v = check_number(key, getattr(self, key))
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"{key}: must be finite and >= 0, got {getattr(self, key)!r}")
@@ -163,16 +164,6 @@ class ControllerConfig:
             put(self, key, v)
         put(self, "arm_agreement", check_bool("arm_agreement", self.arm_agreement))
         put(self, "shared_damping", check_bool("shared_damping", self.shared_damping))
-        jsc = check_number("joint_stop_cost", self.joint_stop_cost)
-        if not (math.isfinite(jsc) and jsc >= 0.0):
-            raise ValueError(f"joint_stop_cost: must be finite and >= 0, got "
-                             f"{self.joint_stop_cost!r}")
-        put(self, "joint_stop_cost", jsc)
-        jst = check_number("joint_stop_time", self.joint_stop_time)
-        if not (math.isfinite(jst) and jst >= 0.0):
-            raise ValueError(f"joint_stop_time: must be finite and >= 0, got "
-                             f"{self.joint_stop_time!r}")
-        put(self, "joint_stop_time", jst)
         lead = check_number("base_lead", self.base_lead)
         if not (math.isfinite(lead) and 0.0 <= lead <= 1.0):
             raise ValueError(f"base_lead: must lie in [0, 1], got {self.base_lead!r}")

@@ -119,14 +119,18 @@ class ObservationParser:
         ValueError otherwise, naming the agent ``who`` when given. The views share the
         observation's memory (read-only)."""
         a = np.array(obs, dtype=np.float64)  # a private copy: the views must not change
-        whose = "observation" if who is None else f"observation of {who}"
         if a.ndim != 1 or a.shape[0] != self.size:
-            raise ValueError(f"{whose} must be a 1-D array of {self.size} values, got shape "
-                             f"{a.shape}")
+            raise ValueError(f"{_whose(who)} must be a 1-D array of {self.size} values, got "
+                             f"shape {a.shape}")
         if not all_finite(a):
-            raise ValueError(f"{whose} contains NaN or inf")
+            raise ValueError(f"{_whose(who)} contains NaN or inf")
         a.setflags(write=False)
         q, qdot, pose, vel, opos, oquat, gpos, gquat, xref, obst = (a[s] for s in self._order)
         return AgentObservation(q, qdot, pose, vel, opos, oquat, gpos, gquat, xref,
                                 obst.reshape(-1, 4), a,
                                 None if self._wrench is None else a[self._wrench])
+
+
+def _whose(who: str | None) -> str:
+    """How an error names the observation: with its agent where the caller knows it."""
+    return "observation" if who is None else f"observation of {who}"
